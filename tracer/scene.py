@@ -1,0 +1,516 @@
+"""The tracer's data model: the only contract between the Blender add-on and the renderer.
+
+Every field is a contiguous numpy array (or a plain scalar), converted and shape-checked on
+construction. Units and conventions are Blender's (see FACTS.md): metres, radiance in W/(sr m^2),
+light strengths as Cycles reads a light's Power, cameras looking along local -Z with +Y up.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+# Light types (Lights.kind)
+POINT, SPOT, SUN, AREA = 0, 1, 2, 3
+LIGHT_KINDS = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
+# Area light shapes (Lights.shape)
+RECTANGLE, ELLIPSE = 0, 1
+# Camera projections (Camera.projection)
+PERSPECTIVE, ORTHOGRAPHIC = 0, 1
+# Sensor fit (Camera.sensor_fit)
+FIT_AUTO, FIT_HORIZONTAL, FIT_VERTICAL = 0, 1, 2
+# Texture kinds (Textures.kind)
+TEXTURE_IMAGE, TEXTURE_CHECKER = 0, 1
+# Texture coordinates (Textures.coordinates)
+COORDS_UV, COORDS_GENERATED = 0, 1
+# Texture interpolation / extension
+INTERP_LINEAR, INTERP_CLOSEST = 0, 1
+EXTEND_REPEAT, EXTEND_EXTEND, EXTEND_CLIP = 0, 1, 2
+# Which material colours a material's texture multiplies (Materials.texture_mask bits)
+TEX_DIFFUSE, TEX_METAL, TEX_TRANSMISSION, TEX_MIRROR, TEX_EMISSION = 1, 2, 4, 8, 16
+
+
+class SceneError(ValueError):
+    """Malformed scene data; the message names the field and what is wrong."""
+
+
+def _array(name, value, dtype, shape):
+    """Convert value to a C-contiguous array of dtype and check it against shape.
+
+    shape uses None for a free dimension, e.g. (None, 3).
+    """
+    try:
+        array = np.ascontiguousarray(value, dtype=dtype)
+    except (TypeError, ValueError) as error:
+        raise SceneError(f"{name}: cannot convert to {np.dtype(dtype).name}: {error}") from None
+    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+        wanted = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+        raise SceneError(f"{name}: expected shape {wanted}, got {array.shape}")
+    return array
+
+
+def _check_fields(obj, specs):
+    """specs: {field: (dtype, shape)}; converts every listed field in place."""
+    prefix = type(obj).__name__
+    for name, (dtype, shape) in specs.items():
+        setattr(obj, name, _array(f"{prefix}.{name}", getattr(obj, name), dtype, shape))
+
+
+def _same_length(obj, names, length, what):
+    for name in names:
+        if len(getattr(obj, name)) != length:
+            raise SceneError(f"{type(obj).__name__}.{name}: expected {length} rows (one per {what}), "
+                             f"got {len(getattr(obj, name))}")
+
+
+@dataclass
+class Mesh:
+    """All triangles of the scene, merged, in world space."""
+    vertices: np.ndarray            # (V, 3) float32, world-space positions
+    triangles: np.ndarray           # (T, 3) int32, indices into vertices
+    normals: np.ndarray             # (T, 3, 3) float32, per-corner unit shading normals
+    material_index: np.ndarray      # (T,) int32, row in Materials
+    uvs: np.ndarray = None          # (T, 3, 2) float32 per-corner UVs, or (0, 3, 2) when absent
+    generated: np.ndarray = None    # (T, 3, 3) float32 per-corner Generated coords, or (0, 3, 3)
+
+    def __post_init__(self):
+        if self.uvs is None:
+            self.uvs = np.zeros((0, 3, 2), np.float32)
+        if self.generated is None:
+            self.generated = np.zeros((0, 3, 3), np.float32)
+        _check_fields(self, {
+            "vertices": (np.float32, (None, 3)), "triangles": (np.int32, (None, 3)),
+            "normals": (np.float32, (None, 3, 3)), "material_index": (np.int32, (None,)),
+            "uvs": (np.float32, (None, 3, 2)), "generated": (np.float32, (None, 3, 3)),
+        })
+        count = len(self.triangles)
+        _same_length(self, ["normals", "material_index"], count, "triangle")
+        for optional in ("uvs", "generated"):
+            if len(getattr(self, optional)) not in (0, count):
+                raise SceneError(f"Mesh.{optional}: expected 0 or {count} rows, got {len(getattr(self, optional))}")
+        if count and (self.triangles.min() < 0 or self.triangles.max() >= len(self.vertices)):
+            raise SceneError("Mesh.triangles: index out of range of Mesh.vertices")
+
+    @property
+    def triangle_count(self):
+        return len(self.triangles)
+
+    @classmethod
+    def empty(cls):
+        return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0))
+
+
+@dataclass
+class Materials:
+    """One row per material. A hit's response is the sum of these lobes:
+
+    emission + diffuse (Lambert) + highlight from lights (specular, roughness)
+    + metal (Schlick reflection, F0 per channel) + mirror (constant reflectance)
+    + coat (dielectric Fresnel reflection at coat_ior; what it reflects is taken from the diffuse)
+    + transmission (glass: exact or Schlick Fresnel split into reflection and refraction, tinted).
+    alpha < 1 lets (1 - alpha) of the light pass straight through, shadows included.
+    """
+    names: np.ndarray               # (M,) str, material names (for messages)
+    diffuse_color: np.ndarray       # (M, 3) float32, Lambert albedo (weights folded in)
+    specular_color: np.ndarray      # (M, 3) float32, tint of highlights from lights
+    roughness: np.ndarray           # (M,) float32, Blender roughness (alpha = r^2) for highlights / glossy lobes
+    metal_color: np.ndarray         # (M, 3) float32, metallic F0 per channel (Schlick), weight folded in
+    mirror_color: np.ndarray        # (M, 3) float32, plain mirror reflectance Ks (Glossy BSDF)
+    coat_weight: np.ndarray         # (M,) float32, dielectric specular layer weight (Specular IOR Level x (1-metallic))
+    coat_ior: np.ndarray            # (M,) float32, IOR of that layer
+    transmission_weight: np.ndarray  # (M,) float32, Kt: weight of the glass lobe
+    transmission_color: np.ndarray  # (M, 3) float32, tint of both glass lobes
+    ior: np.ndarray                 # (M, 3) float32, glass IOR per colour channel (equal unless dispersive)
+    emission: np.ndarray            # (M, 3) float32, emitted radiance
+    alpha: np.ndarray               # (M,) float32, coverage; 1 = opaque
+    texture: np.ndarray             # (M,) int32, row in Textures multiplying the colours in texture_mask, -1 none
+    texture_mask: np.ndarray        # (M,) int32, TEX_* bits: which colours the texture multiplies
+
+    def __post_init__(self):
+        _check_fields(self, {
+            "diffuse_color": (np.float32, (None, 3)), "specular_color": (np.float32, (None, 3)),
+            "roughness": (np.float32, (None,)), "metal_color": (np.float32, (None, 3)),
+            "mirror_color": (np.float32, (None, 3)), "coat_weight": (np.float32, (None,)),
+            "coat_ior": (np.float32, (None,)), "transmission_weight": (np.float32, (None,)),
+            "transmission_color": (np.float32, (None, 3)), "ior": (np.float32, (None, 3)),
+            "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
+            "texture": (np.int32, (None,)), "texture_mask": (np.int32, (None,)),
+        })
+        self.names = np.asarray(self.names, dtype=str).reshape(-1)
+        count = len(self.diffuse_color)
+        _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
+        for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
+                     "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color"):
+            values = getattr(self, name)
+            if not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise SceneError(f"Materials.{name}: values must be finite and >= 0")
+        if np.any(self.ior <= 0) or np.any(self.coat_ior <= 0) or not np.all(np.isfinite(self.ior)):
+            raise SceneError("Materials.ior / coat_ior: must be finite and > 0")
+
+    @property
+    def count(self):
+        return len(self.diffuse_color)
+
+    @classmethod
+    def make(cls, rows):
+        """Build from a list of dicts using the defaults of `material_row` for missing keys."""
+        rows = [material_row(**row) for row in rows]
+        return cls(**{f.name: np.array([row[f.name] for row in rows]) if rows else _empty_material_field(f.name)
+                      for f in dataclasses.fields(cls)})
+
+
+def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=(0, 0, 0), roughness=0.5,
+                 metal_color=(0, 0, 0), mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
+                 transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
+                 alpha=1.0, texture=-1, texture_mask=0):
+    """One material row as a dict; the defaults are Blender's default grey diffuse."""
+    ior = np.broadcast_to(np.asarray(ior, np.float32), (3,)).copy()
+    return dict(names=name, diffuse_color=diffuse_color, specular_color=specular_color, roughness=roughness,
+                metal_color=metal_color, mirror_color=mirror_color, coat_weight=coat_weight, coat_ior=coat_ior,
+                transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
+                emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask)
+
+
+def _empty_material_field(name):
+    vector = {"diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
+              "emission"}
+    if name == "names":
+        return np.zeros(0, dtype=str)
+    return np.zeros((0, 3) if name in vector else (0,))
+
+
+def dispersive_ior(ior, abbe):
+    """Per-channel IOR (R, G, B) from the d-line IOR and an Abbe number (0 = no dispersion).
+
+    Cauchy's two-term fit n(lambda) = A + B / lambda^2 through n_d at 587.6 nm with
+    V = (n_d - 1) / (n_F - n_C), F = 486.1 nm, C = 656.3 nm; channels sampled at 600 / 550 / 450 nm.
+    """
+    ior = float(ior)
+    if abbe <= 0:
+        return np.full(3, ior, np.float32)
+    d, f, c = 0.5876, 0.4861, 0.6563
+    b = (ior - 1.0) / abbe / (1 / f**2 - 1 / c**2)
+    a = ior - b / d**2
+    wavelengths = np.array([0.600, 0.550, 0.450])
+    return (a + b / wavelengths**2).astype(np.float32)
+
+
+@dataclass
+class Textures:
+    """Image and procedural textures. Images are stored back to back in one flat texel array."""
+    kind: np.ndarray                # (X,) int32, TEXTURE_IMAGE or TEXTURE_CHECKER
+    coordinates: np.ndarray         # (X,) int32, COORDS_UV or COORDS_GENERATED
+    offset: np.ndarray              # (X,) int64, first texel of the image in texels (images only)
+    width: np.ndarray               # (X,) int32
+    height: np.ndarray              # (X,) int32
+    interpolation: np.ndarray       # (X,) int32, INTERP_*
+    extension: np.ndarray           # (X,) int32, EXTEND_*
+    color1: np.ndarray              # (X, 3) float32, checker colours (images: unused)
+    color2: np.ndarray              # (X, 3) float32
+    scale: np.ndarray               # (X,) float32, checker scale
+    mapping: np.ndarray             # (X, 3, 4) float32, affine map applied to coordinates (Mapping node)
+    texels: np.ndarray              # (N, 4) float32, scene-linear RGBA, rows bottom-up within each image
+
+    def __post_init__(self):
+        _check_fields(self, {
+            "kind": (np.int32, (None,)), "coordinates": (np.int32, (None,)), "offset": (np.int64, (None,)),
+            "width": (np.int32, (None,)), "height": (np.int32, (None,)), "interpolation": (np.int32, (None,)),
+            "extension": (np.int32, (None,)), "color1": (np.float32, (None, 3)), "color2": (np.float32, (None, 3)),
+            "scale": (np.float32, (None,)), "mapping": (np.float32, (None, 3, 4)), "texels": (np.float32, (None, 4)),
+        })
+        count = len(self.kind)
+        _same_length(self, ["coordinates", "offset", "width", "height", "interpolation", "extension",
+                            "color1", "color2", "scale", "mapping"], count, "texture")
+        images = self.kind == TEXTURE_IMAGE
+        ends = self.offset[images] + self.width[images].astype(np.int64) * self.height[images]
+        if np.any(self.width[images] < 1) or np.any(self.height[images] < 1) or (len(ends) and ends.max() > len(self.texels)):
+            raise SceneError("Textures: an image's offset/width/height lies outside Textures.texels")
+
+    @property
+    def count(self):
+        return len(self.kind)
+
+    @classmethod
+    def empty(cls):
+        return cls.build([])
+
+    @classmethod
+    def build(cls, entries):
+        """entries: list of dicts with kind and its parameters (see image_texture / checker_texture)."""
+        texels, offset, rows = [], 0, []
+        for entry in entries:
+            entry = dict(entry)
+            image = entry.pop("image", None)
+            if entry["kind"] == TEXTURE_IMAGE:
+                image = np.asarray(image, np.float32)
+                if image.ndim == 2:
+                    image = image[:, :, None]
+                if image.shape[2] < 4:
+                    channels = image.shape[2]
+                    filled = np.ones(image.shape[:2] + (4,), np.float32)
+                    filled[:, :, :3] = image[:, :, :3] if channels >= 3 else image[:, :, :1]
+                    image = filled
+                entry.update(offset=offset, height=image.shape[0], width=image.shape[1])
+                texels.append(image.reshape(-1, 4))
+                offset += image.shape[0] * image.shape[1]
+            rows.append(entry)
+        defaults = dict(coordinates=COORDS_UV, offset=0, width=0, height=0, interpolation=INTERP_LINEAR,
+                        extension=EXTEND_REPEAT, color1=(0.8, 0.8, 0.8), color2=(0.2, 0.2, 0.2), scale=5.0,
+                        mapping=np.eye(3, 4))
+        columns = {}
+        for name, default in defaults.items():
+            columns[name] = np.array([row.get(name, default) for row in rows]) if rows else np.zeros(
+                (0,) + np.shape(default))
+        columns["kind"] = np.array([row["kind"] for row in rows], np.int32)
+        texels = np.concatenate(texels) if texels else np.zeros((0, 4), np.float32)
+        return cls(texels=texels, **columns)
+
+
+def image_texture(image, coordinates=COORDS_UV, interpolation=INTERP_LINEAR, extension=EXTEND_REPEAT,
+                  mapping=None):
+    """image: (H, W, C) float, scene-linear, rows bottom-up (Blender's pixel order)."""
+    return dict(kind=TEXTURE_IMAGE, image=image, coordinates=coordinates, interpolation=interpolation,
+                extension=extension, mapping=np.eye(3, 4) if mapping is None else mapping)
+
+
+def checker_texture(color1, color2, scale=5.0, coordinates=COORDS_GENERATED, mapping=None):
+    return dict(kind=TEXTURE_CHECKER, color1=color1, color2=color2, scale=scale, coordinates=coordinates,
+                mapping=np.eye(3, 4) if mapping is None else mapping)
+
+
+@dataclass
+class Lights:
+    """One row per light, in Cycles' units (FACTS.md)."""
+    kind: np.ndarray                # (L,) int32, POINT / SPOT / SUN / AREA
+    position: np.ndarray            # (L, 3) float32, world position
+    direction: np.ndarray           # (L, 3) float32, unit emission axis (the light's local -Z)
+    axis_u: np.ndarray              # (L, 3) float32, unit local +X (area size_x and spot frame)
+    axis_v: np.ndarray              # (L, 3) float32, unit local +Y
+    strength: np.ndarray            # (L, 3) float32, colour x power (W; sun: W/m^2)
+    radius: np.ndarray              # (L,) float32, point/spot radius (m)
+    spot_size: np.ndarray           # (L,) float32, full cone angle (radians)
+    spot_blend: np.ndarray          # (L,) float32, 0..1
+    angle: np.ndarray               # (L,) float32, sun angular diameter (radians)
+    shape: np.ndarray               # (L,) int32, area RECTANGLE or ELLIPSE
+    size_u: np.ndarray              # (L,) float32, area extent along axis_u, object scale applied (m)
+    size_v: np.ndarray              # (L,) float32, area extent along axis_v
+    spot_scale: np.ndarray = None   # (L, 2) float32, spot cone scale from the object's x/y scale
+
+    def __post_init__(self):
+        if self.spot_scale is None:
+            self.spot_scale = np.ones((len(np.atleast_1d(self.kind)), 2), np.float32)
+        _check_fields(self, {
+            "kind": (np.int32, (None,)), "position": (np.float32, (None, 3)), "direction": (np.float32, (None, 3)),
+            "axis_u": (np.float32, (None, 3)), "axis_v": (np.float32, (None, 3)), "strength": (np.float32, (None, 3)),
+            "radius": (np.float32, (None,)), "spot_size": (np.float32, (None,)), "spot_blend": (np.float32, (None,)),
+            "angle": (np.float32, (None,)), "shape": (np.int32, (None,)), "size_u": (np.float32, (None,)),
+            "size_v": (np.float32, (None,)), "spot_scale": (np.float32, (None, 2)),
+        })
+        _same_length(self, [f.name for f in dataclasses.fields(self)], len(self.kind), "light")
+        if np.any((self.kind < POINT) | (self.kind > AREA)):
+            raise SceneError("Lights.kind: unknown light type")
+
+    @property
+    def count(self):
+        return len(self.kind)
+
+    @classmethod
+    def make(cls, rows):
+        rows = [light_row(**row) for row in rows]
+        names = [f.name for f in dataclasses.fields(cls)]
+        if not rows:
+            shapes = {"position": (0, 3), "direction": (0, 3), "axis_u": (0, 3), "axis_v": (0, 3),
+                      "strength": (0, 3), "spot_scale": (0, 2)}
+            return cls(**{name: np.zeros(shapes.get(name, (0,))) for name in names})
+        return cls(**{name: np.array([row[name] for row in rows]) for name in names})
+
+
+def light_row(kind="POINT", position=(0, 0, 0), direction=(0, 0, -1), axis_u=(1, 0, 0), axis_v=(0, 1, 0),
+              strength=(1000, 1000, 1000), radius=0.0, spot_size=np.pi / 4, spot_blend=0.15, angle=0.0,
+              shape=RECTANGLE, size_u=1.0, size_v=1.0, spot_scale=(1.0, 1.0)):
+    kind = LIGHT_KINDS[kind] if isinstance(kind, str) else int(kind)
+    strength = np.broadcast_to(np.asarray(strength, np.float32), (3,)).copy()
+    return dict(kind=kind, position=position, direction=direction, axis_u=axis_u, axis_v=axis_v,
+                strength=strength, radius=radius, spot_size=spot_size, spot_blend=spot_blend, angle=angle,
+                shape=shape, size_u=size_u, size_v=size_v, spot_scale=spot_scale)
+
+
+@dataclass
+class Camera:
+    """Blender's camera model. matrix is camera-to-world with the scale removed."""
+    matrix: np.ndarray = field(default_factory=lambda: np.eye(4))  # (4, 4) float64
+    projection: int = PERSPECTIVE
+    lens: float = 50.0              # mm (perspective)
+    ortho_scale: float = 7.0        # m across the fitted dimension (orthographic)
+    sensor_width: float = 36.0      # mm
+    sensor_height: float = 24.0     # mm
+    sensor_fit: int = FIT_AUTO
+    shift_x: float = 0.0            # fraction of the fitted dimension
+    shift_y: float = 0.0
+    clip_start: float = 0.1
+    clip_end: float = 1000.0
+    width: int = 640                # pixels, resolution percentage applied
+    height: int = 480
+    pixel_aspect_x: float = 1.0
+    pixel_aspect_y: float = 1.0
+
+    def __post_init__(self):
+        self.matrix = _array("Camera.matrix", self.matrix, np.float64, (4, 4))
+        for name in ("lens", "ortho_scale", "sensor_width", "sensor_height", "shift_x", "shift_y", "clip_start",
+                     "clip_end", "pixel_aspect_x", "pixel_aspect_y"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value):
+                raise SceneError(f"Camera.{name}: must be finite")
+            setattr(self, name, value)
+        for name in ("projection", "sensor_fit", "width", "height"):
+            setattr(self, name, int(getattr(self, name)))
+        if self.width < 1 or self.height < 1:
+            raise SceneError(f"Camera resolution must be at least 1 x 1, got {self.width} x {self.height}")
+        if self.lens <= 0 or self.sensor_width <= 0 or self.sensor_height <= 0 or self.ortho_scale <= 0:
+            raise SceneError("Camera.lens, sensor size and ortho_scale must be > 0")
+        if not np.all(np.isfinite(self.matrix)):
+            raise SceneError("Camera.matrix: must be finite")
+
+
+@dataclass
+class World:
+    """What rays that miss everything see, and the ambient light on diffuse surfaces."""
+    color: np.ndarray = field(default_factory=lambda: np.array([0.05, 0.05, 0.05]))  # (3,) float32
+    strength: float = 1.0
+    image: np.ndarray = None        # (H, W, 3) float32 equirectangular, rows bottom-up, or (0, 0, 3) = none
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) float32, world-to-map rotation
+
+    def __post_init__(self):
+        if self.image is None:
+            self.image = np.zeros((0, 0, 3), np.float32)
+        self.color = _array("World.color", self.color, np.float32, (3,))
+        self.image = _array("World.image", self.image, np.float32, (None, None, 3))
+        self.rotation = _array("World.rotation", self.rotation, np.float32, (3, 3))
+        self.strength = float(self.strength)
+        if not np.all(np.isfinite(self.image)) or not np.isfinite(self.strength) or not np.all(np.isfinite(self.color)):
+            raise SceneError("World: colour, strength and image must be finite")
+
+    @property
+    def has_image(self):
+        return self.image.size > 0
+
+
+@dataclass
+class Settings:
+    """Render settings; the add-on fills them from scene.whitted, the command line from flags."""
+    samples: int = 2                # N: N x N stratified samples per pixel
+    max_depth: int = 8              # reflection/refraction recursion limit (0 = no secondary rays)
+    min_contribution: float = 0.001  # stop a ray once its throughput falls below this
+    fresnel: str = "EXACT"          # EXACT (Cycles) or SCHLICK
+    shadows: bool = True
+    filter_width: float = 1.5       # Blackman-Harris width in pixels (Cycles default)
+    threads: int = 0                # 0 = one per core
+    tile_size: int = 64             # pixels per tile side
+    depth_pass: bool = False
+    normal_pass: bool = False
+    film_transparent: bool = False
+    border: tuple = (0.0, 0.0, 1.0, 1.0)  # (min_x, min_y, max_x, max_y) fractions, as Blender's border
+
+    def __post_init__(self):
+        self.samples, self.max_depth, self.threads, self.tile_size = (
+            int(self.samples), int(self.max_depth), int(self.threads), int(self.tile_size))
+        self.min_contribution, self.filter_width = float(self.min_contribution), float(self.filter_width)
+        self.fresnel = str(self.fresnel).upper()
+        self.shadows, self.depth_pass, self.normal_pass, self.film_transparent = (
+            bool(self.shadows), bool(self.depth_pass), bool(self.normal_pass), bool(self.film_transparent))
+        self.border = tuple(float(v) for v in self.border)
+        if self.samples < 1:
+            raise SceneError("Settings.samples must be >= 1")
+        if self.max_depth < 0:
+            raise SceneError("Settings.max_depth must be >= 0")
+        if self.fresnel not in ("EXACT", "SCHLICK"):
+            raise SceneError(f"Settings.fresnel must be EXACT or SCHLICK, got {self.fresnel!r}")
+        if self.tile_size < 1:
+            raise SceneError("Settings.tile_size must be >= 1")
+        if self.filter_width <= 0:
+            raise SceneError("Settings.filter_width must be > 0")
+        if len(self.border) != 4:
+            raise SceneError("Settings.border must be (min_x, min_y, max_x, max_y)")
+
+
+@dataclass
+class Scene:
+    mesh: Mesh
+    materials: Materials
+    camera: Camera
+    lights: Lights = None
+    world: World = field(default_factory=World)
+    textures: Textures = None
+    settings: Settings = field(default_factory=Settings)
+
+    def __post_init__(self):
+        if self.lights is None:
+            self.lights = Lights.make([])
+        if self.textures is None:
+            self.textures = Textures.empty()
+        if self.materials.count == 0:
+            raise SceneError("Scene.materials: at least one material row is needed")
+        if self.mesh.triangle_count and (self.mesh.material_index.min() < 0
+                                         or self.mesh.material_index.max() >= self.materials.count):
+            raise SceneError("Mesh.material_index: refers to a material row that does not exist")
+        bad = (self.materials.texture >= self.textures.count) | (self.materials.texture < -1)
+        if np.any(bad):
+            raise SceneError(f"Materials.texture: material {self.materials.names[np.flatnonzero(bad)[0]]!r} "
+                             "refers to a texture that does not exist")
+
+    # -- persistence: one .npz of plain arrays and a JSON header; never pickle ----------------------
+    def save(self, path):
+        arrays = {}
+        header = {"format": "whitted-scene", "version": FORMAT_VERSION}
+        for part in ("mesh", "materials", "textures", "lights", "world", "camera", "settings"):
+            obj = getattr(self, part)
+            scalars = {}
+            for f in dataclasses.fields(obj):
+                value = getattr(obj, f.name)
+                if isinstance(value, np.ndarray):
+                    arrays[f"{part}.{f.name}"] = value
+                else:
+                    scalars[f.name] = list(value) if isinstance(value, tuple) else value
+            header[part] = scalars
+        arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+        with open(path, "wb") as stream:
+            np.savez_compressed(stream, **arrays)
+
+    @classmethod
+    def load(cls, path):
+        if not os.path.isfile(path):
+            raise SceneError(f"{path}: no such file")
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {key: archive[key] for key in archive.files}
+        except (OSError, ValueError) as error:
+            raise SceneError(f"{path}: not a Whitted scene file ({error})") from None
+        if "header" not in arrays:
+            raise SceneError(f"{path}: not a Whitted scene file (no header)")
+        try:
+            header = json.loads(arrays.pop("header").tobytes().decode())
+        except ValueError:
+            raise SceneError(f"{path}: corrupt header") from None
+        if header.get("format") != "whitted-scene" or header.get("version") != FORMAT_VERSION:
+            raise SceneError(f"{path}: unsupported scene format {header.get('format')} v{header.get('version')}")
+        types = {"mesh": Mesh, "materials": Materials, "textures": Textures, "lights": Lights, "world": World,
+                 "camera": Camera, "settings": Settings}
+        parts = {}
+        for part, kind in types.items():
+            kwargs = dict(header.get(part, {}))
+            prefix = part + "."
+            kwargs.update({key[len(prefix):]: value for key, value in arrays.items() if key.startswith(prefix)})
+            names = {f.name for f in dataclasses.fields(kind)}
+            unknown = set(kwargs) - names
+            if unknown:
+                raise SceneError(f"{path}: unknown {part} fields {sorted(unknown)}")
+            try:
+                parts[part] = kind(**kwargs)
+            except TypeError as error:
+                raise SceneError(f"{path}: {part}: {error}") from None
+        return cls(**parts)
