@@ -110,7 +110,7 @@ class Materials:
     """One row per material. A hit's response is the sum of these lobes:
 
     emission + diffuse (Lambert) + highlight from lights (specular, roughness)
-    + metal (Schlick reflection, F0 per channel) + mirror (constant reflectance)
+    + metal_weight x metal (Schlick reflection, F0 = metal_color per channel) + mirror (constant reflectance)
     + coat (dielectric Fresnel reflection at coat_ior; what it reflects is taken from the diffuse)
     + transmission (glass: exact or Schlick Fresnel split into reflection and refraction, tinted).
     alpha < 1 lets (1 - alpha) of the light pass straight through, shadows included.
@@ -119,7 +119,7 @@ class Materials:
     diffuse_color: np.ndarray       # (M, 3) float32, Lambert albedo (weights folded in)
     specular_color: np.ndarray      # (M, 3) float32, tint of highlights from lights
     roughness: np.ndarray           # (M,) float32, Blender roughness (alpha = r^2) for highlights / glossy lobes
-    metal_color: np.ndarray         # (M, 3) float32, metallic F0 per channel (Schlick), weight folded in
+    metal_color: np.ndarray         # (M, 3) float32, metallic F0 per channel (Schlick): the base colour
     mirror_color: np.ndarray        # (M, 3) float32, plain mirror reflectance Ks (Glossy BSDF)
     coat_weight: np.ndarray         # (M,) float32, dielectric specular layer weight (Specular IOR Level x (1-metallic))
     coat_ior: np.ndarray            # (M,) float32, IOR of that layer
@@ -130,8 +130,11 @@ class Materials:
     alpha: np.ndarray               # (M,) float32, coverage; 1 = opaque
     texture: np.ndarray             # (M,) int32, row in Textures multiplying the colours in texture_mask, -1 none
     texture_mask: np.ndarray        # (M,) int32, TEX_* bits: which colours the texture multiplies
+    metal_weight: np.ndarray = None  # (M,) float32, weight of the metal lobe (Principled Metallic); None = 0
 
     def __post_init__(self):
+        if self.metal_weight is None:
+            self.metal_weight = np.zeros(len(np.atleast_1d(self.roughness)), np.float32)
         _check_fields(self, {
             "diffuse_color": (np.float32, (None, 3)), "specular_color": (np.float32, (None, 3)),
             "roughness": (np.float32, (None,)), "metal_color": (np.float32, (None, 3)),
@@ -140,12 +143,13 @@ class Materials:
             "transmission_color": (np.float32, (None, 3)), "ior": (np.float32, (None, 3)),
             "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
             "texture": (np.int32, (None,)), "texture_mask": (np.int32, (None,)),
+            "metal_weight": (np.float32, (None,)),
         })
         self.names = np.asarray(self.names, dtype=str).reshape(-1)
         count = len(self.diffuse_color)
         _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
         for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
-                     "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color"):
+                     "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight"):
             values = getattr(self, name)
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise SceneError(f"Materials.{name}: values must be finite and >= 0")
@@ -165,13 +169,13 @@ class Materials:
 
 
 def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=(0, 0, 0), roughness=0.5,
-                 metal_color=(0, 0, 0), mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
+                 metal_color=(0, 0, 0), metal_weight=0.0, mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
                  transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
                  alpha=1.0, texture=-1, texture_mask=0):
     """One material row as a dict; the defaults are Blender's default grey diffuse."""
     ior = np.broadcast_to(np.asarray(ior, np.float32), (3,)).copy()
     return dict(names=name, diffuse_color=diffuse_color, specular_color=specular_color, roughness=roughness,
-                metal_color=metal_color, mirror_color=mirror_color, coat_weight=coat_weight, coat_ior=coat_ior,
+                metal_color=metal_color, metal_weight=metal_weight, mirror_color=mirror_color, coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
                 emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask)
 
