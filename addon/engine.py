@@ -1,0 +1,145 @@
+"""The WHITTED RenderEngine: export the depsgraph, trace it, hand the tiles to Blender. Thin on purpose."""
+import math
+import sys
+import time
+import traceback
+
+import bpy
+import numpy as np
+
+from . import properties
+
+
+def render_region(width, height, render_settings):
+    """The pixel rect (x0, y0, x1, y1) of a width x height frame that Blender renders, bottom-up rows.
+
+    Blender truncates border fractions times the frame size to whole pixels (render_init_from_main).
+    """
+    if not render_settings.use_border:
+        return 0, 0, width, height
+    x0, x1 = int(render_settings.border_min_x * width), int(render_settings.border_max_x * width)
+    y0, y1 = int(render_settings.border_min_y * height), int(render_settings.border_max_y * height)
+    x0, y0 = min(max(x0, 0), width - 1), min(max(y0, 0), height - 1)
+    x1, y1 = min(max(x1, x0 + 1), width), min(max(y1, y0 + 1), height)
+    return x0, y0, x1, y1
+
+
+class WhittedRenderEngine(bpy.types.RenderEngine):
+    bl_idname = "WHITTED"
+    bl_label = "Whitted"
+    bl_use_preview = True
+    # False keeps the Cycles shader nodes (Principled, Glass, ...) in the editor for this engine.
+    bl_use_shading_nodes_custom = False
+    # Material Preview in the viewport uses EEVEE; there is no interactive Whitted viewport.
+    bl_use_eevee_viewport = True
+
+    def render(self, depsgraph):
+        try:
+            self._render(depsgraph)
+        except Exception as error:  # noqa: BLE001 - a bug in our code is reported, never crashes Blender
+            traceback.print_exc(file=sys.stderr)
+            self._error(f"Whitted: internal error: {type(error).__name__}: {error}")
+
+    def update_render_passes(self, scene=None, renderlayer=None):
+        self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
+        if renderlayer.use_pass_z:
+            self.register_pass(scene, renderlayer, "Depth", 1, "Z", "VALUE")
+        if renderlayer.use_pass_normal:
+            self.register_pass(scene, renderlayer, "Normal", 3, "XYZ", "VECTOR")
+
+    # -- the render, step by step ------------------------------------------------------------------
+    def _error(self, message):
+        self.report({"ERROR"}, message)
+        self.error_set(message)
+
+    def _render(self, depsgraph):
+        # Imported here so that an extension whose native library fails to load still registers and
+        # says why on the first render instead of vanishing from the engine list.
+        from .. import tracer
+        from . import export
+
+        scene = depsgraph.scene
+        view_layer = depsgraph.view_layer
+        started = time.perf_counter()
+        self.update_stats("", "Exporting scene")
+        try:
+            tracer_scene = export.export_scene(depsgraph, self._report_export)
+            tracer_scene.settings = properties.settings_from_scene(scene, view_layer)
+        except (export.ExportError, tracer.SceneError) as error:
+            self._error(f"Whitted: {error}")
+            return
+        if self.test_break():
+            return
+
+        # Blender's own idea of the frame size (resolution percentage and preview sizes included) wins.
+        width, height = self.resolution_x, self.resolution_y
+        tracer_scene.camera.width, tracer_scene.camera.height = width, height
+        region = render_region(width, height, scene.render)
+        writer = _TileWriter(self, view_layer.name, region, tracer_scene.settings.tile_size)
+        export_seconds = time.perf_counter() - started
+
+        def progress(fraction):
+            self.update_progress(fraction)
+
+        try:
+            result = tracer.render(tracer_scene, progress=progress, cancel=self.test_break,
+                                   on_tile=writer.write, region=region)
+        except tracer.SceneError as error:
+            self._error(f"Whitted: {error}")
+            return
+        if writer.written == 0 and not result.cancelled:
+            writer.write(0, 0, result)
+
+        stats = result.stats
+        seconds = time.perf_counter() - started
+        state = "Cancelled" if result.cancelled else "Done"
+        info = (f"{state} | {stats.get('rays', 0):,} rays ({stats.get('primary_rays', 0):,} camera, "
+                f"{stats.get('shadow_rays', 0):,} shadow, {stats.get('secondary_rays', 0):,} secondary) | "
+                f"export {export_seconds:.2f} s, trace {stats.get('render_seconds', 0.0):.2f} s, "
+                f"total {seconds:.2f} s")
+        self.update_stats("", info)
+        if stats.get("dropped_triangles"):
+            self.report({"WARNING"}, f"Whitted: {stats['dropped_triangles']} degenerate triangles were skipped")
+        self.update_progress(1.0)
+
+    def _report_export(self, level, message):
+        self.report({level}, message)
+
+
+class _TileWriter:
+    """Copies finished tiles into Blender's render result: one begin/foreach_set/end per tile."""
+
+    def __init__(self, engine, layer_name, region, tile_size):
+        self.engine, self.layer_name = engine, layer_name
+        x0, y0, x1, y1 = region
+        self.tiles = math.ceil((x1 - x0) / tile_size) * math.ceil((y1 - y0) / tile_size)
+        self.written = 0
+        self.started = time.perf_counter()
+
+    def write(self, x, y, tile):
+        height, width = tile.combined.shape[:2]
+        # Coordinates are relative to the render region (Blender's border), as begin_result expects.
+        result = self.engine.begin_result(x, y, width, height, layer=self.layer_name)
+        try:
+            layer = result.layers[0]
+            _set_pass(layer, "Combined", tile.combined)
+            _set_pass(layer, "Depth", getattr(tile, "depth", None))
+            _set_pass(layer, "Normal", getattr(tile, "normal", None))
+        finally:
+            self.engine.end_result(result)
+        self.written += 1
+        self.engine.update_stats("", f"Tile {self.written}/{self.tiles} | "
+                                     f"{time.perf_counter() - self.started:.1f} s")
+
+
+def _set_pass(layer, name, pixels):
+    """Write pixels ((h, w) or (h, w, c), rows bottom-up) into the pass called name, if both exist."""
+    if pixels is None:
+        return
+    render_pass = layer.passes.find_by_name(name, "")
+    if render_pass is None:
+        return
+    render_pass.rect.foreach_set(np.ascontiguousarray(pixels, dtype=np.float32).reshape(-1))
+
+
+classes = (WhittedRenderEngine,)

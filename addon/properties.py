@@ -1,0 +1,96 @@
+"""Whitted's settings: scene.whitted (render) and material.whitted (what Blender has no socket for)."""
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+
+
+class WhittedRenderSettings(bpy.types.PropertyGroup):
+    samples: IntProperty(
+        name="Samples",
+        description="Anti-aliasing: N gives N x N stratified camera rays per pixel",
+        default=2, min=1, soft_max=8, max=64)
+    max_depth: IntProperty(
+        name="Max Depth",
+        description="How many mirror reflections and glass refractions a ray may follow "
+                    "(0 = direct light only, no reflections or refractions)",
+        default=8, min=0, max=64)
+    min_contribution: FloatProperty(
+        name="Min Contribution",
+        description="Stop following a reflected or refracted ray once it can change the pixel by less than "
+                    "this fraction (0 = always go to Max Depth)",
+        default=0.001, min=0.0, max=1.0, precision=4, step=0.01)
+    fresnel: EnumProperty(
+        name="Fresnel",
+        description="How glass splits light between reflection and refraction",
+        items=[("EXACT", "Exact", "Exact unpolarised dielectric Fresnel, as Cycles' Glass BSDF"),
+               ("SCHLICK", "Schlick", "Schlick's approximation: cheaper, slightly different at grazing angles")],
+        default="EXACT")
+    shadows: BoolProperty(
+        name="Shadows",
+        description="Cast a shadow ray towards every light from every shaded point "
+                    "(off: lights reach every surface unoccluded)",
+        default=True)
+    filter_width: FloatProperty(
+        name="Filter Width",
+        description="Width in pixels of the Blackman-Harris pixel filter (Cycles' default is 1.5)",
+        default=1.5, min=0.01, soft_max=5.0, max=10.0, subtype="PIXEL")
+    threads: IntProperty(
+        name="Threads",
+        description="Ray-casting threads (0 = one per CPU core)",
+        default=0, min=0, max=1024)
+    tile_size: IntProperty(
+        name="Tile Size",
+        description="Side in pixels of the square tiles the image is rendered and shown in",
+        default=64, min=8, max=4096, subtype="PIXEL")
+
+    @classmethod
+    def register(cls):
+        bpy.types.Scene.whitted = PointerProperty(
+            type=cls, name="Whitted Render Settings", description="Whitted render engine settings")
+
+    @classmethod
+    def unregister(cls):
+        del bpy.types.Scene.whitted
+
+
+class WhittedMaterialSettings(bpy.types.PropertyGroup):
+    abbe_number: FloatProperty(
+        name="Abbe Number",
+        description="Dispersion of glass: lower splits colours more (crown glass about 60, flint about 35). "
+                    "0 = no dispersion",
+        default=0.0, min=0.0, soft_max=100.0, max=1000.0)
+
+    @classmethod
+    def register(cls):
+        bpy.types.Material.whitted = PointerProperty(
+            type=cls, name="Whitted Material Settings", description="Whitted settings of this material")
+
+    @classmethod
+    def unregister(cls):
+        del bpy.types.Material.whitted
+
+
+def settings_from_scene(scene, view_layer):
+    """The tracer.Settings the engine renders scene / view_layer with."""
+    from .. import tracer
+
+    whitted = scene.whitted
+    render = scene.render
+    border = ((render.border_min_x, render.border_min_y, render.border_max_x, render.border_max_y)
+              if render.use_border else (0.0, 0.0, 1.0, 1.0))
+    return tracer.Settings(
+        samples=whitted.samples,
+        max_depth=whitted.max_depth,
+        min_contribution=whitted.min_contribution,
+        fresnel=whitted.fresnel,
+        shadows=whitted.shadows,
+        filter_width=whitted.filter_width,
+        threads=whitted.threads,
+        tile_size=whitted.tile_size,
+        depth_pass=bool(view_layer.use_pass_z),
+        normal_pass=bool(view_layer.use_pass_normal),
+        film_transparent=bool(render.film_transparent),
+        border=border,
+    )
+
+
+classes = (WhittedRenderSettings, WhittedMaterialSettings)

@@ -1,0 +1,130 @@
+"""Panels for the WHITTED engine, and the standard Blender panels it borrows."""
+import bpy
+
+ENGINE = "WHITTED"
+
+# Blender's own panels a Whitted user needs (material surface, world, light, camera, passes):
+# every panel that serves the generic BLENDER_RENDER engine, plus these EEVEE-only ones.
+BORROWED_PANELS = (
+    "EEVEE_MATERIAL_PT_context_material",
+    "EEVEE_MATERIAL_PT_surface",
+    "MATERIAL_PT_preview",
+    "EEVEE_WORLD_PT_surface",
+    "DATA_PT_camera_dof",
+    "DATA_PT_camera_dof_aperture",
+)
+# Generic panels that make no sense for a Whitted tracer.
+SKIPPED_PANELS = {
+    "DATA_PT_lightprobe", "DATA_PT_lightprobe_display", "DATA_PT_lightprobe_parallax",
+    "DATA_PT_lightprobe_visibility", "DATA_PT_context_lightprobe",
+}
+
+
+class WhittedPanel:
+    """Mixin: shown only when the render engine is WHITTED."""
+    COMPAT_ENGINES = {ENGINE}
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+
+class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
+    bl_label = "Whitted"
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.whitted
+        column = layout.column()
+        column.prop(settings, "samples")
+        column.prop(settings, "max_depth")
+        column.prop(settings, "min_contribution")
+        column.prop(settings, "fresnel")
+        column.prop(settings, "shadows")
+
+
+class WHITTED_RENDER_PT_film(WhittedPanel, bpy.types.Panel):
+    bl_label = "Film"
+    bl_context = "render"
+    bl_parent_id = "WHITTED_RENDER_PT_settings"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(context.scene.whitted, "filter_width")
+        layout.prop(context.scene.render, "film_transparent", text="Transparent")
+
+
+class WHITTED_RENDER_PT_performance(WhittedPanel, bpy.types.Panel):
+    bl_label = "Performance"
+    bl_context = "render"
+    bl_parent_id = "WHITTED_RENDER_PT_settings"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(context.scene.whitted, "threads")
+        layout.prop(context.scene.whitted, "tile_size")
+
+
+class WHITTED_VIEW_LAYER_PT_passes(WhittedPanel, bpy.types.Panel):
+    bl_label = "Passes"
+    bl_context = "view_layer"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        column = layout.column(heading="Include")
+        column.prop(context.view_layer, "use_pass_combined")
+        column.prop(context.view_layer, "use_pass_z")
+        column.prop(context.view_layer, "use_pass_normal")
+
+
+class WHITTED_MATERIAL_PT_settings(WhittedPanel, bpy.types.Panel):
+    bl_label = "Whitted"
+    bl_context = "material"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and context.material is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(context.material.whitted, "abbe_number")
+
+
+def borrowed_panels():
+    """The standard panel classes that get WHITTED added to their COMPAT_ENGINES."""
+    panels = []
+    for panel in bpy.types.Panel.__subclasses__():
+        engines = getattr(panel, "COMPAT_ENGINES", None)
+        if not engines or panel.__name__ in SKIPPED_PANELS:
+            continue
+        if "BLENDER_RENDER" in engines or panel.__name__ in BORROWED_PANELS:
+            panels.append(panel)
+    return panels
+
+
+def register():
+    for panel in borrowed_panels():
+        panel.COMPAT_ENGINES.add(ENGINE)
+
+
+def unregister():
+    for panel in borrowed_panels():
+        panel.COMPAT_ENGINES.discard(ENGINE)
+
+
+classes = (WHITTED_RENDER_PT_settings, WHITTED_RENDER_PT_film, WHITTED_RENDER_PT_performance,
+           WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings)

@@ -1,0 +1,106 @@
+"""Blender with the built extension installed as a user would (Install from Disk), in a throwaway user folder.
+
+Nothing here puts the source tree on sys.path: the add-on under test is the one inside the linux-x64 zip.
+"""
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+MODULE = "bl_ext.user_default.whitted"
+
+# Blender reads its user folder once, when bpy is first imported, so the throwaway folder is set at
+# import time of this conftest, before any test module can import bpy.
+USER_RESOURCES = pathlib.Path(tempfile.mkdtemp(prefix="whitted-blender-user-"))
+os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)
+
+
+def manifest_version():
+    for line in (REPO / "blender_manifest.toml").read_text().splitlines():
+        if line.startswith("version = "):
+            return line.split('"')[1]
+    raise RuntimeError("blender_manifest.toml has no version")
+
+
+def zip_path(platform="linux_x64"):
+    return REPO / "dist" / f"whitted-{manifest_version()}-{platform}.zip"
+
+
+def build_extension():
+    """Run `make extension` (a no-op when dist/ is up to date) unless WHITTED_SKIP_BUILD is set."""
+    if not os.environ.get("WHITTED_SKIP_BUILD"):
+        subprocess.run(["make", "--no-print-directory", "-s", "-C", str(REPO), "extension"], check=True,
+                       stdout=subprocess.DEVNULL)
+    path = zip_path()
+    if not path.is_file():
+        pytest.exit(f"{path} was not built (run `make extension`)", returncode=1)
+    return path
+
+
+@pytest.fixture(scope="session")
+def extension_zip():
+    return build_extension()
+
+
+@pytest.fixture(scope="session")
+def user_resources():
+    """The throwaway Blender user folder (BLENDER_USER_RESOURCES) this session's Blender uses."""
+    yield USER_RESOURCES
+    shutil.rmtree(USER_RESOURCES, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def whitted(extension_zip, user_resources):
+    """The installed add-on module (bl_ext.user_default.whitted), installed from the linux-x64 zip."""
+    import bpy
+    import importlib
+
+    assert pathlib.Path(bpy.utils.user_resource("EXTENSIONS")).is_relative_to(user_resources), \
+        "Blender is not using the throwaway user folder"
+    result = bpy.ops.extensions.package_install_files(
+        repo="user_default", filepath=str(extension_zip), enable_on_install=True)
+    assert result == {"FINISHED"}, f"installing {extension_zip} failed: {result}"
+    module = importlib.import_module(MODULE)
+    assert pathlib.Path(module.__file__).resolve().is_relative_to(user_resources.resolve()), \
+        f"{MODULE} was imported from {module.__file__}, not from the installed zip"
+    assert "WHITTED" in engine_ids()
+    yield module
+
+
+def engine_ids():
+    import bpy
+    return {getattr(engine, "bl_idname", None) for engine in bpy.types.RenderEngine.__subclasses__()}
+
+
+def _reset(use_empty):
+    import bpy
+    bpy.ops.wm.read_homefile(use_empty=use_empty)
+    bpy.context.scene.render.engine = "WHITTED"
+    return bpy.context.scene
+
+
+@pytest.fixture
+def fresh_file(whitted):
+    """An empty file (no objects) with the render engine set to WHITTED; returns the scene."""
+    return _reset(use_empty=True)
+
+
+@pytest.fixture
+def default_file(whitted):
+    """Blender's default startup file (cube, camera, light) with the engine set to WHITTED."""
+    return _reset(use_empty=False)
+
+
+@pytest.fixture
+def blender_subprocess(whitted, user_resources):
+    """Run Python code in a fresh process with bpy and the same user folder (the extension installed)."""
+    def run(code, timeout=300):
+        env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              timeout=timeout, cwd=tempfile.gettempdir())
+    return run
