@@ -162,8 +162,8 @@ class Materials:
 
     @classmethod
     def make(cls, rows):
-        """Build from a list of dicts using the defaults of `material_row` for missing keys."""
-        rows = [material_row(**row) for row in rows]
+        """Build from material_row() dicts, or from dicts of material_row() keyword arguments."""
+        rows = [row if "names" in row else material_row(**row) for row in rows]
         return cls(**{f.name: np.array([row[f.name] for row in rows]) if rows else _empty_material_field(f.name)
                       for f in dataclasses.fields(cls)})
 

@@ -1,0 +1,81 @@
+"""The one place that imports embreex: builds the BVH and answers ray queries in batches."""
+import threading
+import time
+
+import numpy as np
+
+try:
+    from embreex import mesh_construction, rtcore_scene
+except ImportError as error:  # pragma: no cover - reported to the user by the caller
+    raise ImportError(f"Whitted needs the embreex package (Embree for Python): {error}") from error
+
+
+def valid_triangles(vertices, triangles):
+    """Mask (T,) of triangles with finite vertices and non-zero area."""
+    if len(triangles) == 0:
+        return np.zeros(0, bool)
+    finite = np.all(np.isfinite(vertices), axis=1)
+    corners = vertices[triangles].astype(np.float64)
+    area2 = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    return np.all(finite[triangles], axis=1) & (area2 > 0) & np.isfinite(area2)
+
+
+class Accelerator:
+    """Embree BVH over the scene's valid triangles.
+
+    Triangles with NaN or infinite vertices or zero area are dropped (counted in `dropped`); the primitive
+    ids handed back are rows of the original Mesh.triangles. Queries are thread-safe: call them from
+    several threads at once (embreex releases the GIL while it traces).
+    """
+
+    def __init__(self, mesh, robust=False):
+        keep = valid_triangles(mesh.vertices, mesh.triangles)
+        self.dropped = int(len(keep) - np.count_nonzero(keep))
+        self.triangle_ids = np.flatnonzero(keep).astype(np.int32)
+        self.empty = len(self.triangle_ids) == 0
+        self._lock = threading.Lock()
+        self.seconds = 0.0
+        self.rays = 0
+        if self.empty:
+            return
+        self._scene = rtcore_scene.EmbreeScene(robust=robust)
+        triangles = np.ascontiguousarray(mesh.triangles[self.triangle_ids])
+        vertices = np.where(np.isfinite(mesh.vertices), mesh.vertices, 0).astype(np.float32)
+        self._mesh = mesh_construction.TriangleMesh(self._scene, vertices, triangles)
+        # embreex commits the scene on its first query: do it here, once, before threads share it.
+        self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), dists=np.ones(1, np.float32))
+
+    def _account(self, start, count):
+        with self._lock:
+            self.seconds += time.perf_counter() - start
+            self.rays += count
+
+    def intersect(self, origins, directions, tfar):
+        """Closest hits. origins, directions (n, 3) float32; tfar (n,) float32.
+
+        Returns (triangle (n,) int32 row of Mesh.triangles or -1, t (n,) float32, u (n,), v (n,),
+        geometric normal (n, 3) float32, not normalised; Embree's orientation, (v1-v0) x (v2-v0)).
+        """
+        n = len(origins)
+        if self.empty or n == 0:
+            return (np.full(n, -1, np.int32), np.asarray(tfar, np.float32).copy(), np.zeros(n, np.float32),
+                    np.zeros(n, np.float32), np.zeros((n, 3), np.float32))
+        start = time.perf_counter()
+        hit = self._scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32),
+                              dists=np.array(tfar, np.float32), output=1)
+        self._account(start, n)
+        primitive = hit["primID"]
+        triangle = np.where(primitive >= 0, self.triangle_ids[np.maximum(primitive, 0)], -1).astype(np.int32)
+        return triangle, hit["tfar"], hit["u"], hit["v"], hit["Ng"]
+
+    def occluded(self, origins, directions, tfar):
+        """(n,) bool: something lies between each origin and origin + tfar * direction."""
+        n = len(origins)
+        if self.empty or n == 0:
+            return np.zeros(n, bool)
+        start = time.perf_counter()
+        result = self._scene.run(np.ascontiguousarray(origins, np.float32),
+                                 np.ascontiguousarray(directions, np.float32),
+                                 dists=np.array(tfar, np.float32), query="OCCLUDED")
+        self._account(start, n)
+        return result >= 0

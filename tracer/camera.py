@@ -1,0 +1,95 @@
+"""Primary rays with Blender's camera conventions, and Cycles' pixel filter importance sampling."""
+import functools
+
+import numpy as np
+
+from .scene import FIT_AUTO, FIT_HORIZONTAL, ORTHOGRAPHIC
+
+
+def blackman_harris(x, width):
+    """Blackman-Harris weight at offset x (pixels) for a filter of the given width (support +-width)."""
+    v = 2.0 * np.pi * (np.asarray(x, np.float64) / (2.0 * width) + 0.5)
+    w = 0.35875 - 0.48829 * np.cos(v) + 0.14128 * np.cos(2 * v) - 0.01168 * np.cos(3 * v)
+    return np.where(np.abs(x) <= width, w, 0.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _filter_table(width, size=4096):
+    x = np.linspace(-width, width, size)
+    pdf = blackman_harris(x, width)
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]))])
+    return cdf / cdf[-1], x
+
+
+def filter_offset(u, width):
+    """Map uniform u in [0, 1) to a pixel offset distributed as the Blackman-Harris filter (one axis).
+
+    Every sample then weighs 1, as in Cycles' filter importance sampling.
+    """
+    cdf, x = _filter_table(float(width))
+    return np.interp(u, cdf, x)
+
+
+def frame_extent(camera):
+    """Half width and half height of the image plane (at unit depth for perspective, in metres for
+    orthographic), and the size of the fitted dimension used by shift: (half_x, half_y, fitted_size)."""
+    aspect_x = camera.width * camera.pixel_aspect_x
+    aspect_y = camera.height * camera.pixel_aspect_y
+    fit = camera.sensor_fit
+    if fit == FIT_AUTO:
+        horizontal = aspect_x >= aspect_y
+        sensor = camera.sensor_width
+    else:
+        horizontal = fit == FIT_HORIZONTAL
+        sensor = camera.sensor_width if horizontal else camera.sensor_height
+    full = camera.ortho_scale if camera.projection == ORTHOGRAPHIC else sensor / camera.lens
+    if horizontal:
+        return 0.5 * full, 0.5 * full * aspect_y / aspect_x, full
+    return 0.5 * full * aspect_x / aspect_y, 0.5 * full, full
+
+
+def primary_rays(camera, px, py):
+    """Camera rays through film positions.
+
+    px, py: (n,) float pixel coordinates of the full frame, x right, y up from the bottom edge
+    (pixel i covers [i, i + 1)). Returns origins (n, 3) float64, unit directions (n, 3) float64,
+    tmax (n,) float64 (distance to the far clip plane) and the camera's view axis (3,).
+    Origins already sit on the near clip plane.
+    """
+    half_x, half_y, fitted = frame_extent(camera)
+    sx = (2.0 * np.asarray(px) / camera.width - 1.0) * half_x + camera.shift_x * fitted
+    sy = (2.0 * np.asarray(py) / camera.height - 1.0) * half_y + camera.shift_y * fitted
+    rotation = camera.matrix[:3, :3]
+    position = camera.matrix[:3, 3]
+    forward = -rotation[:, 2]
+    if camera.projection == ORTHOGRAPHIC:
+        local_origin = np.stack([sx, sy, np.full_like(sx, -camera.clip_start)], axis=1)
+        origins = local_origin @ rotation.T + position
+        directions = np.broadcast_to(forward, origins.shape).copy()
+        tmax = np.full(len(sx), camera.clip_end - camera.clip_start)
+        return origins, directions, tmax, forward
+    local = np.stack([sx, sy, -np.ones_like(sx)], axis=1)
+    length = np.linalg.norm(local, axis=1)
+    directions = (local / length[:, None]) @ rotation.T
+    # Blender clips against planes at clip_start / clip_end along the view axis, not spheres.
+    t_start = camera.clip_start * length
+    origins = position + directions * t_start[:, None]
+    tmax = (camera.clip_end - camera.clip_start) * length
+    return origins, directions, tmax, forward
+
+
+def pixel_samples(x0, y0, width, height, samples, filter_width, rng):
+    """Film positions of N x N stratified, filter-importance-sampled samples for a block of pixels.
+
+    Returns px, py (n,) float64 and pixel (n,) int32, the index y * width + x inside the block, with
+    n = width * height * samples^2, samples of one pixel adjacent.
+    """
+    strata = (np.arange(samples * samples) % samples, np.arange(samples * samples) // samples)
+    count = width * height * samples * samples
+    jitter = rng.random((2, count))
+    sx = (np.tile(strata[0], width * height) + jitter[0]) / samples
+    sy = (np.tile(strata[1], width * height) + jitter[1]) / samples
+    pixel = np.repeat(np.arange(width * height, dtype=np.int32), samples * samples)
+    px = x0 + (pixel % width) + 0.5 + filter_offset(sx, filter_width)
+    py = y0 + (pixel // width) + 0.5 + filter_offset(sy, filter_width)
+    return px, py, pixel

@@ -1,0 +1,117 @@
+"""Texture lookups: UV-mapped images (bilinear or closest), Checker, and the equirectangular world."""
+import numpy as np
+
+from .scene import (COORDS_GENERATED, EXTEND_CLIP, EXTEND_EXTEND, INTERP_CLOSEST, TEXTURE_CHECKER)
+
+
+def _wrap(index, size, extension):
+    if extension == EXTEND_EXTEND or extension == EXTEND_CLIP:
+        return np.clip(index, 0, size - 1)
+    return np.mod(index, size)
+
+
+def sample_image(texels, offset, width, height, s, t, interpolation, extension):
+    """Look up one image stored at texels[offset:] at coordinates s, t (n,) (0..1 spans the image).
+
+    Rows are bottom-up, texel (i, j) is centred on ((i + 0.5) / width, (j + 0.5) / height).
+    Returns (n, 4) float32 RGBA; with EXTEND_CLIP, points outside [0, 1]^2 are transparent black.
+    """
+    x = s * width
+    y = t * height
+    if interpolation == INTERP_CLOSEST:
+        i = _wrap(np.floor(x).astype(np.int64), width, extension)
+        j = _wrap(np.floor(y).astype(np.int64), height, extension)
+        color = texels[offset + j * width + i]
+    else:
+        x = x - 0.5
+        y = y - 0.5
+        x0 = np.floor(x)
+        y0 = np.floor(y)
+        fx = (x - x0).astype(np.float32)[:, None]
+        fy = (y - y0).astype(np.float32)[:, None]
+        i0 = _wrap(x0.astype(np.int64), width, extension)
+        i1 = _wrap(x0.astype(np.int64) + 1, width, extension)
+        j0 = _wrap(y0.astype(np.int64), height, extension)
+        j1 = _wrap(y0.astype(np.int64) + 1, height, extension)
+        row0 = offset + j0 * width
+        row1 = offset + j1 * width
+        color = ((texels[row0 + i0] * (1 - fx) + texels[row0 + i1] * fx) * (1 - fy)
+                 + (texels[row1 + i0] * (1 - fx) + texels[row1 + i1] * fx) * fy)
+    if extension == EXTEND_CLIP:
+        outside = (s < 0) | (s > 1) | (t < 0) | (t > 1)
+        color = np.where(outside[:, None], 0.0, color)
+    return color.astype(np.float32)
+
+
+def checker(coordinates, scale, color1, color2):
+    """Blender's Checker Texture: color1 where the parities of floor(p * scale) on x, y, z agree as
+    Cycles combines them, else color2. coordinates (n, 3). Returns (n, 4) with alpha 1."""
+    # Cycles nudges unit coordinates to avoid flicker on integer boundaries; do the same.
+    p = (coordinates * scale + 0.000001) * 0.999999
+    parity = np.abs(np.floor(p).astype(np.int64)) % 2
+    first = (parity[:, 0] == parity[:, 1]) == (parity[:, 2] == 1)
+    color = np.where(first[:, None], np.asarray(color1, np.float32), np.asarray(color2, np.float32))
+    return np.concatenate([color, np.ones((len(color), 1), np.float32)], axis=1)
+
+
+def sample_textures(textures, texture, uv, generated):
+    """RGBA of texture rows `texture` (n,) int32 (-1 = none -> white) at the given coordinates.
+
+    uv (n, 2) and generated (n, 3) float32. Returns (n, 4) float32.
+    """
+    result = np.ones((len(texture), 4), np.float32)
+    for index in np.unique(texture[texture >= 0]):
+        rows = np.flatnonzero(texture == index)
+        if textures.coordinates[index] == COORDS_GENERATED:
+            coords = generated[rows].astype(np.float64)
+        else:
+            coords = np.concatenate([uv[rows], np.zeros((len(rows), 1), uv.dtype)], axis=1).astype(np.float64)
+        mapping = textures.mapping[index].astype(np.float64)
+        coords = coords @ mapping[:, :3].T + mapping[:, 3]
+        if textures.kind[index] == TEXTURE_CHECKER:
+            result[rows] = checker(coords, textures.scale[index], textures.color1[index], textures.color2[index])
+        else:
+            result[rows] = sample_image(textures.texels, int(textures.offset[index]), int(textures.width[index]),
+                                        int(textures.height[index]), coords[:, 0], coords[:, 1],
+                                        textures.interpolation[index], textures.extension[index])
+    return result
+
+
+def equirectangular_uv(directions):
+    """Blender's equirectangular mapping of world directions (n, 3) to image coordinates (u, v) in [0, 1]."""
+    d = np.asarray(directions, np.float64)
+    u = np.arctan2(d[:, 1], -d[:, 0]) / (2 * np.pi) + 0.5
+    v = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])) / np.pi + 0.5
+    return u, v
+
+
+def world_radiance(world, directions):
+    """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything."""
+    if not world.has_image:
+        return np.broadcast_to(world.color * np.float32(world.strength), (len(directions), 3)).astype(np.float32)
+    u, v = equirectangular_uv(directions @ world.rotation.T)
+    height, width = world.image.shape[:2]
+    # Wrap around horizontally; the poles clamp.
+    x = u * width - 0.5
+    y = np.clip(v * height - 0.5, 0, height - 1)
+    x0 = np.floor(x).astype(np.int64)
+    y0 = np.floor(y).astype(np.int64)
+    fx = (x - x0)[:, None].astype(np.float32)
+    fy = (y - y0)[:, None].astype(np.float32)
+    i0, i1 = np.mod(x0, width), np.mod(x0 + 1, width)
+    j0, j1 = y0, np.minimum(y0 + 1, height - 1)
+    image = world.image.reshape(-1, 3)
+    color = ((image[j0 * width + i0] * (1 - fx) + image[j0 * width + i1] * fx) * (1 - fy)
+             + (image[j1 * width + i0] * (1 - fx) + image[j1 * width + i1] * fx) * fy)
+    return (color * np.float32(world.strength)).astype(np.float32)
+
+
+def world_average(world):
+    """Mean radiance of the world over the sphere (3,): the classic ambient term's light."""
+    if not world.has_image:
+        return (world.color * np.float32(world.strength)).astype(np.float32)
+    height = world.image.shape[0]
+    latitude = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
+    weights = np.cos(latitude)
+    rows = world.image.astype(np.float64).mean(axis=1)
+    return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
