@@ -47,6 +47,11 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         if renderlayer.use_pass_normal:
             self.register_pass(scene, renderlayer, "Normal", 3, "XYZ", "VECTOR")
 
+    def cancel_requested(self):
+        """True once the user pressed Esc. A Python method (not test_break itself) so tests can stand in
+        for it: RNA functions such as test_break cannot be overridden from Python."""
+        return self.test_break()
+
     # -- the render, step by step ------------------------------------------------------------------
     def _error(self, message):
         self.report({"ERROR"}, message)
@@ -68,21 +73,27 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         except (export.ExportError, tracer.SceneError) as error:
             self._error(f"Whitted: {error}")
             return
-        if self.test_break():
+        if self.cancel_requested():
             return
 
         # Blender's own idea of the frame size (resolution percentage and preview sizes included) wins.
         width, height = self.resolution_x, self.resolution_y
         tracer_scene.camera.width, tracer_scene.camera.height = width, height
         region = render_region(width, height, scene.render)
-        writer = _TileWriter(self, view_layer.name, region, tracer_scene.settings.tile_size)
+        # register_pass (above) only tells the compositor; the render result gets its passes here.
+        settings = tracer_scene.settings
+        if settings.depth_pass:
+            self.add_pass("Depth", 1, "Z", layer=view_layer.name)
+        if settings.normal_pass:
+            self.add_pass("Normal", 3, "XYZ", layer=view_layer.name)
+        writer = _TileWriter(self, view_layer.name, region, settings.tile_size)
         export_seconds = time.perf_counter() - started
 
         def progress(fraction):
             self.update_progress(fraction)
 
         try:
-            result = tracer.render(tracer_scene, progress=progress, cancel=self.test_break,
+            result = tracer.render(tracer_scene, progress=progress, cancel=self.cancel_requested,
                                    on_tile=writer.write, region=region)
         except tracer.SceneError as error:
             self._error(f"Whitted: {error}")
