@@ -65,6 +65,8 @@ def whitted(extension_zip, user_resources):
     result = bpy.ops.extensions.package_install_files(
         repo="user_default", filepath=str(extension_zip), enable_on_install=True)
     assert result == {"FINISHED"}, f"installing {extension_zip} failed: {result}"
+    # Fresh processes (blender_subprocess) see the add-on enabled only through the saved preferences.
+    bpy.ops.wm.save_userpref()
     module = importlib.import_module(MODULE)
     assert pathlib.Path(module.__file__).resolve().is_relative_to(user_resources.resolve()), \
         f"{MODULE} was imported from {module.__file__}, not from the installed zip"

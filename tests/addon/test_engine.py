@@ -1,7 +1,260 @@
-"""The WHITTED engine inside Blender, through the installed extension zip."""
+"""The WHITTED engine inside Blender, through the installed extension zip (see conftest.py).
+
+Renders are tiny (64 x 48, 1 x 1 samples) and read back from a multilayer EXR written by Blender,
+so what is checked is what a user gets on disk.
+"""
+import pathlib
+import textwrap
+
 import bpy
+import numpy as np
+import OpenEXR
+import pytest
+
+WIDTH, HEIGHT = 64, 48
+
+
+def tiny(scene, samples=1, tile_size=16):
+    scene.render.resolution_x, scene.render.resolution_y = WIDTH, HEIGHT
+    scene.render.resolution_percentage = 100
+    scene.whitted.samples = samples
+    scene.whitted.tile_size = tile_size
+    return scene
+
+
+def read_exr(path):
+    """{pass name: (h, w, c) float32, rows bottom-up as in Blender} from a multilayer EXR."""
+    passes = {}
+    exr = OpenEXR.File(str(path), separate_channels=True)
+    for part in exr.parts:
+        for name, channel in part.channels.items():
+            _layer, pass_name, component = name.rsplit(".", 2)
+            passes.setdefault(pass_name, {})[component] = channel.pixels[::-1]
+    order = {"Combined": "RGBA", "Depth": "Z", "Normal": "XYZ"}
+    return {name: np.stack([components[c] for c in order.get(name, sorted(components)) if c in components],
+                           axis=-1).astype(np.float32)
+            for name, components in passes.items()}
+
+
+def render_passes(scene, tmp_path, name="render"):
+    """Render the scene with bpy.ops.render.render(write_still=True) and read every pass back."""
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):     # Blender 5.0+
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    settings.color_depth = "32"
+    path = pathlib.Path(tmp_path) / f"{name}.exr"
+    scene.render.filepath = str(path)
+    assert bpy.ops.render.render(write_still=True) == {"FINISHED"}
+    assert path.is_file(), f"Blender did not write {path}"
+    return read_exr(path)
+
+
+def center_and_corner(image):
+    h, w = image.shape[:2]
+    return image[h // 2, w // 2], image[1, 1]
 
 
 def test_engine_is_listed(whitted, fresh_file):
     assert "WHITTED" in {getattr(engine, "bl_idname", None) for engine in bpy.types.RenderEngine.__subclasses__()}
     assert fresh_file.render.engine == "WHITTED"
+    engine = whitted.addon.engine.WhittedRenderEngine
+    assert engine.bl_use_preview and not engine.bl_use_shading_nodes_custom
+
+
+def test_default_cube_renders(default_file, tmp_path):
+    combined = render_passes(tiny(default_file), tmp_path)["Combined"]
+    assert combined.shape == (HEIGHT, WIDTH, 4)
+    assert np.all(np.isfinite(combined))
+    cube, world = center_and_corner(combined)
+    # The grey cube lit by the default point light is far brighter than the dark grey world.
+    assert abs(float(cube[:3].mean()) - float(world[:3].mean())) > 0.05, (cube, world)
+    assert np.allclose(combined[..., 3], 1.0), "without film_transparent every pixel is opaque"
+    assert combined[..., :3].std() > 0.01
+
+
+def test_resolution_percentage(default_file, tmp_path):
+    scene = tiny(default_file)
+    scene.render.resolution_percentage = 50
+    combined = render_passes(scene, tmp_path)["Combined"]
+    assert combined.shape == (HEIGHT // 2, WIDTH // 2, 4)
+
+
+def test_film_transparent_gives_alpha_zero_on_the_world(default_file, tmp_path):
+    scene = tiny(default_file)
+    scene.render.film_transparent = True
+    combined = render_passes(scene, tmp_path)["Combined"]
+    cube, world = center_and_corner(combined)
+    assert world[3] == pytest.approx(0.0, abs=1e-6)
+    assert cube[3] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_border_render_gives_the_right_region(default_file, tmp_path):
+    scene = tiny(default_file)
+    full = render_passes(scene, tmp_path, "full")["Combined"]
+    render = scene.render
+    render.use_border = True
+    render.border_min_x, render.border_max_x = 0.25, 0.75
+    render.border_min_y, render.border_max_y = 0.5, 1.0
+    x0, x1, y0, y1 = WIDTH // 4, 3 * WIDTH // 4, HEIGHT // 2, HEIGHT
+
+    render.use_crop_to_border = True
+    cropped = render_passes(scene, tmp_path, "cropped")["Combined"]
+    assert cropped.shape == (y1 - y0, x1 - x0, 4)
+    np.testing.assert_allclose(cropped, full[y0:y1, x0:x1], atol=1e-5)
+
+    render.use_crop_to_border = False
+    uncropped = render_passes(scene, tmp_path, "uncropped")["Combined"]
+    assert uncropped.shape == full.shape
+    np.testing.assert_allclose(uncropped[y0:y1, x0:x1], full[y0:y1, x0:x1], atol=1e-5)
+    outside = np.ones((HEIGHT, WIDTH), bool)
+    outside[y0:y1, x0:x1] = False
+    assert np.all(uncropped[outside] == 0), "pixels outside the border are left empty"
+
+
+def test_depth_and_normal_passes_when_enabled(default_file, tmp_path):
+    scene = tiny(default_file)
+    view_layer = scene.view_layers[0]
+    view_layer.use_pass_z = True
+    view_layer.use_pass_normal = True
+    passes = render_passes(scene, tmp_path)
+    assert {"Combined", "Depth", "Normal"} <= set(passes)
+    depth, normal = passes["Depth"][..., 0], passes["Normal"]
+    assert depth.shape == (HEIGHT, WIDTH) and normal.shape == (HEIGHT, WIDTH, 3)
+    cube_depth, world_depth = center_and_corner(depth)
+    # The default camera is 11.2 m from the cube's centre; the nearest faces are 1-2 m closer.
+    assert 8.0 < cube_depth < 11.2, cube_depth
+    assert world_depth > cube_depth
+    cube_normal, _ = center_and_corner(normal)
+    assert np.linalg.norm(cube_normal) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_passes_absent_by_default(default_file, tmp_path):
+    passes = render_passes(tiny(default_file), tmp_path)
+    assert set(passes) == {"Combined"}
+
+
+def test_cancel_stops_the_render(whitted, default_file, tmp_path, monkeypatch):
+    scene = tiny(default_file, tile_size=8)     # 8 x 6 = 48 tiles
+    engine = whitted.addon.engine.WhittedRenderEngine
+    polls, tiles, results = [], [], []
+    # Esc is pressed right after the export: the first poll says no, every later one yes.
+    monkeypatch.setattr(engine, "cancel_requested", lambda self: polls.append(1) or len(polls) > 1)
+    real_render = whitted.tracer.render
+
+    def counting_render(*args, on_tile=None, **kwargs):
+        def counting_on_tile(x, y, tile):
+            tiles.append((x, y))
+            on_tile(x, y, tile)
+        results.append(real_render(*args, on_tile=counting_on_tile, **kwargs))
+        return results[-1]
+
+    monkeypatch.setattr(whitted.tracer, "render", counting_render)
+    render_passes(scene, tmp_path)
+    assert len(results) == 1 and results[0].cancelled
+    assert len(tiles) < 48, f"{len(tiles)} of 48 tiles rendered after the cancel"
+
+
+def test_exception_in_tracer_is_reported_and_blender_goes_on(whitted, default_file, tmp_path, monkeypatch):
+    scene = tiny(default_file)
+
+    def broken_render(*args, **kwargs):
+        raise ZeroDivisionError("simulated tracer bug")
+
+    monkeypatch.setattr(whitted.tracer, "render", broken_render)
+    # An ERROR report makes bpy.ops raise; in the UI it is shown in the status bar and the image header.
+    with pytest.raises(RuntimeError, match="simulated tracer bug"):
+        bpy.ops.render.render()
+    monkeypatch.undo()
+    combined = render_passes(scene, tmp_path)["Combined"]
+    assert combined[..., :3].std() > 0.01, "the next render works"
+
+
+def test_export_error_is_reported_naming_the_problem(default_file):
+    bpy.data.objects.remove(bpy.data.objects["Camera"])
+    with pytest.raises(RuntimeError, match="(?i)camera"):
+        bpy.ops.render.render()
+
+
+def test_blend_renders_in_a_fresh_process(default_file, tmp_path, blender_subprocess):
+    scene = tiny(default_file)
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = "//frame_####"
+    blend = tmp_path / "whitted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    # What `blender -b whitted.blend -f 1` does, in a process that only has the user folder.
+    code = textwrap.dedent(f"""
+        import bpy
+        # Blender loads the user preferences (enabled extensions) at startup; the bpy module does not.
+        bpy.ops.wm.read_userpref()
+        bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+        scene = bpy.context.scene
+        assert scene.render.engine == "WHITTED", scene.render.engine
+        scene.frame_set(1)
+        bpy.ops.render.render(write_still=True)
+        print("RENDERED", bpy.path.abspath(scene.render.frame_path(frame=1)))
+    """)
+    finished = blender_subprocess(code)
+    assert finished.returncode == 0, finished.stdout + finished.stderr
+    assert "RENDERED" in finished.stdout, finished.stdout + finished.stderr
+    written = tmp_path / "frame_0001.png"
+    assert written.is_file(), finished.stdout + finished.stderr
+    import imageio.v3 as iio
+    pixels = iio.imread(written)
+    assert pixels.shape[:2] == (HEIGHT, WIDTH) and pixels.std() > 1
+
+
+def test_settings_from_scene(whitted, fresh_file):
+    scene, view_layer = fresh_file, fresh_file.view_layers[0]
+    scene.whitted.samples, scene.whitted.max_depth, scene.whitted.fresnel = 3, 4, "SCHLICK"
+    scene.whitted.shadows, scene.whitted.min_contribution, scene.whitted.filter_width = False, 0.01, 2.0
+    scene.whitted.threads, scene.whitted.tile_size = 2, 32
+    view_layer.use_pass_z, view_layer.use_pass_normal = True, False
+    scene.render.film_transparent = True
+    scene.render.use_border = True
+    scene.render.border_min_x, scene.render.border_min_y = 0.1, 0.2
+    scene.render.border_max_x, scene.render.border_max_y = 0.6, 0.7
+    settings = whitted.addon.properties.settings_from_scene(scene, view_layer)
+    assert isinstance(settings, whitted.tracer.Settings)
+    assert (settings.samples, settings.max_depth, settings.fresnel, settings.shadows) == (3, 4, "SCHLICK", False)
+    assert settings.min_contribution == pytest.approx(0.01) and settings.filter_width == pytest.approx(2.0)
+    assert (settings.threads, settings.tile_size) == (2, 32)
+    assert settings.depth_pass and not settings.normal_pass and settings.film_transparent
+    assert settings.border == pytest.approx((0.1, 0.2, 0.6, 0.7))
+    scene.render.use_border = False
+    assert whitted.addon.properties.settings_from_scene(scene, view_layer).border == (0.0, 0.0, 1.0, 1.0)
+
+
+def test_defaults_match_the_tracer_and_every_setting_has_a_tooltip(whitted, fresh_file):
+    properties = whitted.addon.properties
+    defaults = whitted.tracer.Settings()
+    for group in (properties.WhittedRenderSettings, properties.WhittedMaterialSettings):
+        for prop in group.bl_rna.properties:
+            if prop.identifier in ("rna_type", "name"):
+                continue
+            assert prop.description.strip(), f"{group.__name__}.{prop.identifier} has no tooltip"
+            if hasattr(defaults, prop.identifier):
+                assert prop.default == pytest.approx(getattr(defaults, prop.identifier)) or \
+                    prop.default == getattr(defaults, prop.identifier), prop.identifier
+    material = bpy.data.materials.new("Glass")
+    assert material.whitted.abbe_number == 0.0
+
+
+def test_standard_panels_are_shown_for_whitted(whitted):
+    for name in ("EEVEE_MATERIAL_PT_surface", "EEVEE_MATERIAL_PT_context_material", "EEVEE_WORLD_PT_surface",
+                 "DATA_PT_light", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof", "RENDER_PT_format"):
+        assert "WHITTED" in getattr(bpy.types, name).COMPAT_ENGINES, name
+    for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings"):
+        assert getattr(bpy.types, name).COMPAT_ENGINES == {"WHITTED"}
+
+
+def test_export_operator_writes_the_scene_the_engine_renders(whitted, default_file, tmp_path):
+    scene = tiny(default_file)
+    scene.whitted.max_depth = 3
+    path = tmp_path / "scene.npz"
+    assert bpy.ops.whitted.export_scene(filepath=str(path)) == {"FINISHED"}
+    exported = whitted.tracer.Scene.load(str(path))
+    assert exported.settings.max_depth == 3 and exported.settings.samples == 1
+    assert exported.mesh.triangle_count == 12
+    assert (exported.camera.width, exported.camera.height) == (WIDTH, HEIGHT)
