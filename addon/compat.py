@@ -1,0 +1,33 @@
+"""Blender-version differences in one place (Blender 4.2 and newer)."""
+
+
+def light_temperature(light):
+    """(use_temperature, kelvin) of a light; Blender 4.5 added light temperature, older ones have none."""
+    return bool(getattr(light, "use_temperature", False)), float(getattr(light, "temperature", 6500.0))
+
+
+def light_exposure(light):
+    """Light exposure in stops; 0 before Blender 4.5."""
+    return float(getattr(light, "exposure", 0.0))
+
+
+def uses_nodes(id_block):
+    """Material.use_nodes / World.use_nodes: deprecated in 5.0 (always True), removed in 6.0."""
+    if getattr(id_block, "node_tree", None) is None:
+        return False
+    return bool(getattr(id_block, "use_nodes", True))
+
+
+def active_output(node_tree, output_type):
+    """The output node of output_type ('OUTPUT_MATERIAL', 'OUTPUT_WORLD') that Cycles renders, or None.
+
+    Cycles picks the active output among those targeting All or Cycles.
+    """
+    outputs = [node for node in node_tree.nodes if node.type == output_type and not node.mute]
+    for node in outputs:
+        if getattr(node, "is_active_output", False) and getattr(node, "target", "ALL") in ("ALL", "CYCLES"):
+            return node
+    for node in outputs:
+        if getattr(node, "target", "ALL") in ("ALL", "CYCLES"):
+            return node
+    return None
