@@ -16,7 +16,8 @@ def valid_triangles(vertices, triangles):
         return np.zeros(0, bool)
     finite = np.all(np.isfinite(vertices), axis=1)
     corners = vertices[triangles].astype(np.float64)
-    area2 = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        area2 = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     return np.all(finite[triangles], axis=1) & (area2 > 0) & np.isfinite(area2)
 
 

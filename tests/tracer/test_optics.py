@@ -1,0 +1,131 @@
+"""Analytic checks of reflection, refraction and Fresnel (tolerances: float64 round-off, 1e-12 unless stated)."""
+import numpy as np
+import pytest
+
+from tracer import optics
+from tracer.scene import dispersive_ior
+
+
+def incident(theta):
+    """wo at angle theta from the normal +Z, in the xz plane; pointing away from the surface."""
+    theta = np.atleast_1d(theta)
+    return np.stack([-np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=1)
+
+
+def normal(count):
+    return np.tile([0.0, 0.0, 1.0], (count, 1))
+
+
+def test_reflection_is_v_minus_2_v_dot_n_n():
+    rng = np.random.default_rng(1)
+    n = optics.normalize(rng.normal(size=(100, 3)))
+    d = optics.normalize(rng.normal(size=(100, 3)))
+    d = np.where((optics.dot(d, n) < 0)[:, None], d, -d)  # incoming, towards the surface
+    r = optics.reflect(-d, n)
+    np.testing.assert_allclose(r, d - 2 * optics.dot(d, n)[:, None] * n, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(r, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(optics.dot(r, n), -optics.dot(d, n), atol=1e-12)
+
+
+@pytest.mark.parametrize("eta", [1.5, 1.33, 1 / 1.5, 2.4])
+def test_snell_law_and_unit_length(eta):
+    theta = np.linspace(0, 1.5, 40)
+    wo = incident(theta)
+    wt, cos_t, tir = optics.refract(wo, normal(len(theta)), np.full(len(theta), eta))
+    ok = ~tir
+    np.testing.assert_allclose(np.linalg.norm(wt[ok], axis=1), 1, atol=1e-12)
+    sin_t = np.hypot(wt[ok, 0], wt[ok, 1])
+    # sin(theta_t) / sin(theta_i) = eta_i / eta_t = 1 / eta
+    np.testing.assert_allclose(sin_t, np.sin(theta[ok]) / eta, atol=1e-12)
+    assert np.all(wt[ok, 2] < 0), "the transmitted ray goes through the surface"
+    np.testing.assert_allclose(cos_t[ok], -wt[ok, 2], atol=1e-12)
+    # the transmitted ray stays in the plane of incidence, on the far side of the normal
+    np.testing.assert_allclose(wt[ok, 1], 0, atol=1e-12)
+    assert np.all(wt[ok & (theta > 0), 0] > 0)
+
+
+def test_refraction_matches_the_closed_form_of_the_issue():
+    eta_r = 1 / 1.5
+    wo = incident(np.array([0.3, 0.7]))
+    n = normal(2)
+    cos = optics.dot(wo, n)
+    expected = (eta_r * cos - np.sqrt(1 - eta_r**2 * (1 - cos**2)))[:, None] * n - eta_r * wo
+    wt, _, _ = optics.refract(wo, n, np.full(2, 1.5))
+    np.testing.assert_allclose(wt, expected, atol=1e-12)
+
+
+def test_critical_angle_gives_total_internal_reflection():
+    eta = 1 / 1.5  # leaving glass into air
+    critical = np.arcsin(1 / 1.5)
+    theta = np.array([critical - 1e-6, critical + 1e-6, 1.2])
+    _, _, tir = optics.refract(incident(theta), normal(3), np.full(3, eta))
+    assert tir.tolist() == [False, True, True]
+    f = optics.fresnel_dielectric(np.cos(theta), eta)
+    assert f[0] < 1 and f[1] == 1 and f[2] == 1
+    assert optics.fresnel_dielectric_schlick(np.cos(theta[1:]), eta).tolist() == [1, 1]
+
+
+@pytest.mark.parametrize("eta", [1.5, 1.33, 2.0])
+def test_exact_fresnel_known_values(eta):
+    r0 = ((eta - 1) / (eta + 1)) ** 2
+    assert optics.fresnel_dielectric(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-12)
+    # leaving the medium at normal incidence reflects the same
+    assert optics.fresnel_dielectric(np.array([1.0]), 1 / eta)[0] == pytest.approx(r0, abs=1e-12)
+    brewster = np.arctan(eta)
+    r_s, r_p = optics.fresnel_polarized(np.array([np.cos(brewster)]), eta)
+    assert abs(r_p[0]) < 1e-12 and abs(r_s[0]) > 0.05
+    # grazing incidence reflects everything
+    assert optics.fresnel_dielectric(np.array([0.0]), eta)[0] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_exact_fresnel_against_a_textbook_value():
+    # Air to glass n = 1.5 at 45 degrees: Rs = 0.0920, Rp = 0.00846, mean 0.0502 (Hecht).
+    f = optics.fresnel_dielectric(np.array([np.cos(np.pi / 4)]), 1.5)[0]
+    assert f == pytest.approx(0.05023, abs=5e-5)
+
+
+def test_reflected_plus_transmitted_is_one():
+    theta = np.linspace(0, np.pi / 2, 50)
+    for eta in (1.5, 1 / 1.5):
+        reflected = optics.fresnel_dielectric(np.cos(theta), eta)
+        _, cos_t, tir = optics.refract(incident(theta), normal(len(theta)), np.full(len(theta), eta))
+        # transmitted power fraction from the amplitude coefficients: T = 1 - R must equal
+        # (eta cos_t / cos_i)(ts^2 + tp^2)/2 from the Fresnel transmission amplitudes
+        cos_i = np.cos(theta)
+        ok = ~tir & (cos_i > 1e-6)
+        t_s = 2 * cos_i / (cos_i + eta * cos_t)
+        t_p = 2 * cos_i / (eta * cos_i + cos_t)
+        transmitted = eta * cos_t / cos_i * 0.5 * (t_s**2 + t_p**2)
+        np.testing.assert_allclose(reflected[ok] + transmitted[ok], 1, atol=1e-9)
+
+
+def test_schlick_endpoints():
+    for eta in (1.5, 1.33):
+        r0 = optics.schlick_r0(eta)
+        assert optics.fresnel_schlick(np.array([1.0]), r0)[0] == pytest.approx(r0, abs=1e-15)
+        assert optics.fresnel_schlick(np.array([0.0]), r0)[0] == pytest.approx(1.0, abs=1e-15)
+        assert optics.fresnel_dielectric_schlick(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-15)
+    f0 = np.array([[0.9, 0.6, 0.2]])
+    np.testing.assert_allclose(optics.fresnel_schlick(np.array([1.0]), f0), f0)
+    np.testing.assert_allclose(optics.fresnel_schlick(np.array([0.0]), f0), 1.0)
+
+
+def test_schlick_uses_the_air_side_angle_when_leaving():
+    # Leaving glass at theta_i, the air-side angle is theta_t: Schlick there equals Schlick entering at theta_t.
+    theta_t = 0.6
+    theta_i = np.arcsin(np.sin(theta_t) / 1.5)
+    leaving = optics.fresnel_dielectric_schlick(np.array([np.cos(theta_i)]), 1 / 1.5)[0]
+    entering = optics.fresnel_dielectric_schlick(np.array([np.cos(theta_t)]), 1.5)[0]
+    assert leaving == pytest.approx(entering, abs=1e-12)
+    # and it stays within 0.01 of the exact value at moderate angles
+    assert leaving == pytest.approx(optics.fresnel_dielectric(np.array([np.cos(theta_t)]), 1.5)[0], abs=0.01)
+
+
+def test_dispersive_ior_from_abbe_number():
+    bk7 = dispersive_ior(1.5168, 64.17)
+    assert bk7[0] < bk7[1] < bk7[2], "blue bends more than red"
+    # (n_F - n_C) = (n_d - 1) / V for the fitted curve, evaluated at the F and C lines
+    d, f, c = 0.5876, 0.4861, 0.6563
+    b = (1.5168 - 1) / 64.17 / (1 / f**2 - 1 / c**2)
+    assert bk7[1] == pytest.approx(1.5168 + b * (1 / 0.55**2 - 1 / d**2), abs=1e-6)
+    np.testing.assert_array_equal(dispersive_ior(1.5, 0), [1.5, 1.5, 1.5])

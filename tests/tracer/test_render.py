@@ -1,0 +1,199 @@
+"""Small renders with closed-form answers. Tolerances are stated per test; most are float32 round-off."""
+import numpy as np
+import pytest
+
+from tracer import Camera, Lights, Materials, Scene, Settings, World, light_row, material_row, render
+from tracer.scene import ORTHOGRAPHIC
+from tracer.shapes import box, look_at, merge, quad
+
+
+def ortho_down(center, height, scale, pixels=8):
+    """An orthographic camera above center looking straight down (-Z), spanning `scale` metres."""
+    camera = look_at(np.add(center, (0, 0, height)), center, up=(0, 1, 0), projection=ORTHOGRAPHIC,
+                     ortho_scale=scale, width=pixels, height=pixels, clip_start=0.01, clip_end=100)
+    return camera
+
+
+def close(actual, expected, **tolerance):
+    """assert_allclose with expected broadcast to actual's shape."""
+    np.testing.assert_allclose(actual, np.broadcast_to(expected, np.shape(actual)), **tolerance)
+
+
+def settings(**kwargs):
+    kwargs.setdefault("samples", 1)
+    kwargs.setdefault("min_contribution", 0.0)
+    return Settings(**kwargs)
+
+
+def test_lambert_plane_under_a_point_light(save_images):
+    albedo, power, height = 0.6, 1000.0, 2.0
+    mesh = merge(quad((0, 0, 0), (10, 0, 0), (0, 10, 0)))
+    materials = Materials.make([material_row(diffuse_color=(albedo,) * 3)])
+    lights = Lights.make([light_row(position=(0, 0, height), strength=power)])
+    camera = ortho_down((0.3, -0.2, 0), 5, scale=0.4, pixels=16)
+    scene = Scene(mesh, materials, camera, lights, World(color=(0, 0, 0)))
+    result = render(scene, settings(samples=3))
+    image = result.combined
+    save_images(render=image / image.max())
+    # pixel centres in world space (rows bottom-up)
+    half = 0.2
+    centers = (np.arange(16) + 0.5) / 16 * 0.4 - half
+    x = 0.3 + centers[None, :]
+    y = -0.2 + centers[:, None]
+    distance2 = x**2 + y**2 + height**2
+    cos = height / np.sqrt(distance2)
+    irradiance = power / (4 * np.pi * distance2) * cos
+    expected = albedo / np.pi * irradiance
+    # The filter spreads each pixel over +-1.5 px; the field is smooth, so the mean differs from the
+    # centre value by well under 0.2 %.
+    close(image[2:-2, 2:-2, 0], expected[2:-2, 2:-2], rtol=2e-3)
+    close(image[..., 3], 1.0)
+    # the light straight above: E = S / (4 pi d^2)
+    single = Scene(mesh, materials, ortho_down((0, 0, 0), 5, 1e-3, pixels=1), lights, World(color=(0, 0, 0)))
+    value = render(single, settings()).combined[0, 0, 0]
+    assert value == pytest.approx(albedo / np.pi * power / (4 * np.pi * height**2), rel=1e-5)
+
+
+def test_mirror_in_front_of_a_constant_world():
+    world = (0.2, 0.5, 1.0)
+    mesh = merge(quad((0, 0, 0), (1, 0, 0), (0, 1, 0)))
+    materials = Materials.make([material_row(diffuse_color=(0, 0, 0), mirror_color=(0.7, 0.7, 0.7), roughness=0)])
+    scene = Scene(mesh, materials, ortho_down((0, 0, 0), 3, 0.5), world=World(color=world, strength=2.0))
+    image = render(scene, settings()).combined
+    close(image[..., :3], 0.7 * 2.0 * np.array(world), rtol=1e-6)
+    # a metal reflects F0 (Schlick at normal incidence) of the world
+    metal = Materials.make([material_row(diffuse_color=(0, 0, 0), metal_color=(0.9, 0.5, 0.2), metal_weight=1,
+                                         roughness=0)])
+    image = render(Scene(mesh, metal, scene.camera, world=scene.world), settings()).combined
+    close(image[4, 4, :3], np.array([0.9, 0.5, 0.2]) * 2.0 * np.array(world), rtol=1e-5)
+    # max depth 0: no reflection at all
+    image = render(scene, settings(max_depth=0)).combined
+    close(image[..., :3], 0, atol=1e-7)
+
+
+def slab_scene(ior=1.5, emission=1.0, fresnel="EXACT"):
+    """An ortho camera looking down through a glass slab (z in [0, 1]) at an emitter (z = -2); black world."""
+    slab = box((0, 0, 0.5), (5, 5, 0.5), material=0)
+    emitter = quad((0, 0, -2), (5, 0, 0), (0, 5, 0), material=1)
+    materials = Materials.make([
+        material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=ior, roughness=0),
+        material_row(name="light", diffuse_color=(0, 0, 0), emission=(emission,) * 3)])
+    return Scene(merge(slab, emitter), materials, ortho_down((0, 0, 0), 4, 0.5), world=World(color=(0, 0, 0)))
+
+
+@pytest.mark.parametrize("max_depth", [0, 1, 2, 3, 4, 6, 8])
+def test_glass_slab_transmittance_sums_internal_bounces(max_depth):
+    scene = slab_scene()
+    image = render(scene, settings(max_depth=max_depth)).combined
+    r = 0.04  # ((1.5 - 1) / (1.5 + 1))^2 at normal incidence
+    # Straight through needs two refractions (depth 2); each extra round trip inside adds R^2 and 2 depths.
+    round_trips = (max_depth - 2) // 2 + 1 if max_depth >= 2 else 0
+    expected = (1 - r) ** 2 * sum(r ** (2 * k) for k in range(round_trips))
+    close(image[..., :3], expected, rtol=1e-5, atol=1e-7)
+
+
+def test_glass_slab_converges_to_the_infinite_sum():
+    image = render(slab_scene(), settings(max_depth=16)).combined
+    r = 0.04
+    assert image[4, 4, 0] == pytest.approx((1 - r) ** 2 / (1 - r**2), rel=1e-6)
+    # Schlick agrees with the exact formula at normal incidence
+    image = render(slab_scene(), settings(max_depth=16, fresnel="SCHLICK")).combined
+    assert image[4, 4, 0] == pytest.approx((1 - r) ** 2 / (1 - r**2), rel=1e-6)
+
+
+def test_min_contribution_prunes_the_ray_tree():
+    full = render(slab_scene(), settings(max_depth=16)).combined[4, 4, 0]
+    pruned = render(slab_scene(), settings(max_depth=16, min_contribution=0.01))
+    r = 0.04
+    # the first internal round trip carries (1 - r) r^2 = 0.0015 < 0.01: only the direct path is left
+    assert pruned.combined[4, 4, 0] == pytest.approx((1 - r) ** 2, rel=1e-6)
+    assert pruned.combined[4, 4, 0] < full
+
+
+def test_occluded_point_receives_only_the_ambient_term():
+    albedo, world = 0.5, 0.3
+    floor = quad((0, 0, 0), (10, 0, 0), (0, 10, 0), material=0)
+    blocker = box((2.5, 0, 1.0), (0.5, 0.5, 0.5), material=0)
+    materials = Materials.make([material_row(diffuse_color=(albedo,) * 3)])
+    lights = Lights.make([light_row(position=(5, 0, 2), strength=5000)])
+    camera = ortho_down((0, 0, 0), 1.0, 1e-4, pixels=2)
+    scene = Scene(merge(floor, blocker), materials, camera, lights, World(color=(world,) * 3))
+    image = render(scene, settings()).combined
+    close(image[..., :3], albedo * world, rtol=1e-6)
+    # without the blocker the light adds its Lambert term
+    lit = render(Scene(merge(floor), materials, camera, lights, World(color=(world,) * 3)), settings()).combined
+    distance2 = 25 + 4
+    expected = albedo * world + albedo / np.pi * 5000 / (4 * np.pi * distance2) * (2 / np.sqrt(distance2))
+    close(lit[..., :3], expected, rtol=1e-4)
+    # shadows off: the blocker no longer blocks
+    unshadowed = render(scene, settings(shadows=False)).combined
+    close(unshadowed[..., :3], expected, rtol=1e-4)
+
+
+def test_max_depth_gives_zero_one_two_recursions():
+    """Camera -> mirror A (45 degrees) -> emissive mirror B -> back to A -> up into the world."""
+    k, emitted, world = 0.5, 1.0, 2.0
+    a = quad((0, 0, 0), (0.5, 0, 0.5), (0, 1, 0), material=0)            # normal (-1, 0, 1) / sqrt 2
+    b = quad((-3, 0, 0), (0, 1, 0), (0, 0, 1), material=1)               # normal (+1, 0, 0)
+    materials = Materials.make([
+        material_row(name="A", diffuse_color=(0, 0, 0), mirror_color=(k,) * 3, roughness=0),
+        material_row(name="B", diffuse_color=(0, 0, 0), mirror_color=(k,) * 3, emission=(emitted,) * 3, roughness=0)])
+    camera = ortho_down((0, 0, 0), 3, 0.2, pixels=2)
+    scene = Scene(merge(a, b), materials, camera, world=World(color=(world,) * 3))
+    values = [render(scene, settings(max_depth=d)).combined[0, 0, 0] for d in range(4)]
+    expected = [0, k * emitted, k * emitted, k * emitted + k**3 * world]
+    close(values, expected, rtol=1e-6, atol=1e-7)
+
+
+def test_escaped_rays_take_blender_equirectangular_mapping():
+    # world image: u ramps in red, v ramps in green; a camera looking along +Y sees u = 0.75
+    height, width = 64, 128
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    image = np.zeros((height, width, 3), np.float32)
+    image[..., 0] = u[None, :]
+    image[..., 1] = v[:, None]
+    mesh = merge(quad((0, 0, -50), (0.1, 0, 0), (0, 0.1, 0)))
+    camera = look_at((0, 0, 0), (0, 1, 0), width=1, height=1, lens=5000)
+    scene = Scene(mesh, Materials.make([material_row()]), camera, world=World(image=image, strength=1.0))
+    pixel = render(scene, settings()).combined[0, 0]
+    assert pixel[0] == pytest.approx(0.75, abs=2e-3) and pixel[1] == pytest.approx(0.5, abs=2e-3)
+    # looking up (+Z) sees the top row
+    up = look_at((0, 0, 0), (0, 0, 1), up=(0, 1, 0), width=1, height=1, lens=5000)
+    pixel = render(Scene(mesh, scene.materials, up, world=scene.world), settings()).combined[0, 0]
+    assert pixel[1] == pytest.approx(v[-1], abs=1e-3)
+
+
+def test_film_transparent_alpha_is_coverage():
+    mesh = merge(quad((0, 0, 0), (0.25, 0, 0), (0, 1, 0)))     # covers the left... a strip in the middle
+    camera = ortho_down((0, 0, 0), 3, 1.0, pixels=8)
+    scene = Scene(mesh, Materials.make([material_row()]), camera, world=World(color=(1, 1, 1)))
+    opaque = render(scene, settings()).combined
+    close(opaque[..., 3], 1.0)
+    clear = render(scene, settings(film_transparent=True)).combined
+    assert clear[4, 0, 3] == 0 and clear[4, 0, 0] == 0, "world pixels are transparent black"
+    assert clear[4, 4, 3] == pytest.approx(1.0)
+    # an alpha 0.25 material covers a quarter
+    half = Materials.make([material_row(alpha=0.25)])
+    image = render(Scene(mesh, half, camera, world=scene.world), settings(film_transparent=True)).combined
+    assert image[4, 4, 3] == pytest.approx(0.25, abs=1e-6)
+
+
+def test_depth_and_normal_passes():
+    mesh = merge(quad((0, 0, 0), (5, 0, 0), (0, 5, 0)))
+    camera = look_at((0, 0, 4), (0, 0, 0), up=(0, 1, 0), width=8, height=8)
+    scene = Scene(mesh, Materials.make([material_row()]), camera)
+    result = render(scene, settings(depth_pass=True, normal_pass=True))
+    # Z depth along the view axis: the plane is 4 m away everywhere
+    close(result.depth, 4.0, rtol=1e-5)
+    close(result.normal, np.broadcast_to([0, 0, 1], (8, 8, 3)), atol=1e-6)
+
+
+def test_dispersion_splits_the_refracted_ray_per_channel():
+    from tracer.scene import dispersive_ior
+    ior = dispersive_ior(1.5, 20.0)
+    scene = slab_scene(ior=ior)
+    image = render(scene, settings(max_depth=2)).combined
+    r = ((ior - 1) / (ior + 1)) ** 2
+    close(image[4, 4, :3], (1 - r) ** 2, rtol=1e-5)
+    assert image[4, 4, 2] < image[4, 4, 0], "blue reflects more at a denser interface"

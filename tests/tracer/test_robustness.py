@@ -1,0 +1,167 @@
+"""Scale invariance, determinism, cancelling, bad geometry and shading-normal leaks."""
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tracer import (Lights, Materials, Mesh, Scene, SceneError, Settings, Textures, World, checker_texture,
+                    light_row, material_row, render)
+from tracer.shapes import look_at, merge, quad, sphere
+
+
+def classic_scene(scale=1.0, width=96, height=64):
+    """Glass and mirror spheres over a checkerboard, sun light and a blue world; lengths times scale."""
+    materials = Materials.make([
+        material_row(name="floor", texture=0, texture_mask=1, diffuse_color=(1, 1, 1)),
+        material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.5, roughness=0),
+        material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(0.9, 0.9, 0.9), roughness=0)])
+    textures = Textures.build([checker_texture((0.9, 0.9, 0.9), (0.1, 0.1, 0.1), scale=8, coordinates=0)])
+    mesh = merge(quad((0, 0, 0), (4, 0, 0), (0, 4, 0), 0), sphere((-0.8, 0, 1), 1, 1, 48, 24),
+                 sphere((1.5, 1, 1), 1, 2, 48, 24))
+    mesh.vertices *= scale
+    camera = look_at(np.array((0, -8, 3)) * scale, np.array((0, 0, 0.8)) * scale, width=width, height=height,
+                     clip_start=0.1 * scale, clip_end=100 * scale)
+    lights = Lights.make([light_row(kind="SUN", direction=(-0.4, 0.3, -0.866), strength=3.0)])
+    return Scene(mesh, materials, camera, lights, World(color=(0.3, 0.4, 0.6)), textures)
+
+
+def test_scale_invariance(save_images):
+    reference = render(classic_scene(1.0), Settings(samples=2)).combined
+    for scale in (1e-3, 1e3):
+        image = render(classic_scene(scale), Settings(samples=2)).combined
+        difference = np.abs(image - reference)
+        if difference.mean() > 1e-4:
+            save_images(reference=reference, scaled=image, difference=difference[..., :3] * 10)
+        # float32 rounding moves a few hit points by a hair; the pictures agree to 1e-4 on average and
+        # no pixel differs by more than 2 % of white
+        assert difference.mean() < 1e-4, scale
+        assert np.percentile(difference, 99.9) < 0.02, scale
+        assert not np.any(np.isnan(image))
+
+
+def test_same_scene_renders_to_the_same_bits_whatever_the_threads():
+    scene = classic_scene()
+    one = render(scene, Settings(samples=2, threads=1, tile_size=16)).combined
+    two = render(scene, Settings(samples=2, threads=2, tile_size=16)).combined
+    again = render(scene, Settings(samples=2, threads=2, tile_size=16)).combined
+    assert one.tobytes() == two.tobytes() == again.tobytes()
+
+
+def test_cancel_stops_promptly_and_keeps_finished_tiles():
+    scene = classic_scene(width=640, height=480)
+    tiles = []
+    started = time.perf_counter()
+    result = render(scene, Settings(samples=2, tile_size=32, threads=2),
+                    on_tile=lambda x, y, tile: tiles.append((x, y)), cancel=lambda: len(tiles) >= 3)
+    elapsed = time.perf_counter() - started
+    assert result.cancelled
+    assert 3 <= result.stats["tiles"] < 300 / 2, "most of the 300 tiles were never rendered"
+    assert elapsed < 5.0
+    x, y = tiles[0]
+    assert np.any(result.combined[y:y + 32, x:x + 32, 3] > 0), "a finished tile is kept"
+
+
+def test_bad_geometry_is_dropped_and_counted_never_nan():
+    vertices = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0],
+                         [0, 0, np.nan], [np.inf, 0, 0], [0.5, 0.5, 0.5]], np.float32)
+    triangles = np.array([[0, 1, 2], [0, 2, 3],
+                          [0, 1, 4],        # NaN vertex
+                          [1, 2, 5],        # infinite vertex
+                          [6, 6, 6],        # zero area
+                          [0, 0, 2]])       # zero area
+    normals = np.tile([0, 0, 1], (6, 3, 1)).astype(np.float32)
+    normals[1] = np.nan                     # a NaN shading normal falls back to the geometric one
+    mesh = Mesh(vertices, triangles, normals, np.zeros(6))
+    scene = Scene(mesh, Materials.make([material_row()]), look_at((0, 0, 3), (0, 0, 0), up=(0, 1, 0), width=16,
+                  height=16), Lights.make([light_row(position=(0, 0, 2))]), World(color=(0.1, 0.1, 0.1)))
+    result = render(scene, Settings(samples=1))
+    assert result.stats["dropped_triangles"] == 4
+    assert np.all(np.isfinite(result.combined))
+    assert result.combined[8, 8, 0] > 0.1
+
+
+def test_malformed_scene_data_is_rejected_with_the_field_named():
+    with pytest.raises(SceneError, match="Mesh.normals"):
+        Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((2, 3, 3)), np.zeros(1))
+    with pytest.raises(SceneError, match="Mesh.triangles"):
+        Mesh(np.zeros((3, 3)), np.array([[0, 1, 7]]), np.zeros((1, 3, 3)), np.zeros(1))
+    with pytest.raises(SceneError, match="ior"):
+        Materials.make([material_row(ior=0)])
+    with pytest.raises(SceneError, match="material_index"):
+        Scene(Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((1, 3, 3)), np.array([3])),
+              Materials.make([material_row()]), look_at((0, 0, 1), (0, 0, 0), up=(0, 1, 0)))
+
+
+def test_shading_normals_never_reflect_below_or_leak_through_the_surface():
+    # A mirror floor with shading normals tilted 80 degrees; a red emitter hidden under it. Any ray the
+    # shading normal sent below the floor would see red.
+    tilt = np.radians(80)
+    floor = list(quad((0, 0, 0), (5, 0, 0), (0, 5, 0), 0))
+    floor[2] = np.broadcast_to([np.sin(tilt), 0, np.cos(tilt)], (2, 3, 3)).copy()
+    hidden = quad((0, 0, -1), (5, 0, 0), (0, 5, 0), 1)
+    materials = Materials.make([
+        material_row(diffuse_color=(0, 0, 0), mirror_color=(1, 1, 1), roughness=0),
+        material_row(diffuse_color=(0, 0, 0), emission=(100, 0, 0))])
+    camera = look_at((-3, 0, 1), (0, 0, 0), width=32, height=32)
+    scene = Scene(merge(tuple(floor), hidden), materials, camera, world=World(color=(0, 0, 1)))
+    image = render(scene, Settings(samples=2, max_depth=4)).combined
+    assert image[..., 0].max() == 0, "no red leaks through the mirror"
+    assert image[..., 2].min() > 0.5, "every reflection still sees the sky"
+
+
+def test_save_and_load_round_trip(tmp_path):
+    scene = classic_scene()
+    path = tmp_path / "scene.npz"
+    scene.save(path)
+    loaded = Scene.load(path)
+    np.testing.assert_array_equal(loaded.mesh.vertices, scene.mesh.vertices)
+    assert list(loaded.materials.names) == ["floor", "glass", "mirror"]
+    np.testing.assert_array_equal(loaded.camera.matrix, scene.camera.matrix)
+    assert loaded.camera.lens == scene.camera.lens and loaded.settings == scene.settings
+    a = render(scene, Settings(samples=1)).combined
+    b = render(loaded, Settings(samples=1)).combined
+    assert a.tobytes() == b.tobytes()
+
+
+def test_command_line_renders_a_saved_scene(tmp_path):
+    from tracer.imageio import read_image
+    scene = classic_scene(width=48, height=32)
+    path = tmp_path / "scene.npz"
+    scene.save(path)
+    out = tmp_path / "out.exr"
+    run = subprocess.run([sys.executable, "-m", "tracer", "render", str(path), "-o", str(out), "--samples", "1",
+                          "--max-depth", "3", "--quiet"], capture_output=True, text=True, cwd=_root())
+    assert run.returncode == 0, run.stderr
+    image = read_image(out)
+    expected = render(scene, Settings(samples=1, max_depth=3)).combined
+    np.testing.assert_array_equal(image, expected)
+    png = tmp_path / "out.png"
+    run = subprocess.run([sys.executable, "-m", "tracer", "render", str(path), "-o", str(png), "--quiet"],
+                         capture_output=True, text=True, cwd=_root())
+    assert run.returncode == 0 and png.stat().st_size > 100
+
+
+@pytest.mark.parametrize("content, message", [(None, "no such file"), (b"not a zip", "not a Whitted scene")])
+def test_command_line_errors_are_one_clear_line(tmp_path, content, message):
+    path = tmp_path / "scene.npz"
+    if content is not None:
+        path.write_bytes(content)
+    run = subprocess.run([sys.executable, "-m", "tracer", "render", str(path), "-o", str(tmp_path / "x.exr")],
+                         capture_output=True, text=True, cwd=_root())
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in run.stderr
+
+
+def test_pickled_arrays_are_refused(tmp_path):
+    path = tmp_path / "evil.npz"
+    np.savez(path, header=np.array([{"format": "whitted-scene"}], dtype=object))
+    with pytest.raises(SceneError, match="not a Whitted scene"):
+        Scene.load(path)
+
+
+def _root():
+    import os
+    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
