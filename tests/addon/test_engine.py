@@ -91,7 +91,9 @@ def test_film_transparent_gives_alpha_zero_on_the_world(default_file, tmp_path):
 
 
 def test_border_render_gives_the_right_region(default_file, tmp_path):
-    scene = tiny(default_file)
+    # The tracer seeds each tile's samples from its full-frame position: with 8 px tiles the border's
+    # tiles (starting at x 16, y 24) line up with the full frame's, so the pixels must agree exactly.
+    scene = tiny(default_file, tile_size=8)
     full = render_passes(scene, tmp_path, "full")["Combined"]
     render = scene.render
     render.use_border = True
@@ -180,10 +182,11 @@ def test_export_error_is_reported_naming_the_problem(default_file):
 def test_blend_renders_in_a_fresh_process(default_file, tmp_path, blender_subprocess):
     scene = tiny(default_file)
     scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = "//frame_####"
+    scene.frame_start = scene.frame_end = 1
     blend = tmp_path / "whitted.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    # What `blender -b whitted.blend -f 1` does, in a process that only has the user folder.
+    # A process that only shares the user folder: a still, then what `blender -b whitted.blend
+    # -o //frame_#### -f 1` does (an animation render of frame 1 with # replaced by the frame number).
     code = textwrap.dedent(f"""
         import bpy
         # Blender loads the user preferences (enabled extensions) at startup; the bpy module does not.
@@ -191,18 +194,21 @@ def test_blend_renders_in_a_fresh_process(default_file, tmp_path, blender_subpro
         bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
         scene = bpy.context.scene
         assert scene.render.engine == "WHITTED", scene.render.engine
-        scene.frame_set(1)
+        scene.render.filepath = "//still"
         bpy.ops.render.render(write_still=True)
-        print("RENDERED", bpy.path.abspath(scene.render.frame_path(frame=1)))
+        scene.render.filepath = "//frame_####"
+        bpy.ops.render.render(animation=True)
+        print("RENDERED")
     """)
     finished = blender_subprocess(code)
-    assert finished.returncode == 0, finished.stdout + finished.stderr
-    assert "RENDERED" in finished.stdout, finished.stdout + finished.stderr
-    written = tmp_path / "frame_0001.png"
-    assert written.is_file(), finished.stdout + finished.stderr
+    log = finished.stdout + finished.stderr
+    assert finished.returncode == 0 and "RENDERED" in finished.stdout, log
     import imageio.v3 as iio
-    pixels = iio.imread(written)
-    assert pixels.shape[:2] == (HEIGHT, WIDTH) and pixels.std() > 1
+    for name in ("still.png", "frame_0001.png"):
+        written = tmp_path / name
+        assert written.is_file(), f"{name} not written:\n{log}"
+        pixels = iio.imread(written)
+        assert pixels.shape[:2] == (HEIGHT, WIDTH) and pixels.std() > 1, name
 
 
 def test_settings_from_scene(whitted, fresh_file):
