@@ -235,18 +235,20 @@ class TextureTable:
 class Lobes:
     """The closures of a shader, premultiplied by their weights, so mixing is linear.
 
-    Colour lobes (3,): diffuse, specular (highlight tint), metal, mirror, emission.
-    Scalars: coat, transmission, transparency; *_sum fields are weight x value, divided out at the end.
+    Colour lobes (3,): diffuse, metal (weight x F0), mirror, emission; specular is coat x Specular Tint.
+    Scalars: metal_weight, coat, transmission, transparency; *_sum fields are weight x value, divided
+    out at the end.
     texture / mask: the one texture this shader uses and the TEX_* lobes it multiplies.
     """
 
-    FIELDS = COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "coat", "coat_ior_sum", "transmission",
-                            "transparency", "roughness_sum", "roughness_weight")
+    FIELDS = COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "metal_weight", "coat", "coat_ior_sum",
+                            "transmission", "transparency", "roughness_sum", "roughness_weight")
 
     def __init__(self):
         for name in COLOR_LOBES + ("transmission_tint_sum", "ior_sum"):
             setattr(self, name, np.zeros(3))
-        for name in ("coat", "coat_ior_sum", "transmission", "transparency", "roughness_sum", "roughness_weight"):
+        for name in ("metal_weight", "coat", "coat_ior_sum", "transmission", "transparency", "roughness_sum",
+                     "roughness_weight"):
             setattr(self, name, 0.0)
         self.texture, self.mask = -1, 0
 
@@ -306,12 +308,13 @@ def row_from_lobes(name, lobes):
     """
     alpha = float(np.clip(1.0 - lobes.transparency, 0.0, 1.0))
     opaque = 1.0 / alpha if alpha > 1e-6 else 0.0
-    transmission = lobes.transmission
-    coat = lobes.coat
+    transmission, coat, metal = lobes.transmission, lobes.coat, lobes.metal_weight
     row = dict(
         name=name,
-        diffuse_color=lobes.diffuse * opaque, specular_color=lobes.specular * opaque,
-        metal_color=lobes.metal * opaque, mirror_color=lobes.mirror * opaque, emission=lobes.emission * opaque,
+        diffuse_color=lobes.diffuse * opaque, mirror_color=lobes.mirror * opaque, emission=lobes.emission * opaque,
+        # The tracer reflects coat_weight x Fresnel(coat_ior) x specular_color: the tint is per unit of coat.
+        specular_color=lobes.specular / coat if coat > 0 else np.ones(3),
+        metal_weight=metal * opaque, metal_color=lobes.metal / metal if metal > 0 else np.zeros(3),
         coat_weight=coat * opaque, coat_ior=lobes.coat_ior_sum / coat if coat > 0 else 1.5,
         transmission_weight=transmission * opaque,
         transmission_color=lobes.transmission_tint_sum / transmission if transmission > 0 else np.ones(3),
@@ -455,6 +458,7 @@ def _principled(node, stack, context):
     lobes = Lobes()
     dielectric = (1 - metallic) * (1 - transmission)
     _colored(lobes, "metal", metallic * base, texture if metallic > 0 else -1)
+    lobes.metal_weight = metallic
     lobes.transmission = (1 - metallic) * transmission
     _colored(lobes, "transmission", lobes.transmission * base, texture if lobes.transmission > 0 else -1)
     lobes.ior_sum = lobes.transmission * tracer.dispersive_ior(ior, abbe_number(context.material))
@@ -464,7 +468,7 @@ def _principled(node, stack, context):
     if level > 0 and dielectric > 0:
         lobes.coat = dielectric
         lobes.coat_ior_sum = dielectric * float(ior_from_f0(f0_from_ior(ior) * 2 * level))
-    lobes.specular = tint.copy()
+        lobes.specular = dielectric * tint
     emission = emission_color * emission_strength
     _colored(lobes, "emission", emission, emission_texture if emission_strength > 0 else -1)
     if emission_texture >= 0 and emission_strength > 0 and texture >= 0 and emission_texture != texture:
