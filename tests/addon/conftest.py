@@ -68,6 +68,9 @@ def whitted(extension_zip, user_resources):
     # Fresh processes (blender_subprocess) see the add-on enabled only through the saved preferences.
     bpy.ops.wm.save_userpref()
     module = importlib.import_module(MODULE)
+    # The add-on imports the tracer (and with it embreex from the bundled wheel) lazily, at the first
+    # render; tests reach it as whitted.tracer from the start.
+    importlib.import_module(MODULE + ".tracer")
     assert pathlib.Path(module.__file__).resolve().is_relative_to(user_resources.resolve()), \
         f"{MODULE} was imported from {module.__file__}, not from the installed zip"
     assert "WHITTED" in engine_ids()

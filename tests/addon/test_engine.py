@@ -264,3 +264,61 @@ def test_export_operator_writes_the_scene_the_engine_renders(whitted, default_fi
     assert exported.settings.max_depth == 3 and exported.settings.samples == 1
     assert exported.mesh.triangle_count == 12
     assert (exported.camera.width, exported.camera.height) == (WIDTH, HEIGHT)
+
+
+def test_cycles_and_whitted_render_in_one_process(default_file, tmp_path):
+    # embreex carries its own Embree; Cycles has its own: both must work side by side.
+    scene = tiny(default_file)
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.cycles.device = "CPU"
+    cycles = render_passes(scene, tmp_path, "cycles")["Combined"]
+    scene.render.engine = "WHITTED"
+    whitted = render_passes(scene, tmp_path, "whitted")["Combined"]
+    for image in (cycles, whitted):
+        assert np.all(np.isfinite(image)) and image[..., :3].std() > 0.01
+
+
+def test_disable_removes_and_enable_restores_everything(whitted, fresh_file):
+    import addon_utils
+    module = whitted.__name__
+    addon_utils.disable(module, default_set=True)
+    try:
+        with pytest.raises(TypeError):      # the engine enum no longer offers WHITTED
+            fresh_file.render.engine = "WHITTED"
+        assert "WHITTED" not in bpy.types.DATA_PT_light.COMPAT_ENGINES
+        assert not hasattr(bpy.types.Scene, "whitted") and not hasattr(bpy.types.Material, "whitted")
+    finally:
+        addon_utils.enable(module, default_set=True)
+    assert "WHITTED" in bpy.types.DATA_PT_light.COMPAT_ENGINES
+    fresh_file.render.engine = "WHITTED"
+
+
+def test_bundled_embreex_wheel_is_installed_and_renders(tmp_path, blender_subprocess, user_resources):
+    # The development .venv has its own embreex; Blender does not. Put the extension's site-packages
+    # (where Blender unpacked the bundled wheel) first so the render uses the bundled copy.
+    code = textwrap.dedent(f"""
+        import sys
+        import bpy
+        bpy.ops.wm.read_userpref()
+        bundled = [path for path in sys.path if path.startswith({str(user_resources)!r})
+                   and path.endswith("site-packages")]
+        assert bundled, sys.path
+        sys.path.remove(bundled[0])
+        sys.path.insert(0, bundled[0])
+        assert "embreex" not in sys.modules
+        bpy.ops.wm.read_homefile()
+        scene = bpy.context.scene
+        scene.render.engine = "WHITTED"
+        scene.render.resolution_x, scene.render.resolution_y = {WIDTH}, {HEIGHT}
+        scene.whitted.samples = 1
+        scene.render.filepath = {str(tmp_path / "bundled.png")!r}
+        bpy.ops.render.render(write_still=True)
+        print("EMBREEX", sys.modules["embreex"].__file__)
+    """)
+    finished = blender_subprocess(code)
+    log = finished.stdout + finished.stderr
+    assert finished.returncode == 0 and "EMBREEX" in finished.stdout, log
+    embreex_file = finished.stdout.split("EMBREEX", 1)[1].split()[0]
+    assert embreex_file.startswith(str(user_resources)), embreex_file
+    assert (tmp_path / "bundled.png").is_file(), log
