@@ -14,11 +14,12 @@ def blackman_harris(x, width):
 
 
 @functools.lru_cache(maxsize=8)
-def _filter_table(width, size=4096):
-    x = np.linspace(-width, width, size)
+def _inverse_cdf_table(width, size=4097):
+    """The filter's inverse CDF tabulated at `size` evenly spaced probabilities."""
+    x = np.linspace(-width, width, 8 * size)
     pdf = blackman_harris(x, width)
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]))])
-    return cdf / cdf[-1], x
+    return np.interp(np.linspace(0, 1, size), cdf / cdf[-1], x)
 
 
 def filter_offset(u, width):
@@ -26,8 +27,11 @@ def filter_offset(u, width):
 
     Every sample then weighs 1, as in Cycles' filter importance sampling.
     """
-    cdf, x = _filter_table(float(width))
-    return np.interp(u, cdf, x)
+    table = _inverse_cdf_table(float(width))
+    position = np.asarray(u, np.float64) * (len(table) - 1)
+    index = np.minimum(position.astype(np.int64), len(table) - 2)
+    fraction = position - index
+    return table[index] * (1 - fraction) + table[index + 1] * fraction
 
 
 def frame_extent(camera):

@@ -107,7 +107,13 @@ class _Context:
         self.schlick = settings.fresnel == "SCHLICK"
         self.camera_position = scene.camera.matrix[:3, 3].astype(np.float32)
         self.cancel_event = threading.Event()
-        self.uniform_ior = bool(np.all(scene.materials.ior == scene.materials.ior[:, :1]))
+        self.has_emission = bool(np.any(scene.materials.emission > 0))
+        # All material columns in one float32 table: one gather per bounce instead of one per field.
+        m = scene.materials
+        self.table = np.ascontiguousarray(np.concatenate([
+            m.diffuse_color, m.specular_color, m.roughness[:, None], m.metal_color, m.metal_weight[:, None],
+            m.mirror_color, m.coat_weight[:, None], m.coat_ior[:, None], m.transmission_weight[:, None],
+            m.transmission_color, m.ior, m.emission, m.alpha[:, None]], axis=1), np.float32)
 
     def check_cancel(self):
         if self.cancel_event.is_set():
@@ -149,178 +155,223 @@ def _lift_above(direction, normal, minimum=0.01):
     return direction
 
 
-def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, first_hit):
-    """Shade a batch of hits; add their light to color (P, 3) and return the rays they spawn."""
+def _max3(values):
+    """Row-wise maximum of an (n, 3) array; much faster than values.max(axis=1) for three columns."""
+    return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
+
+
+def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
+    """Shade a batch of hits; add their light to color (P, 3) and return the rays they spawn.
+
+    Returns (spawned rays or None, shading normals (n, 3), hit positions (n, 3), alpha (n,)).
+    """
     settings = ctx.settings
     mesh = ctx.scene.mesh
-    mats = ctx.materials
     n = len(rays)
     direction = rays.direction
     throughput = rays.throughput
     position = rays.origin + direction * t[:, None]
     wo = -direction
 
+    # Face the geometric normal towards the incoming ray; its side says entering or leaving.
     geometric = optics.normalize(raw_normal)
     front = optics.dot(direction, geometric) < 0
-    geometric = np.where(front[:, None], geometric, -geometric)
-
+    side = np.where(front, np.float32(1), np.float32(-1))[:, None]
+    geometric *= side
     # Smooth shading: corner normals blended with Embree's barycentrics.
-    w0 = (1.0 - u - v)[:, None]
-    corners = mesh.normals[triangle]
-    shading = corners[:, 0] * w0 + corners[:, 1] * u[:, None] + corners[:, 2] * v[:, None]
-    shading = optics.normalize(np.where(np.isfinite(shading), shading, 0))
-    shading = np.where(front[:, None], shading, -shading)
-    # A shading normal turned away from the viewer would shade the hidden side: use the true one.
-    unusable = (optics.dot(shading, wo) <= 1e-6) | (optics.dot(shading, shading) < 0.5)
-    shading[unusable] = geometric[unusable]
+    weights = np.stack([1.0 - u - v, u, v], axis=1)
+    shading = optics.normalize(np.nan_to_num(np.einsum("nc,ncd->nd", weights, mesh.normals[triangle]), copy=False))
+    shading *= side
+    cos_o = optics.dot(wo, shading)
+    # A shading normal turned away from the viewer (or missing) would shade the hidden side: use the true one.
+    unusable = np.flatnonzero(cos_o <= 1e-6)
+    if len(unusable):
+        shading[unusable] = geometric[unusable]
+        cos_o[unusable] = optics.dot(wo[unusable], geometric[unusable])
+    np.clip(cos_o, 0.0, 1.0, out=cos_o)
 
     material = mesh.material_index[triangle]
-    diffuse = mats.diffuse_color[material]
-    metal = mats.metal_color[material]
-    mirror = mats.mirror_color[material]
-    tint = mats.transmission_color[material]
-    emission = mats.emission[material]
-    alpha = mats.alpha[material]
+    row = ctx.table[material]
+    diffuse, specular_tint, metal, mirror = row[:, 0:3], row[:, 3:6], row[:, 7:10], row[:, 11:14]
+    tint, ior, emission = row[:, 17:20], row[:, 20:23], row[:, 23:26]
+    roughness, metal_weight, coat_weight, coat_ior = row[:, 6], row[:, 10], row[:, 14], row[:, 15]
+    transmission, alpha = row[:, 16], row[:, 26]
     if ctx.has_textures:
-        texture = mats.texture[material]
-        textured = texture >= 0
-        if np.any(textured):
-            rows = np.flatnonzero(textured)
+        texture = ctx.materials.texture[material]
+        rows = np.flatnonzero(texture >= 0)
+        if len(rows):
             uv = np.zeros((len(rows), 2), np.float32)
             generated = np.zeros((len(rows), 3), np.float32)
-            weights = np.stack([w0[rows, 0], u[rows], v[rows]], axis=1)
             if len(mesh.uvs):
-                uv = np.einsum("nc,ncd->nd", weights, mesh.uvs[triangle[rows]])
+                uv = np.einsum("nc,ncd->nd", weights[rows], mesh.uvs[triangle[rows]])
             if len(mesh.generated):
-                generated = np.einsum("nc,ncd->nd", weights, mesh.generated[triangle[rows]])
-            rgba = sample_textures(ctx.scene.textures, texture[rows], uv, generated)
-            rgb = rgba[:, :3]
-            mask = mats.texture_mask[material[rows]]
-            diffuse, metal, mirror, tint, emission = (a.copy() for a in (diffuse, metal, mirror, tint, emission))
+                generated = np.einsum("nc,ncd->nd", weights[rows], mesh.generated[triangle[rows]])
+            rgb = sample_textures(ctx.scene.textures, texture[rows], uv, generated)[:, :3]
+            mask = ctx.materials.texture_mask[material[rows]]
             for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
                                 (TEX_TRANSMISSION, tint), (TEX_EMISSION, emission)):
                 chosen = (mask & bit) != 0
                 target[rows[chosen]] *= rgb[chosen]
 
-    cos_o = np.clip(optics.dot(wo, shading), 0.0, 1.0)
-    coat = mats.coat_weight[material] * _dielectric_fresnel(ctx, cos_o, mats.coat_ior[material])
-    metal_weight = mats.metal_weight[material]
-    metal_fresnel = optics.fresnel_schlick(cos_o, metal) * metal_weight[:, None]
-    transmission = mats.transmission_weight[material]
-    ior = mats.ior[material]
-    # Entering or leaving is the side of the face the ray arrives on; eta inverts on the way out.
-    eta = np.where(front[:, None], ior, 1.0 / ior)
-    glass = transmission > 0
-    glass_fresnel = np.zeros((n, 3), np.float32)
-    if np.any(glass):
-        for channel in range(3):
-            glass_fresnel[glass, channel] = _dielectric_fresnel(ctx, cos_o[glass], eta[glass, channel])
-    specular_tint = mats.specular_color[material]
-    opaque = alpha[:, None]
-    reflectance = opaque * (coat[:, None] * specular_tint + metal_fresnel + mirror
-                            + (transmission[:, None] * glass_fresnel) * tint)
+    # Reflectance of every specular lobe together: they all share the one mirror direction.
+    reflectance = mirror.copy()
+    coat = np.zeros(n, np.float32)
+    coated = np.flatnonzero(coat_weight > 0)
+    if len(coated):
+        coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
+        reflectance[coated] += coat[coated, None] * specular_tint[coated]
+    metallic = np.flatnonzero(metal_weight > 0)
+    if len(metallic):
+        reflectance[metallic] += optics.fresnel_schlick(cos_o[metallic], metal[metallic]) * metal_weight[metallic, None]
+    glass = np.flatnonzero(transmission > 0)
+    if len(glass):
+        # Entering or leaving is the side of the face the ray arrives on; eta inverts on the way out.
+        eta = np.where(front[glass, None], ior[glass], 1.0 / ior[glass])
+        glass_fresnel = np.empty((len(glass), 3), np.float32)
+        glass_fresnel[:] = _dielectric_fresnel(ctx, cos_o[glass], eta[:, 0])[:, None]
+        dispersive = np.flatnonzero((eta[:, 1] != eta[:, 0]) | (eta[:, 2] != eta[:, 0]))
+        for channel in (1, 2) if len(dispersive) else ():
+            glass_fresnel[dispersive, channel] = _dielectric_fresnel(ctx, cos_o[glass[dispersive]],
+                                                                     eta[dispersive, channel])
+        glass_weight = (transmission[glass, None] * alpha[glass, None]) * tint[glass]
+        reflectance[glass] += glass_weight * glass_fresnel / alpha[glass, None].clip(1e-30)
+    reflectance *= alpha[:, None]
     # The dielectric layer reflects what the diffuse base then does not get.
-    diffuse = opaque * diffuse * (1.0 - coat)[:, None]
+    diffuse *= (alpha * (1.0 - coat))[:, None]
 
-    radiance = throughput * (opaque * emission + diffuse * ctx.ambient)
+    radiance = diffuse * ctx.ambient
+    if ctx.has_emission:
+        radiance += alpha[:, None] * emission
+    radiance *= throughput
 
-    # Direct light: one shadow ray per light and hit.
-    offset = (ctx.offset_scene + ctx.offset_relative * np.abs(position).max(axis=1))[:, None]
-    lifted = position + geometric * offset
-    roughness = mats.roughness[material]
-    glossy_alpha = roughness * roughness
-    rough = (glossy_alpha * glossy_alpha > SHARP_ALPHA2) & (np.max(reflectance, axis=1) > 0)
-    shadow_origin, shadow_direction, shadow_distance, shadow_light, shadow_index = [], [], [], [], []
-    for light in range(ctx.lights.count):
-        to_light, distance, irradiance = illuminate(ctx.lights, light, position)
-        cos_s = optics.dot(shading, to_light)
-        lit = (cos_s > 0) & (optics.dot(geometric, to_light) > 0) & (np.max(irradiance, axis=1) > 0)
-        response = diffuse / np.pi
-        if np.any(rough):
-            half = optics.normalize(to_light + wo)
-            cos_h = np.clip(optics.dot(shading, half), 0.0, 1.0)
-            cos_lh = np.clip(optics.dot(to_light, half), 0.0, 1.0)
-            specular = np.zeros((n, 3), np.float32)
-            r = np.flatnonzero(rough & lit)
-            if len(r):
-                m = material[r]
-                fresnel_h = (mats.coat_weight[m] * _dielectric_fresnel(ctx, cos_lh[r], mats.coat_ior[m]))[:, None] \
-                    * specular_tint[r] + optics.fresnel_schlick(cos_lh[r], metal[r]) * metal_weight[r, None] \
-                    + mirror[r] + transmission[r, None] * tint[r] * np.stack(
-                        [_dielectric_fresnel(ctx, cos_lh[r], eta[r, c]) for c in range(3)], axis=1)
-                lobe = _ggx(cos_h[r], np.maximum(cos_s[r], 1e-6), np.maximum(cos_o[r], 1e-6),
-                            np.maximum(glossy_alpha[r], 1e-4))
-                specular[r] = opaque[r] * fresnel_h * lobe[:, None]
-            response = response + specular
-        contribution = throughput * response * irradiance * np.maximum(cos_s, 0)[:, None]
-        lit &= np.max(contribution, axis=1) > 0
-        index = np.flatnonzero(lit)
-        if not len(index):
-            continue
-        if not settings.shadows:
-            _accumulate(color, rays.pixel[index], contribution[index])
-            continue
-        shadow_origin.append(lifted[index])
-        shadow_direction.append(to_light[index])
-        finite = np.isfinite(distance[index])
-        shadow_distance.append(np.where(finite, distance[index] * (1 - 1e-4) - offset[index, 0], 1e30))
-        shadow_light.append(contribution[index])
-        shadow_index.append(index)
-    if shadow_origin:
-        ctx.check_cancel()
-        origins = np.concatenate(shadow_origin)
-        blocked = ctx.accel.occluded(origins, np.concatenate(shadow_direction), np.concatenate(shadow_distance))
-        counts["shadow_rays"] += len(origins)
-        visible = ~blocked
-        _accumulate(color, rays.pixel[np.concatenate(shadow_index)][visible], np.concatenate(shadow_light)[visible])
-
+    offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(position))
+    lifted = position + geometric * offset[:, None]
+    _direct_light(ctx, rays, position, lifted, offset, wo, cos_o, geometric, shading, diffuse, reflectance,
+                  roughness, row, material, color, counts, front)
     _accumulate(color, rays.pixel, radiance)
 
     # Secondary rays.
     spawned = []
     minimum = settings.min_contribution
-    below = position - geometric * offset
     deeper = rays.depth < settings.max_depth
     reflect_throughput = throughput * reflectance
-    keep = np.flatnonzero(deeper & (np.max(reflect_throughput, axis=1) >= minimum))
+    keep = np.flatnonzero(deeper & (_max3(reflect_throughput) >= minimum))
     if len(keep):
         direction_r = _lift_above(optics.reflect(wo[keep], shading[keep]), geometric[keep])
-        spawned.append(_Rays(lifted[keep], direction_r.astype(np.float32), np.full(len(keep), np.inf, np.float32),
+        spawned.append(_Rays(lifted[keep], direction_r, np.full(len(keep), np.inf, np.float32),
                              reflect_throughput[keep], rays.pixel[keep], rays.depth[keep] + 1,
                              np.zeros(len(keep), bool), np.zeros(len(keep), np.float32)))
-    refract_weight = throughput * (opaque * transmission[:, None] * tint) * (1.0 - glass_fresnel)
-    candidates = deeper & glass & (np.max(refract_weight, axis=1) >= minimum)
-    if np.any(candidates):
-        dispersive = ~np.all(eta == eta[:, :1], axis=1)
+    below = None
+    if len(glass):
+        below = position - geometric * offset[:, None]
+        refract_weight = throughput[glass] * glass_weight * (1.0 - glass_fresnel)
+        candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
+        dispersive_row = np.zeros(len(glass), bool)
+        dispersive_row[dispersive] = True
         # Where the IOR differs per channel, each channel refracts on its own ray.
-        groups = [(np.flatnonzero(candidates & ~dispersive), None)]
-        groups += [(np.flatnonzero(candidates & dispersive), channel) for channel in range(3)]
-        for index, channel in groups:
-            if not len(index):
+        groups = [(np.flatnonzero(candidates & ~dispersive_row), None)]
+        if len(dispersive):
+            groups += [(np.flatnonzero(candidates & dispersive_row), channel) for channel in range(3)]
+        for local, channel in groups:
+            if not len(local):
                 continue
-            weight = refract_weight[index]
+            weight = refract_weight[local]
             if channel is not None:
                 single = np.zeros_like(weight)
                 single[:, channel] = weight[:, channel]
                 weight = single
-            direction_t, _, total_internal = optics.refract(wo[index], shading[index], eta[index, channel or 0])
-            ok = ~total_internal & (np.max(weight, axis=1) >= minimum)
+            index = glass[local]
+            direction_t, _, total_internal = optics.refract(wo[index], shading[index], eta[local, channel or 0])
+            ok = np.flatnonzero(~total_internal & (_max3(weight) >= minimum))
             index, weight, direction_t = index[ok], weight[ok], direction_t[ok]
             if not len(index):
                 continue
             direction_t = _lift_above(direction_t, -geometric[index])
-            spawned.append(_Rays(below[index], direction_t.astype(np.float32), np.full(len(index), np.inf, np.float32),
-                                 weight.astype(np.float32), rays.pixel[index], rays.depth[index] + 1,
+            spawned.append(_Rays(below[index], direction_t, np.full(len(index), np.inf, np.float32),
+                                 weight, rays.pixel[index], rays.depth[index] + 1,
                                  np.zeros(len(index), bool), np.zeros(len(index), np.float32)))
     through = np.flatnonzero(alpha < 1)
     if len(through):
+        if below is None:
+            below = position - geometric * offset[:, None]
         weight = throughput[through] * (1.0 - alpha[through])[:, None]
-        ok = np.max(weight, axis=1) >= minimum
-        through = through[ok]
+        ok = _max3(weight) >= minimum
+        through, weight = through[ok], weight[ok]
         spawned.append(_Rays(below[through], direction[through], np.full(len(through), np.inf, np.float32),
-                             weight[ok].astype(np.float32), rays.pixel[through], rays.depth[through],
-                             rays.camera[through], rays.cover[through] * (1.0 - alpha[through])))
+                             weight, rays.pixel[through], rays.depth[through], rays.camera[through],
+                             rays.cover[through] * (1.0 - alpha[through])))
     return _Rays.concatenate(spawned), shading, position, alpha
+
+
+def _direct_light(ctx, rays, position, lifted, offset, wo, cos_o, geometric, shading, diffuse, reflectance,
+                  roughness, row, material, color, counts, front):
+    """Lambert and GGX highlight from every light, each behind one shadow ray; adds to color."""
+    lights = ctx.lights
+    if not lights.count:
+        return
+    glossy_alpha = roughness * roughness
+    rough = (glossy_alpha * glossy_alpha > SHARP_ALPHA2) & (_max3(reflectance) > 0)
+    responsive = np.flatnonzero(rough | (_max3(diffuse) > 0))
+    if not len(responsive):
+        return
+    points = position[responsive]
+    normal = shading[responsive]
+    throughput = rays.throughput[responsive]
+    response_diffuse = diffuse[responsive] * np.float32(1 / np.pi)
+    rough_rows = np.flatnonzero(rough[responsive])
+    origins, directions, distances, contributions, pixels = [], [], [], [], []
+    for light in range(lights.count):
+        to_light, distance, irradiance = illuminate(lights, light, points)
+        cos_s = optics.dot(normal, to_light)
+        lit = np.flatnonzero((cos_s > 0) & (optics.dot(geometric[responsive], to_light) > 0) & (_max3(irradiance) > 0))
+        if not len(lit):
+            continue
+        response = response_diffuse[lit]
+        if len(rough_rows):
+            response = response + _highlight(ctx, lit, rough_rows, responsive, to_light, wo, normal, cos_s, cos_o,
+                                             glossy_alpha, row, material, front)
+        contribution = throughput[lit] * response * (irradiance[lit] * cos_s[lit, None])
+        index = responsive[lit]
+        if not ctx.settings.shadows:
+            _accumulate(color, rays.pixel[index], contribution)
+            continue
+        origins.append(lifted[index])
+        directions.append(to_light[lit])
+        finite = np.isfinite(distance[lit])
+        distances.append(np.where(finite, distance[lit] * (1 - 1e-4) - offset[index], 1e30).astype(np.float32))
+        contributions.append(contribution)
+        pixels.append(rays.pixel[index])
+    if origins:
+        ctx.check_cancel()
+        origins = np.concatenate(origins)
+        blocked = ctx.accel.occluded(origins, np.concatenate(directions), np.concatenate(distances))
+        counts["shadow_rays"] += len(origins)
+        visible = np.flatnonzero(~blocked)
+        _accumulate(color, np.concatenate(pixels)[visible], np.concatenate(contributions)[visible])
+
+
+def _highlight(ctx, lit, rough_rows, responsive, to_light, wo, normal, cos_s, cos_o, glossy_alpha, row, material,
+               front):
+    """GGX highlight (n_lit, 3) of the rough specular lobes for the lit subset of the responsive hits."""
+    result = np.zeros((len(lit), 3), np.float32)
+    rough_lit = np.flatnonzero(np.isin(lit, rough_rows, assume_unique=True))
+    if not len(rough_lit):
+        return result
+    local = lit[rough_lit]                       # rows of the responsive subset
+    hit = responsive[local]                      # rows of the whole batch
+    direction = to_light[local]
+    half = optics.normalize(direction + wo[hit])
+    cos_h = np.clip(optics.dot(normal[local], half), 0.0, 1.0)
+    cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
+    r = row[hit]
+    ior = np.where(front[hit, None], r[:, 20:23], 1.0 / r[:, 20:23])
+    fresnel = (r[:, 14] * _dielectric_fresnel(ctx, cos_lh, r[:, 15]))[:, None] * r[:, 3:6] \
+        + optics.fresnel_schlick(cos_lh, r[:, 7:10]) * r[:, 10, None] + r[:, 11:14] \
+        + (r[:, 16, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, ior[:, 0])[:, None]
+    lobe = _ggx(cos_h, np.maximum(cos_s[local], 1e-6), np.maximum(cos_o[hit], 1e-6),
+                np.maximum(glossy_alpha[hit], 1e-4))
+    result[rough_lit] = (r[:, 26, None] * fresnel) * lobe[:, None]
+    return result
 
 
 def _render_tile(ctx, x0, y0, width, height, region):
@@ -364,7 +415,7 @@ def _render_tile(ctx, x0, y0, width, height, region):
             break
         hit_rays = rays.take(hits)
         rays, shading, position, alpha = _shade(ctx, hit_rays, triangle[hits], t[hits], u[hits], v[hits],
-                                                raw_normal[hits], color, counts, iteration == 0)
+                                                raw_normal[hits], color, counts)
         camera = hit_rays.camera
         coverage += np.bincount(hit_rays.pixel, weights=hit_rays.cover * camera * alpha, minlength=pixels)
         if iteration == 0 and (depth is not None or normal is not None):
