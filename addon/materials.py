@@ -486,7 +486,7 @@ def _only_texture(texture):
     return marker
 
 
-def _glass(node, stack, context, name):
+def _glass(node, stack, context):
     color, texture = _color(node.inputs["Color"], stack, context)
     lobes = Lobes()
     lobes.transmission = 1.0
@@ -542,7 +542,7 @@ def evaluate_shader(socket, stack, context, depth=0):
     if kind == "BSDF_PRINCIPLED":
         return _principled(node, stack, context)
     if kind in ("BSDF_GLASS", "BSDF_REFRACTION"):
-        return _glass(node, stack, context, kind)
+        return _glass(node, stack, context)
     if kind in ("BSDF_GLOSSY", "BSDF_ANISOTROPIC"):
         return _simple(node, stack, context, "mirror")
     if kind == "BSDF_DIFFUSE":

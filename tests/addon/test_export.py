@@ -331,6 +331,18 @@ def test_objects_without_materials_get_default_grey(export, fresh_file):
     assert np.allclose(materials.diffuse_color[mesh.material_index], 0.8)
 
 
+def test_edit_mode_mesh_is_exported_with_its_modifiers(export, fresh_file):
+    cube = add_cube()
+    cube.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    bpy.context.view_layer.objects.active = cube
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        mesh, cache, _ = meshes(export)
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    assert mesh.triangle_count == 48 and cache.reads == 1
+
+
 def test_export_is_vectorised(export, fresh_file):
     """About 400k triangles: foreach_get and numpy throughout keep this well under a few seconds."""
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=450, y_subdivisions=450)
@@ -458,6 +470,16 @@ def test_area_light_shapes_with_object_scale(export, fresh_file):
     assert np.allclose(lights.direction, (0, 0, -1))
 
 
+def test_unnormalized_area_light_is_not_divided_by_its_area(export, fresh_file):
+    light = add_light(fresh_file, "AREA", energy=10.0, shape="RECTANGLE", size=2.0, size_y=0.5)
+    if not hasattr(light.data, "normalize"):
+        pytest.skip("Light.normalize is Blender 4.5+")
+    light.data.normalize = False
+    lights = light_rows(export)
+    # the tracer divides by the area; without normalisation Cycles does not, so the strength carries it
+    assert np.allclose(lights.strength, 10.0 * 2.0 * 0.5)
+
+
 def test_instanced_lights_are_exported(export, fresh_file):
     scene = fresh_file
     light = add_light(scene, "POINT", energy=10.0)
@@ -513,6 +535,28 @@ def test_world_environment_image(export, fresh_file):
     result = export.export_world(depsgraph(), Reports())
     assert result.has_image
     assert np.allclose(result.image, pixels[:, :, :3])      # float images are scene-linear already
+
+
+def test_world_environment_mapping_and_missing_image(export, fresh_file):
+    world = bpy.data.worlds.new("World")
+    fresh_file.world = world
+    use_nodes(world)
+    tree = world.node_tree
+    environment = tree.nodes.new("ShaderNodeTexEnvironment")
+    mapping = tree.nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0, 0, math.pi / 2)
+    tree.links.new(mapping.outputs["Vector"], environment.inputs["Vector"])
+    tree.links.new(environment.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+    image = bpy.data.images.new("Sky", 4, 2, float_buffer=True)
+    environment.image = image
+    result = export.export_world(depsgraph(), Reports())
+    assert np.allclose(result.rotation, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6)
+    image.filepath, image.source = "/nonexistent/sky.exr", "FILE"
+    image.reload()
+    reports = Reports()
+    result = export.export_world(depsgraph(), reports)
+    assert np.allclose(result.color, (1, 0, 1)) and not result.has_image
+    assert len(reports.warnings()) == 1 and "Sky" in reports.warnings()[0]
 
 
 def test_unreadable_world_tree_warns_and_uses_viewport_colour(export, fresh_file):
