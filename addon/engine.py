@@ -9,6 +9,10 @@ import numpy as np
 
 from . import properties
 
+# The last finished render's numbers (tracer stats plus export_seconds, total_seconds, triangles), for
+# scripts/bench and anyone else scripting Blender: update_stats text is for people, this is for programs.
+last_render_stats = {}
+
 
 def render_region(width, height, render_settings):
     """The pixel rect (x0, y0, x1, y1) of a width x height frame that Blender renders, bottom-up rows.
@@ -103,6 +107,9 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
 
         stats = result.stats
         seconds = time.perf_counter() - started
+        last_render_stats.clear()
+        last_render_stats.update(stats, export_seconds=export_seconds, total_seconds=seconds,
+                                 triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled)
         state = "Cancelled" if result.cancelled else "Done"
         info = (f"{state} | {stats.get('rays', 0):,} rays ({stats.get('primary_rays', 0):,} camera, "
                 f"{stats.get('shadow_rays', 0):,} shadow, {stats.get('secondary_rays', 0):,} secondary) | "
