@@ -325,3 +325,34 @@ def test_bundled_embreex_wheel_is_installed_and_renders(tmp_path, blender_subpro
     embreex_file = finished.stdout.split("EMBREEX", 1)[1].split()[0]
     assert embreex_file.startswith(str(user_resources)), embreex_file
     assert (tmp_path / "bundled.png").is_file(), log
+
+
+def test_every_view_layer_is_rendered(default_file, tmp_path):
+    scene = tiny(default_file)
+    scene.view_layers.new("Second")
+    render_passes(scene, tmp_path)
+    layers = {}
+    for part in OpenEXR.File(str(tmp_path / "render.exr"), separate_channels=True).parts:
+        for name, channel in part.channels.items():
+            layer, pass_name, component = name.rsplit(".", 2)
+            if pass_name == "Combined" and component == "R":
+                layers[layer] = channel.pixels
+    assert set(layers) == {"ViewLayer", "Second"}
+    assert layers["Second"].std() > 0.01
+    np.testing.assert_array_equal(layers["Second"], layers["ViewLayer"])
+
+
+def test_exported_scene_renders_the_same_pixels_outside_blender(whitted, default_file, tmp_path):
+    import subprocess
+    import sys
+    scene = tiny(default_file, samples=2)
+    in_blender = render_passes(scene, tmp_path)["Combined"]
+    exported = tmp_path / "scene.npz"
+    assert bpy.ops.whitted.export_scene(filepath=str(exported)) == {"FINISHED"}
+    # `python -m tracer` run from the installed extension's folder: the tracer needs no Blender.
+    output = tmp_path / "outside.exr"
+    finished = subprocess.run([sys.executable, "-m", "tracer", "render", str(exported), "-o", str(output), "--quiet"],
+                              cwd=pathlib.Path(whitted.__file__).parent, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stdout + finished.stderr
+    outside = OpenEXR.File(str(output)).parts[0].channels["RGBA"].pixels[::-1]
+    np.testing.assert_array_equal(outside, in_blender)
