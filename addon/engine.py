@@ -132,6 +132,7 @@ class _TileWriter:
         x0, y0, x1, y1 = region
         self.tiles = math.ceil((x1 - x0) / tile_size) * math.ceil((y1 - y0) / tile_size)
         self.written = 0
+        self.rays = 0
         self.started = time.perf_counter()
 
     def write(self, x, y, tile):
@@ -146,7 +147,9 @@ class _TileWriter:
         finally:
             self.engine.end_result(result)
         self.written += 1
-        self.engine.update_stats("", f"Tile {self.written}/{self.tiles} | "
+        counts = getattr(tile, "counts", None) or {}
+        self.rays += sum(counts.get(kind, 0) for kind in ("primary_rays", "shadow_rays", "secondary_rays"))
+        self.engine.update_stats("", f"Tile {self.written}/{self.tiles} | {self.rays:,} rays | "
                                      f"{time.perf_counter() - self.started:.1f} s")
 
 
