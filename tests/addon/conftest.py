@@ -2,6 +2,7 @@
 
 Nothing here puts the source tree on sys.path: the add-on under test is the one inside the linux-x64 zip.
 """
+import atexit
 import os
 import pathlib
 import shutil
@@ -18,6 +19,8 @@ MODULE = "bl_ext.user_default.whitted"
 # import time of this conftest, before any test module can import bpy.
 USER_RESOURCES = pathlib.Path(tempfile.mkdtemp(prefix="whitted-blender-user-"))
 os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)
+# Removed at exit rather than in a fixture, so runs that never install (test_packaging only) clean up too.
+atexit.register(shutil.rmtree, USER_RESOURCES, ignore_errors=True)
 
 
 def manifest_version():
@@ -50,8 +53,7 @@ def extension_zip():
 @pytest.fixture(scope="session")
 def user_resources():
     """The throwaway Blender user folder (BLENDER_USER_RESOURCES) this session's Blender uses."""
-    yield USER_RESOURCES
-    shutil.rmtree(USER_RESOURCES, ignore_errors=True)
+    return USER_RESOURCES
 
 
 @pytest.fixture(scope="session")
