@@ -48,8 +48,9 @@ demo: setup extension
 compare:
 	@echo "make compare: not yet implemented (Whitted vs Cycles, another issue)"; exit 1
 
-bench:
-	@echo "make bench: not yet implemented (another issue)"; exit 1
+# Every benchmark scene through Blender with WHITTED and Cycles 64 spp, one process each: table + out/bench.json.
+bench: setup extension
+	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out
 
 clean:
 	rm -rf dist wheels out build .pytest_cache

@@ -1,0 +1,138 @@
+"""The benchmark scenes of `make bench`, built with bpy. Each builder replaces the open file and returns the scene.
+
+    import bench_scenes; scene = bench_scenes.build("classic_1080p")
+
+Every scene starts from the demo's classic layout (scripts/demo_scene.py: checkerboard, glass sphere,
+mirror sphere, point light) so that the rows differ in one thing at a time.
+"""
+import math
+import pathlib
+import sys
+
+# bpy is imported inside the builders: the runner reads SCENES without loading Blender.
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+# Frame size of every scene that is not about frame size: a quarter of 1080p keeps make bench short.
+SMALL = (960, 540)
+
+
+def _classic(width, height, samples=2):
+    import demo_scene  # scripts/demo_scene.py, shared with make demo
+    return demo_scene.build(width, height, samples)
+
+
+def _replace_mesh(name, make_mesh):
+    """Swap the mesh of object `name` for a new one from make_mesh(), keeping its materials and smooth shading."""
+    import bpy
+    obj = bpy.data.objects[name]
+    materials = list(obj.data.materials)
+    old = obj.data
+    obj.data = make_mesh()
+    for material in materials:
+        obj.data.materials.append(material)
+    obj.data.shade_smooth()
+    bpy.data.meshes.remove(old)
+    return obj
+
+
+def _uv_sphere_mesh(triangles):
+    """A unit UV sphere with about `triangles` triangles: 2 * segments * (rings - 1) of them, segments = 2 * rings."""
+    import bpy
+    import bmesh
+
+    rings = max(3, round(math.sqrt(triangles / 4.0)))
+    segments = max(3, round(triangles / (2.0 * (rings - 1))))
+    mesh = bpy.data.meshes.new(f"Sphere {triangles}")
+    sphere = bmesh.new()
+    bmesh.ops.create_uvsphere(sphere, u_segments=segments, v_segments=rings, radius=1.0)
+    sphere.to_mesh(mesh)
+    sphere.free()
+    return mesh
+
+
+def classic(width, height, samples=2):
+    return _classic(width, height, samples)
+
+
+def glass_sphere(triangles):
+    """The classic scene at SMALL size with a glass sphere of `triangles` triangles (0 = no glass sphere)."""
+    import bpy
+    scene = _classic(*SMALL)
+    if triangles == 0:
+        bpy.data.objects.remove(bpy.data.objects["Glass Sphere"])
+    else:
+        _replace_mesh("Glass Sphere", lambda: _uv_sphere_mesh(triangles))
+    return scene
+
+
+def glass_suzanne():
+    """A glass Suzanne, Catmull-Clark subdivided 5 times (about 1 M triangles), in place of the glass sphere."""
+    import bpy
+    scene = _classic(*SMALL)
+    sphere = bpy.data.objects["Glass Sphere"]
+    glass = sphere.data.materials[0]
+    location = sphere.location.copy()
+    bpy.data.objects.remove(sphere)
+    bpy.ops.mesh.primitive_monkey_add(size=2.0, location=location, rotation=(0.0, 0.0, math.radians(-20.0)))
+    monkey = bpy.context.active_object
+    monkey.name = "Glass Suzanne"
+    monkey.data.materials.append(glass)
+    monkey.data.shade_smooth()
+    subdivision = monkey.modifiers.new("Subdivision", "SUBSURF")
+    subdivision.levels = subdivision.render_levels = 5
+    return scene
+
+
+def instances(count_per_side=10):
+    """count_per_side ** 3 collection instances of one mirror icosphere (1,280 triangles) above the checkerboard."""
+    import bpy
+    scene = _classic(*SMALL)
+    mirror = bpy.data.objects["Mirror Sphere"].data.materials[0]
+    for name in ("Glass Sphere", "Mirror Sphere"):
+        bpy.data.objects.remove(bpy.data.objects[name])
+
+    # The instanced mesh lives in a collection that is not in the scene: only its instances render.
+    source = bpy.data.collections.new("Instance Source")
+    mesh = bpy.data.meshes.new("Icosphere")
+    import bmesh
+    icosphere = bmesh.new()
+    bmesh.ops.create_icosphere(icosphere, subdivisions=4, radius=0.15)
+    icosphere.to_mesh(mesh)
+    icosphere.free()
+    mesh.shade_smooth()
+    mesh.materials.append(mirror)
+    ball = bpy.data.objects.new("Ball", mesh)
+    source.objects.link(ball)
+
+    spacing = 0.45
+    offset = (count_per_side - 1) * spacing / 2
+    for i in range(count_per_side):
+        for j in range(count_per_side):
+            for k in range(count_per_side):
+                empty = bpy.data.objects.new(f"Ball {i} {j} {k}", None)
+                empty.instance_type = "COLLECTION"
+                empty.instance_collection = source
+                empty.location = (i * spacing - offset, 1.0 + j * spacing - offset, 0.3 + k * spacing)
+                scene.collection.objects.link(empty)
+    return scene
+
+
+# name -> (builder, whether Cycles renders it too, whether its images are written). The table's order.
+# glass_sphere_0 is the RSS baseline of the triangle scaling rows; the 8K render is about memory only
+# (its EXR would be 530 MB).
+SCENES = {
+    "classic_1080p": (lambda: classic(1920, 1080), True, True),
+    "classic_540p": (lambda: classic(*SMALL), True, True),
+    "glass_sphere_0": (lambda: glass_sphere(0), False, True),
+    "glass_sphere_10k": (lambda: glass_sphere(10_000), True, True),
+    "glass_sphere_100k": (lambda: glass_sphere(100_000), True, True),
+    "glass_sphere_1m": (lambda: glass_sphere(1_000_000), True, True),
+    "glass_suzanne_1m": (glass_suzanne, True, True),
+    "instances_1000": (instances, True, True),
+    "classic_8k_memory": (lambda: classic(7680, 4320, samples=1), False, False),
+}
+
+
+def build(name):
+    return SCENES[name][0]()
+

@@ -1,0 +1,114 @@
+"""One benchmark scene in this (fresh) process: build it, render with WHITTED, then optionally with Cycles.
+
+    BLENDER_USER_RESOURCES=<folder with the extension installed> \\
+        .venv/bin/python scripts/bench/render_one.py classic_540p --out out/bench --cycles --record rec.json
+
+Run by scripts/bench/run.py, one process per scene, so that peak_rss_mb is this scene's own high-water
+mark (taken right after the Whitted render, before Cycles runs).
+"""
+import argparse
+import json
+import pathlib
+import resource
+import sys
+import time
+
+ENGINE_MODULE = "bl_ext.user_default.whitted.addon.engine"
+
+
+def rss_mb(field):
+    """VmRSS or VmHWM of this process in MB (from /proc/self/status)."""
+    for line in pathlib.Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024.0
+    return None
+
+
+def render(bpy, engines, scene, path):
+    """Render into path (scene-linear OpenEXR, as make compare writes them), or without writing when path is None.
+    Returns the wall-clock seconds of bpy.ops.render.render."""
+    if path is not None:
+        return engines.render_exr(bpy, scene, path)
+    started = time.perf_counter()
+    result = bpy.ops.render.render(write_still=False)
+    if result != {"FINISHED"}:
+        sys.exit(f"bench: rendering {scene.name} with {scene.render.engine} failed: {result}")
+    return time.perf_counter() - started
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scene")
+    parser.add_argument("--out", required=True, help="folder for the rendered images")
+    parser.add_argument("--record", required=True, help="write this scene's JSON record here")
+    parser.add_argument("--cycles", action="store_true", help="also render Cycles at --cycles-samples")
+    parser.add_argument("--cycles-samples", type=int, default=64)
+    parser.add_argument("--no-images", action="store_true", help="do not write the rendered images")
+    parser.add_argument("--resolution", help="WxH instead of the scene's own frame size (for quick checks)")
+    arguments = parser.parse_args()
+    out = pathlib.Path(arguments.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+
+    import bpy
+    import importlib
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "compare"))
+    import engines   # scripts/compare/engines.py: Cycles set to Whitted's light paths, shared with make compare
+    import bench_scenes
+
+    # Blender loads the user preferences (the enabled extension) at startup; the bpy module does not.
+    bpy.ops.wm.read_userpref()
+    engine = importlib.import_module(ENGINE_MODULE)
+    started = time.perf_counter()
+    scene = bench_scenes.build(arguments.scene)
+    if arguments.resolution:
+        scene.render.resolution_x, scene.render.resolution_y = map(int, arguments.resolution.lower().split("x"))
+    bpy.context.view_layer.update()
+    build_seconds = time.perf_counter() - started
+
+    rss_before = rss_mb("VmRSS")
+    whitted_image = None if arguments.no_images else out / f"{arguments.scene}_whitted.exr"
+    wall_seconds = render(bpy, engines, scene, whitted_image)
+    peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KB on Linux
+    stats = dict(engine.last_render_stats)
+    if not stats:
+        sys.exit("bench: the engine left no last_render_stats (is the installed extension older than the hook?)")
+
+    record = {
+        "scene": arguments.scene,
+        "triangles": stats["triangles"],
+        "width": scene.render.resolution_x,
+        "height": scene.render.resolution_y,
+        "pixels": scene.render.resolution_x * scene.render.resolution_y,
+        "samples": scene.whitted.samples ** 2,      # camera rays per pixel (N x N)
+        "rays": stats["rays"],
+        "primary_rays": stats["primary_rays"],
+        "shadow_rays": stats["shadow_rays"],
+        "secondary_rays": stats["secondary_rays"],
+        "render_seconds": stats["render_seconds"],
+        "embree_seconds": stats["embree_seconds"],
+        "embree_thread_seconds": stats["embree_thread_seconds"],
+        "export_seconds": stats["export_seconds"],
+        "whitted_wall_seconds": wall_seconds,       # bpy.ops.render.render, all of it
+        "threads": stats.get("threads"),
+        "scene_build_seconds": build_seconds,
+        "rss_before_render_mb": rss_before,
+        "peak_rss_mb": peak_rss,
+        "whitted_image": str(whitted_image) if whitted_image else None,
+        "cycles_samples": None,
+        "cycles_seconds": None,
+        "cycles_image": None,
+    }
+
+    if arguments.cycles:
+        engines.use_cycles(scene, arguments.cycles_samples)
+        cycles_image = None if arguments.no_images else out / f"{arguments.scene}_cycles{arguments.cycles_samples}.exr"
+        record["cycles_seconds"] = render(bpy, engines, scene, cycles_image)
+        record["cycles_samples"] = arguments.cycles_samples
+        record["cycles_image"] = str(cycles_image) if cycles_image else None
+
+    pathlib.Path(arguments.record).write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()

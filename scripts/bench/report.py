@@ -1,0 +1,154 @@
+"""The bench table and the issue's targets, from the records of out/bench.json. No bpy.
+
+    .venv/bin/python scripts/bench/report.py out/bench.json        # print them again without rendering
+"""
+import json
+import math
+import pathlib
+import sys
+
+# Embree's own BVH, measured (FACTS.md): what "bytes per triangle beyond Embree's BVH" leaves out.
+EMBREE_BVH_BYTES_PER_TRIANGLE = 70
+TARGET_EMBREE_RATIO, AIM_EMBREE_RATIO = 2.0, 1.5
+TARGET_EXPORT_TRIANGLES_PER_SECOND = 5e6
+TARGET_BYTES_PER_TRIANGLE = 200
+# The references of make compare (helper scripts/compare): <cache>/<scene>.exr, a high-sample Cycles render.
+COMPARE_CACHE = pathlib.Path("compare") / "cache"
+
+COLUMNS = [
+    # header, record -> text
+    ("scene", lambda r: r["scene"]),
+    ("triangles", lambda r: f"{r['triangles']:,}"),
+    ("pixels", lambda r: f"{r['width']}x{r['height']}"),
+    ("spp", lambda r: str(r["samples"])),
+    ("Mrays", lambda r: f"{r['rays'] / 1e6:.1f}"),
+    ("export s", lambda r: f"{r['export_seconds']:.2f}"),
+    ("render s", lambda r: f"{r['render_seconds']:.2f}"),
+    ("embree s", lambda r: f"{r['embree_seconds']:.2f}"),
+    ("render/embree", lambda r: f"{ratio(r):.1f}"),
+    ("whitted s", lambda r: f"{r['whitted_wall_seconds']:.1f}"),
+    ("cycles64 s", lambda r: "-" if r["cycles_seconds"] is None else f"{r['cycles_seconds']:.1f}"),
+    ("peak MB", lambda r: f"{r['peak_rss_mb']:.0f}"),
+    ("FLIP W", lambda r: "-" if r.get("flip_whitted") is None else f"{r['flip_whitted']:.3f}"),
+    ("FLIP C64", lambda r: "-" if r.get("flip_cycles64") is None else f"{r['flip_cycles64']:.3f}"),
+]
+
+
+def ratio(record):
+    return record["render_seconds"] / max(record["embree_seconds"], 1e-9)
+
+
+def table(records, markdown=False):
+    """The records as an aligned text table, or a Markdown table."""
+    rows = [[header for header, _ in COLUMNS]] + [[cell(r) for _, cell in COLUMNS] for r in records]
+    if markdown:
+        lines = ["| " + " | ".join(rows[0]) + " |", "|" + "|".join(" --- " for _ in rows[0]) + "|"]
+        return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows[1:]])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
+    return "\n".join("  ".join(text.ljust(w) if i == 0 else text.rjust(w) for i, (text, w) in
+                               enumerate(zip(row, widths))) for row in rows)
+
+
+def _by_name(records):
+    return {r["scene"]: r for r in records}
+
+
+def _exponent(small, large, key):
+    """b in time ~ size**b between two records, size = key (pixels or triangles)."""
+    return math.log(large["render_seconds"] / small["render_seconds"]) / math.log(large[key] / small[key])
+
+
+def targets(records):
+    """The issue's targets, one line each, with the numbers and met / MISSED."""
+    named = _by_name(records)
+    lines = []
+
+    def verdict(ok):
+        return "met" if ok else "MISSED"
+
+    for name in ("glass_sphere_1m", "glass_suzanne_1m"):
+        if name in named:
+            value = ratio(named[name])
+            lines.append(f"render/embree on {name}: {value:.1f} (target <= {TARGET_EMBREE_RATIO}, aim "
+                         f"{AIM_EMBREE_RATIO}): {verdict(value <= TARGET_EMBREE_RATIO)}")
+    others = [r for r in records if r["scene"] not in ("glass_sphere_1m", "glass_suzanne_1m")]
+    if others:
+        lines.append("render/embree elsewhere: " + ", ".join(f"{r['scene']} {ratio(r):.1f}" for r in others))
+
+    raced = [r for r in records if r["cycles_seconds"]]
+    if raced:
+        faster = [r for r in raced if r["whitted_wall_seconds"] < r["cycles_seconds"]]
+        lines.append(f"Whitted (whole render) faster than Cycles 64 spp: {len(faster)}/{len(raced)} scenes: "
+                     + ", ".join(f"{r['scene']} {r['cycles_seconds'] / r['whitted_wall_seconds']:.1f}x" for r in raced)
+                     + f": {verdict(len(faster) == len(raced))}")
+        scored = [r for r in raced if r.get("flip_whitted") is not None and r.get("flip_cycles64") is not None]
+        if scored:
+            better = [r for r in scored if r["flip_whitted"] <= r["flip_cycles64"]]
+            lines.append(f"Whitted FLIP <= Cycles 64 FLIP: {len(better)}/{len(scored)} scenes with a cached reference")
+        else:
+            lines.append("quality (FLIP against a high-sample Cycles reference): no cached reference matched; not judged")
+
+    big = [r for r in records if r["triangles"] >= 100_000]
+    if big:
+        rates = {r["scene"]: r["triangles"] / max(r["export_seconds"], 1e-9) for r in big}
+        lines.append("export triangles/s: " + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in rates.items())
+                     + f" (target >= {TARGET_EXPORT_TRIANGLES_PER_SECOND / 1e6:.0f} M/s): "
+                     + verdict(min(rates.values()) >= TARGET_EXPORT_TRIANGLES_PER_SECOND))
+
+    if "glass_sphere_1m" in named and "glass_sphere_0" in named:
+        full, empty = named["glass_sphere_1m"], named["glass_sphere_0"]
+        per_triangle = ((full["peak_rss_mb"] - empty["peak_rss_mb"]) * 2**20
+                        / (full["triangles"] - empty["triangles"]))
+        beyond = per_triangle - EMBREE_BVH_BYTES_PER_TRIANGLE
+        lines.append(f"bytes/triangle beyond Embree's BVH: {beyond:.0f} (peak RSS {per_triangle:.0f} B/tri between "
+                     f"glass_sphere_1m and glass_sphere_0, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}; includes Blender's "
+                     f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}")
+
+    if "classic_8k_memory" in named:
+        r = named["classic_8k_memory"]
+        grown = r["peak_rss_mb"] - r["rss_before_render_mb"]
+        lines.append(f"8K ({r['width']}x{r['height']}, {r['samples']} spp) peak RSS {r['peak_rss_mb']:.0f} MB, "
+                     f"{grown:.0f} MB above the loaded scene = {grown * 2**20 / r['pixels']:.0f} bytes/pixel "
+                     f"(one RGBA float32 frame is 16 bytes/pixel = {r['pixels'] * 16 / 2**20:.0f} MB)")
+
+    if "classic_540p" in named and "classic_1080p" in named:
+        b = _exponent(named["classic_540p"], named["classic_1080p"], "pixels")
+        lines.append(f"render time ~ pixels^{b:.2f} (540p -> 1080p; 1 = linear): {verdict(0.85 <= b <= 1.15)}")
+    scaling = [named[n] for n in ("glass_sphere_10k", "glass_sphere_100k", "glass_sphere_1m") if n in named]
+    if len(scaling) >= 2:
+        steps = [f"{a['triangles']:,} -> {b['triangles']:,}: ^{_exponent(a, b, 'triangles'):.2f}"
+                 for a, b in zip(scaling, scaling[1:])]
+        overall = _exponent(scaling[0], scaling[-1], "triangles")
+        lines.append(f"render time ~ triangles^b (b < 1 = sub-linear): {'; '.join(steps)}; overall ^{overall:.2f}: "
+                     + verdict(overall < 0.5))
+    return "\n".join(lines)
+
+
+def flip_scores(record, out):
+    """flip_whitted / flip_cycles64 against make compare's cached reference for this scene, when there is one."""
+    scores = {"flip_whitted": None, "flip_cycles64": None, "reference_image": None}
+    reference = pathlib.Path(out) / COMPARE_CACHE / f"{record['scene']}.exr"
+    if not reference.is_file():
+        return scores
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "compare"))
+    import engines   # make compare's EXR reader and FLIP, so both targets score images the same way
+    import metrics
+    expected = engines.read_exr(reference)
+    scores["reference_image"] = str(reference)
+    for key, image in (("flip_whitted", record["whitted_image"]), ("flip_cycles64", record["cycles_image"])):
+        if image:
+            actual = engines.read_exr(image)
+            if actual.shape == expected.shape:
+                scores[key] = metrics.flip(expected, actual)[0]
+    return scores
+
+
+def main():
+    records = json.loads(pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench.json").read_text())
+    print(table(records, markdown="--markdown" in sys.argv))
+    print()
+    print(targets(records))
+
+
+if __name__ == "__main__":
+    main()

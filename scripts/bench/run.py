@@ -1,0 +1,92 @@
+"""make bench: render every benchmark scene through Blender with WHITTED (and Cycles at 64 samples), each in
+a fresh process, then write out/bench.json and print the table and the issue's targets.
+
+    .venv/bin/python scripts/bench/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out
+    .venv/bin/python scripts/bench/run.py --zip ... --scenes classic_540p glass_sphere_10k --no-cycles
+"""
+import argparse
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import report  # noqa: E402
+import bench_scenes  # noqa: E402  (bpy-free until a builder runs)
+
+INSTALL = """
+import sys, bpy
+result = bpy.ops.extensions.package_install_files(repo="user_default", filepath=sys.argv[1], enable_on_install=True)
+if result != {"FINISHED"}:
+    sys.exit(f"installing {sys.argv[1]} failed: {result}")
+bpy.ops.wm.save_userpref()
+"""
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--zip", required=True, help="the linux-x64 extension zip (make extension)")
+    parser.add_argument("--out", default="out", help="folder for bench.json; images go to <out>/bench/")
+    parser.add_argument("--scenes", nargs="*", default=list(bench_scenes.SCENES), help="a subset of the scenes")
+    parser.add_argument("--no-cycles", action="store_true", help="skip the Cycles renders")
+    parser.add_argument("--cycles-samples", type=int, default=64)
+    parser.add_argument("--json", default=None, help="where to write the records (default <out>/bench.json)")
+    arguments = parser.parse_args()
+    unknown = set(arguments.scenes) - set(bench_scenes.SCENES)
+    if unknown:
+        sys.exit(f"bench: unknown scenes {sorted(unknown)}; known: {list(bench_scenes.SCENES)}")
+    out = pathlib.Path(arguments.out).resolve()
+    images = out / "bench"
+    images.mkdir(parents=True, exist_ok=True)
+    json_path = pathlib.Path(arguments.json).resolve() if arguments.json else out / "bench.json"
+
+    started = time.perf_counter()
+    # One throwaway Blender user folder with the extension installed; every scene's process shares it.
+    user_folder = tempfile.mkdtemp(prefix="whitted-bench-user-")
+    env = dict(os.environ, BLENDER_USER_RESOURCES=user_folder)
+    try:
+        subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(arguments.zip).resolve())], env=env,
+                       check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
+        records = []
+        for name in arguments.scenes:
+            records.append(run_scene(name, env, images, user_folder, arguments))
+            print(f"bench: {name}: whitted {records[-1]['whitted_wall_seconds']:.1f} s"
+                  + (f", cycles {records[-1]['cycles_seconds']:.1f} s" if records[-1]["cycles_seconds"] else "")
+                  + f", peak {records[-1]['peak_rss_mb']:.0f} MB", flush=True)
+    finally:
+        shutil.rmtree(user_folder, ignore_errors=True)
+
+    for record in records:
+        record.update(report.flip_scores(record, out))
+    total = time.perf_counter() - started
+    json_path.write_text(json.dumps(records, indent=1) + "\n")
+    print()
+    print(report.table(records))
+    print()
+    print(report.targets(records))
+    print(f"\nbench: {len(records)} scenes in {total / 60:.1f} min; records in {json_path}")
+
+
+def run_scene(name, env, images, user_folder, arguments):
+    """One scene in a fresh process (its own peak RSS); returns its record."""
+    record_path = pathlib.Path(user_folder) / f"{name}.json"
+    command = [sys.executable, str(HERE / "render_one.py"), name, "--out", str(images), "--record", str(record_path),
+               "--cycles-samples", str(arguments.cycles_samples)]
+    _, with_cycles, with_images = bench_scenes.SCENES[name]
+    if with_cycles and not arguments.no_cycles:
+        command.append("--cycles")
+    if not with_images:
+        command.append("--no-images")
+    finished = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if finished.returncode != 0 or not record_path.is_file():
+        sys.exit(f"bench: {name} failed (exit {finished.returncode}):\n{finished.stdout[-3000:]}\n{finished.stderr[-3000:]}")
+    return json.loads(record_path.read_text())
+
+
+if __name__ == "__main__":
+    main()
