@@ -3,6 +3,8 @@ import functools
 
 import numpy as np
 
+from . import sampling
+
 from .scene import FIT_AUTO, FIT_HORIZONTAL, ORTHOGRAPHIC
 
 
@@ -82,18 +84,27 @@ def primary_rays(camera, px, py):
     return origins, directions, tmax, forward
 
 
-def pixel_samples(x0, y0, width, height, samples, filter_width, rng):
-    """Film positions of N x N stratified, filter-importance-sampled samples for a block of pixels.
+def film_samples(x, y, samples, filter_width, frame_width, salt=0):
+    """Film positions of N x N stratified, filter-importance-sampled samples in pixels (x, y) (m,) int.
 
-    Returns px, py (n,) float64 and pixel (n,) int32, the index y * width + x inside the block, with
-    n = width * height * samples^2, samples of one pixel adjacent.
+    Returns px, py (n,) float64, owner (n,) int32 (which of the m pixels) and the samples' random keys
+    (n,) uint32, n = m * samples^2, samples of one pixel adjacent. Keys (and so jitter) depend only on
+    the pixel's place in the frame, the sample and salt: not on tiles or threads.
     """
-    strata = (np.arange(samples * samples) % samples, np.arange(samples * samples) // samples)
-    count = width * height * samples * samples
-    jitter = rng.random((2, count))
-    sx = (np.tile(strata[0], width * height) + jitter[0]) / samples
-    sy = (np.tile(strata[1], width * height) + jitter[1]) / samples
-    pixel = np.repeat(np.arange(width * height, dtype=np.int32), samples * samples)
-    px = x0 + (pixel % width) + 0.5 + filter_offset(sx, filter_width)
-    py = y0 + (pixel // width) + 0.5 + filter_offset(sy, filter_width)
-    return px, py, pixel
+    per_pixel = samples * samples
+    owner = np.repeat(np.arange(len(x), dtype=np.int32), per_pixel)
+    stratum = np.tile(np.arange(per_pixel, dtype=np.uint32), len(x))
+    x = np.asarray(x, np.int64)[owner]
+    y = np.asarray(y, np.int64)[owner]
+    keys = sampling.hash32(y * frame_width + x, stratum, salt)
+    sx = (stratum % samples + sampling.uniform(keys, sampling.FILM_X)) / samples
+    sy = (stratum // samples + sampling.uniform(keys, sampling.FILM_Y)) / samples
+    px = x + 0.5 + filter_offset(sx, filter_width)
+    py = y + 0.5 + filter_offset(sy, filter_width)
+    return px, py, owner, keys
+
+
+def pixel_samples(x0, y0, width, height, samples, filter_width, frame_width, salt=0):
+    """film_samples for the block of pixels [x0, x0 + width) x [y0, y0 + height); owner is y * width + x."""
+    index = np.arange(width * height)
+    return film_samples(x0 + index % width, y0 + index // width, samples, filter_width, frame_width, salt)

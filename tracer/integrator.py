@@ -18,9 +18,10 @@ import numpy as np
 
 from . import optics
 from .accel import Accelerator
-from .camera import pixel_samples, primary_rays
-from .lights import illuminate
-from .scene import (SUN, TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION, SceneError,
+from . import sampling
+from .camera import film_samples, pixel_samples, primary_rays
+from .lights import illuminate, is_soft, orthonormal_basis
+from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION, SceneError,
                     Settings)
 from .textures import sample_textures, world_average, world_radiance
 
@@ -58,9 +59,9 @@ class RenderResult:
 
 class _Rays:
     """A batch of rays, structure of arrays."""
-    __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover")
+    __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key")
 
-    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover):
+    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key):
         self.origin = origin            # (n, 3) float32
         self.direction = direction      # (n, 3) float32 unit
         self.tmax = tmax                # (n,) float32
@@ -69,6 +70,7 @@ class _Rays:
         self.depth = depth              # (n,) int32 specular bounces so far
         self.camera = camera            # (n,) bool: reached straight from the camera (alpha pass-through only)
         self.cover = cover              # (n,) float32 share of the camera sample's coverage carried
+        self.key = key                  # (n,) uint32 random key of the ray (see sampling.py)
 
     def __len__(self):
         return len(self.pixel)
@@ -108,6 +110,8 @@ class _Context:
         self.camera_position = scene.camera.matrix[:3, 3].astype(np.float32)
         self.cancel_event = threading.Event()
         self.has_emission = bool(np.any(scene.materials.emission > 0))
+        self.has_alpha = bool(np.any(scene.materials.alpha < 1))
+        self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
         # All material columns in one float32 table: one gather per bounce instead of one per field.
         m = scene.materials
         self.table = np.ascontiguousarray(np.concatenate([
@@ -160,37 +164,84 @@ def _max3(values):
     return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
 
 
-def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
-    """Shade a batch of hits; add their light to color (P, 3) and return the rays they spawn.
+def _smith_g1(cos, a2):
+    """Smith masking for GGX with alpha^2 = a2; cos (n,) > 0."""
+    return 2.0 * cos / (cos + np.sqrt(a2 + (1.0 - a2) * cos * cos))
 
-    Returns (spawned rays or None, shading normals (n, 3), hit positions (n, 3), alpha (n,)).
+
+def _sample_ggx_normal(normal, alpha, samples):
+    """Microfacet normals (n, 3) drawn with density D(h) cos(theta_h) around unit normals (n, 3)."""
+    tan2 = alpha * alpha * samples[:, 0] / np.maximum(1.0 - samples[:, 0], 1e-7)
+    cos_theta = 1.0 / np.sqrt(1.0 + tan2)
+    sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
+    phi = 2.0 * np.pi * samples[:, 1]
+    tangent, bitangent = orthonormal_basis(normal)
+    return (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
+            + normal * cos_theta[:, None]).astype(np.float32)
+
+
+def _cosine_directions(normal, samples):
+    """Cosine-distributed unit directions (n, 3) about unit normals (n, 3)."""
+    radius = np.sqrt(samples[:, 0])
+    phi = 2.0 * np.pi * samples[:, 1]
+    tangent, bitangent = orthonormal_basis(normal)
+    z = np.sqrt(np.maximum(1.0 - samples[:, 0], 0.0))
+    return (tangent * (radius * np.cos(phi))[:, None] + bitangent * (radius * np.sin(phi))[:, None]
+            + normal * z[:, None]).astype(np.float32)
+
+
+class _Hits:
+    """Shading state of a batch of hits, structure of arrays (all rows of the batch)."""
+
+    def __init__(self, ctx, rays, triangle, t, u, v, raw_normal):
+        mesh = ctx.scene.mesh
+        self.rays = rays
+        self.position = rays.origin + rays.direction * t[:, None]
+        self.wo = -rays.direction
+        # Face the geometric normal towards the incoming ray; its side says entering or leaving.
+        geometric = optics.normalize(raw_normal)
+        self.front = optics.dot(rays.direction, geometric) < 0
+        side = np.where(self.front, np.float32(1), np.float32(-1))[:, None]
+        self.geometric = geometric * side
+        # Smooth shading: corner normals blended with Embree's barycentrics.
+        self.weights = np.stack([1.0 - u - v, u, v], axis=1)
+        shading = np.einsum("nc,ncd->nd", self.weights, mesh.normals[triangle])
+        shading = optics.normalize(np.nan_to_num(shading, copy=False)) * side
+        cos_o = optics.dot(self.wo, shading)
+        # A shading normal turned away from the viewer (or missing) would shade the hidden side.
+        unusable = np.flatnonzero(cos_o <= 1e-6)
+        if len(unusable):
+            shading[unusable] = self.geometric[unusable]
+            cos_o[unusable] = optics.dot(self.wo[unusable], self.geometric[unusable])
+        self.shading = shading
+        self.cos_o = np.clip(cos_o, 0.0, 1.0)
+        self.triangle = triangle
+        self.material = mesh.material_index[triangle]
+        self.offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(self.position))
+        self.lifted = self.position + self.geometric * self.offset[:, None]
+        self._below = None
+
+    @property
+    def below(self):
+        """Hit points pushed through the surface, for rays that continue on the far side."""
+        if self._below is None:
+            self._below = self.position - self.geometric * self.offset[:, None]
+        return self._below
+
+
+def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
+    """Shade a batch of hits; add their light to color (n_samples, 3) and return the rays they spawn.
+
+    Returns (spawned rays or None, hits).
     """
     settings = ctx.settings
     mesh = ctx.scene.mesh
+    hits = _Hits(ctx, rays, triangle, t, u, v, raw_normal)
     n = len(rays)
-    direction = rays.direction
     throughput = rays.throughput
-    position = rays.origin + direction * t[:, None]
-    wo = -direction
+    cos_o, front = hits.cos_o, hits.front
 
-    # Face the geometric normal towards the incoming ray; its side says entering or leaving.
-    geometric = optics.normalize(raw_normal)
-    front = optics.dot(direction, geometric) < 0
-    side = np.where(front, np.float32(1), np.float32(-1))[:, None]
-    geometric *= side
-    # Smooth shading: corner normals blended with Embree's barycentrics.
-    weights = np.stack([1.0 - u - v, u, v], axis=1)
-    shading = optics.normalize(np.nan_to_num(np.einsum("nc,ncd->nd", weights, mesh.normals[triangle]), copy=False))
-    shading *= side
-    cos_o = optics.dot(wo, shading)
-    # A shading normal turned away from the viewer (or missing) would shade the hidden side: use the true one.
-    unusable = np.flatnonzero(cos_o <= 1e-6)
-    if len(unusable):
-        shading[unusable] = geometric[unusable]
-        cos_o[unusable] = optics.dot(wo[unusable], geometric[unusable])
-    np.clip(cos_o, 0.0, 1.0, out=cos_o)
-
-    material = mesh.material_index[triangle]
+    material = hits.material
     row = ctx.table[material]
     diffuse, specular_tint, metal, mirror = row[:, 0:3], row[:, 3:6], row[:, 7:10], row[:, 11:14]
     tint, ior, emission = row[:, 17:20], row[:, 20:23], row[:, 23:26]
@@ -203,9 +254,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
             uv = np.zeros((len(rows), 2), np.float32)
             generated = np.zeros((len(rows), 3), np.float32)
             if len(mesh.uvs):
-                uv = np.einsum("nc,ncd->nd", weights[rows], mesh.uvs[triangle[rows]])
+                uv = np.einsum("nc,ncd->nd", hits.weights[rows], mesh.uvs[triangle[rows]])
             if len(mesh.generated):
-                generated = np.einsum("nc,ncd->nd", weights[rows], mesh.generated[triangle[rows]])
+                generated = np.einsum("nc,ncd->nd", hits.weights[rows], mesh.generated[triangle[rows]])
             rgb = sample_textures(ctx.scene.textures, texture[rows], uv, generated)[:, :3]
             mask = ctx.materials.texture_mask[material[rows]]
             for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
@@ -233,38 +284,42 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
         for channel in (1, 2) if len(dispersive) else ():
             glass_fresnel[dispersive, channel] = _dielectric_fresnel(ctx, cos_o[glass[dispersive]],
                                                                      eta[dispersive, channel])
-        glass_weight = (transmission[glass, None] * alpha[glass, None]) * tint[glass]
-        reflectance[glass] += glass_weight * glass_fresnel / alpha[glass, None].clip(1e-30)
+        glass_tint = transmission[glass, None] * tint[glass]
+        reflectance[glass] += glass_tint * glass_fresnel
+    # alpha < 1 lets the rest through; every lobe keeps only alpha of the light.
     reflectance *= alpha[:, None]
     # The dielectric layer reflects what the diffuse base then does not get.
     diffuse *= (alpha * (1.0 - coat))[:, None]
 
-    radiance = diffuse * ctx.ambient
+    radiance = np.zeros((n, 3), np.float32) if ctx.env_sampling else diffuse * ctx.ambient
     if ctx.has_emission:
         radiance += alpha[:, None] * emission
     radiance *= throughput
-
-    offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(position))
-    lifted = position + geometric * offset[:, None]
-    _direct_light(ctx, rays, position, lifted, offset, wo, cos_o, geometric, shading, diffuse, reflectance,
-                  roughness, row, material, color, counts, front)
     _accumulate(color, rays.pixel, radiance)
+
+    glossy_alpha = roughness * roughness
+    rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
+    _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, row, color,
+                  counts)
+    if ctx.env_sampling:
+        _world_light(ctx, hits, diffuse, color, counts)
 
     # Secondary rays.
     spawned = []
     minimum = settings.min_contribution
     deeper = rays.depth < settings.max_depth
     reflect_throughput = throughput * reflectance
-    keep = np.flatnonzero(deeper & (_max3(reflect_throughput) >= minimum))
+    reflecting = deeper & (_max3(reflect_throughput) >= minimum)
+    glossy = reflecting & rough if settings.glossy_samples else np.zeros(n, bool)
+    keep = np.flatnonzero(reflecting & ~glossy)
     if len(keep):
-        direction_r = _lift_above(optics.reflect(wo[keep], shading[keep]), geometric[keep])
-        spawned.append(_Rays(lifted[keep], direction_r, np.full(len(keep), np.inf, np.float32),
-                             reflect_throughput[keep], rays.pixel[keep], rays.depth[keep] + 1,
-                             np.zeros(len(keep), bool), np.zeros(len(keep), np.float32)))
-    below = None
+        direction_r = _lift_above(optics.reflect(hits.wo[keep], hits.shading[keep]), hits.geometric[keep])
+        spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
+                              sampling.child_keys(rays.key[keep], sampling.BRANCH_REFLECT)))
+    if np.any(glossy):
+        spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha))
     if len(glass):
-        below = position - geometric * offset[:, None]
-        refract_weight = throughput[glass] * glass_weight * (1.0 - glass_fresnel)
+        refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
         dispersive_row = np.zeros(len(glass), bool)
         dispersive_row[dispersive] = True
@@ -281,117 +336,207 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
                 single[:, channel] = weight[:, channel]
                 weight = single
             index = glass[local]
-            direction_t, _, total_internal = optics.refract(wo[index], shading[index], eta[local, channel or 0])
+            normal = hits.shading[index]
+            rough_glass = rough[index] & (settings.glossy_samples > 0)
+            if np.any(rough_glass):
+                # Rough glass: refract about a microfacet normal drawn from the GGX lobe.
+                local_rough = np.flatnonzero(rough_glass)
+                normal = normal.copy()
+                keys = rays.key[index[local_rough]]
+                uv = np.stack([sampling.uniform(keys, sampling.REFRACT, 0, d) for d in (0, 1)], axis=1)
+                normal[local_rough] = _sample_ggx_normal(normal[local_rough], glossy_alpha[index[local_rough]], uv)
+                flipped = optics.dot(hits.wo[index], normal) <= 0
+                normal[flipped] = hits.shading[index[flipped]]
+            direction_t, _, total_internal = optics.refract(hits.wo[index], normal, eta[local, channel or 0])
             ok = np.flatnonzero(~total_internal & (_max3(weight) >= minimum))
             index, weight, direction_t = index[ok], weight[ok], direction_t[ok]
             if not len(index):
                 continue
-            direction_t = _lift_above(direction_t, -geometric[index])
-            spawned.append(_Rays(below[index], direction_t, np.full(len(index), np.inf, np.float32),
-                                 weight, rays.pixel[index], rays.depth[index] + 1,
-                                 np.zeros(len(index), bool), np.zeros(len(index), np.float32)))
+            direction_t = _lift_above(direction_t, -hits.geometric[index])
+            branch = sampling.BRANCH_REFRACT if channel is None else sampling.BRANCH_CHANNEL
+            spawned.append(_spawn(rays, index, hits.below[index], direction_t, weight, rays.depth[index] + 1,
+                                  sampling.child_keys(rays.key[index], branch, channel or 0)))
     through = np.flatnonzero(alpha < 1)
     if len(through):
-        if below is None:
-            below = position - geometric * offset[:, None]
         weight = throughput[through] * (1.0 - alpha[through])[:, None]
         ok = _max3(weight) >= minimum
         through, weight = through[ok], weight[ok]
-        spawned.append(_Rays(below[through], direction[through], np.full(len(through), np.inf, np.float32),
+        spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
                              weight, rays.pixel[through], rays.depth[through], rays.camera[through],
-                             rays.cover[through] * (1.0 - alpha[through])))
-    return _Rays.concatenate(spawned), shading, position, alpha
+                             rays.cover[through] * (1.0 - alpha[through]),
+                             sampling.child_keys(rays.key[through], sampling.BRANCH_THROUGH)))
+    return _Rays.concatenate(spawned), hits, alpha
 
 
-def _direct_light(ctx, rays, position, lifted, offset, wo, cos_o, geometric, shading, diffuse, reflectance,
-                  roughness, row, material, color, counts, front):
-    """Lambert and GGX highlight from every light, each behind one shadow ray; adds to color."""
+def _spawn(rays, index, origin, direction, throughput, depth, keys):
+    """New secondary rays (not camera rays) for rows `index` of a batch."""
+    count = len(index)
+    return _Rays(origin, direction.astype(np.float32), np.full(count, np.inf, np.float32),
+                 throughput.astype(np.float32), rays.pixel[index], depth, np.zeros(count, bool),
+                 np.zeros(count, np.float32), keys)
+
+
+def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha):
+    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down."""
+    rays = hits.rays
+    count = np.where(rays.depth[index] == 0, ctx.settings.glossy_samples, 1)
+    rows = np.repeat(index, count)
+    share = np.repeat(1.0 / count, count).astype(np.float32)
+    a = glossy_alpha[rows]
+    # the k-th glossy child of each ray gets its own key
+    first = np.repeat(np.cumsum(count) - count, count)
+    keys = sampling.child_keys(rays.key[rows], sampling.BRANCH_GLOSSY, np.arange(len(rows)) - first)
+    uv = np.stack([sampling.uniform(keys, sampling.GLOSSY, 0, d) for d in (0, 1)], axis=1)
+    normal = _sample_ggx_normal(hits.shading[rows], a, uv)
+    wo = hits.wo[rows]
+    direction = optics.reflect(wo, normal)
+    cos_i = optics.dot(direction, hits.shading[rows])
+    cos_oh = np.abs(optics.dot(wo, normal))
+    cos_h = np.maximum(optics.dot(normal, hits.shading[rows]), 1e-6)
+    cos_o = np.maximum(hits.cos_o[rows], 1e-6)
+    a2 = a * a
+    valid = (cos_i > 0) & (optics.dot(direction, hits.geometric[rows]) > 0)
+    # Sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h).
+    weight = _smith_g1(cos_o, a2) * _smith_g1(np.maximum(cos_i, 1e-6), a2) * cos_oh / (cos_o * cos_h) * share
+    keep = np.flatnonzero(valid)
+    rows = rows[keep]
+    throughput = reflect_throughput[rows] * weight[keep, None]
+    return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1, keys[keep])
+
+
+def _transmittance(ctx, origins, directions, distances):
+    """Fraction (n,) float32 of light passing between origins and origin + distance * direction.
+
+    Every surface blocks except materials with alpha < 1, which pass (1 - alpha) (Cycles'
+    transparent shadows); glass blocks, as Cycles' direct light does with caustics off.
+    """
+    if not ctx.has_alpha:
+        return (~ctx.accel.occluded(origins, directions, distances)).astype(np.float32)
+    transmittance = np.ones(len(origins), np.float32)
+    active = np.arange(len(origins))
+    origins = origins.copy()
+    remaining = distances.astype(np.float32).copy()
+    for _ in range(TRANSPARENT_LAYERS):
+        if not len(active):
+            break
+        triangle, t, _, _, _ = ctx.accel.intersect(origins[active], directions[active], remaining[active])
+        hit = triangle >= 0
+        active = active[hit]
+        alpha = ctx.materials.alpha[ctx.scene.mesh.material_index[triangle[hit]]]
+        transmittance[active] *= 1.0 - alpha
+        step = t[hit] + ctx.offset_scene * 2
+        origins[active] += directions[active] * step[:, None]
+        remaining[active] -= step
+        active = active[(transmittance[active] > 0) & (remaining[active] > 0)]
+    transmittance[active] = 0.0
+    return transmittance
+
+
+def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts):
+    """Lambert and GGX highlight from every light, behind shadow rays (N x N of them for soft lights)."""
     lights = ctx.lights
     if not lights.count:
         return
-    glossy_alpha = roughness * roughness
-    rough = (glossy_alpha * glossy_alpha > SHARP_ALPHA2) & (_max3(reflectance) > 0)
+    rays = hits.rays
     responsive = np.flatnonzero(rough | (_max3(diffuse) > 0))
     if not len(responsive):
         return
-    points = position[responsive]
-    normal = shading[responsive]
-    throughput = rays.throughput[responsive]
-    response_diffuse = diffuse[responsive] * np.float32(1 / np.pi)
-    rough_rows = np.flatnonzero(rough[responsive])
+    per_axis = ctx.settings.light_samples
     origins, directions, distances, contributions, pixels = [], [], [], [], []
     for light in range(lights.count):
-        to_light, distance, irradiance = illuminate(lights, light, points)
-        cos_s = optics.dot(normal, to_light)
-        lit = np.flatnonzero((cos_s > 0) & (optics.dot(geometric[responsive], to_light) > 0) & (_max3(irradiance) > 0))
+        if per_axis > 1 and is_soft(lights, light):
+            samples = sampling.stratified(rays.key[responsive], per_axis, sampling.LIGHT + 16 * light)
+            rows = np.repeat(responsive, per_axis * per_axis)
+            share = np.float32(1.0 / (per_axis * per_axis))
+        else:
+            samples, rows, share = None, responsive, np.float32(1.0)
+        to_light, distance, irradiance = illuminate(lights, light, hits.position[rows], samples)
+        cos_s = optics.dot(hits.shading[rows], to_light)
+        lit = np.flatnonzero((cos_s > 0) & (optics.dot(hits.geometric[rows], to_light) > 0) & (_max3(irradiance) > 0))
         if not len(lit):
             continue
-        response = response_diffuse[lit]
-        if len(rough_rows):
-            response = response + _highlight(ctx, lit, rough_rows, responsive, to_light, wo, normal, cos_s, cos_o,
-                                             glossy_alpha, row, material, front)
-        contribution = throughput[lit] * response * (irradiance[lit] * cos_s[lit, None])
-        index = responsive[lit]
+        rows, to_light, cos_s = rows[lit], to_light[lit], cos_s[lit]
+        response = diffuse[rows] * np.float32(1 / np.pi)
+        glossy = np.flatnonzero(rough[rows])
+        if len(glossy):
+            response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, row)
+        contribution = rays.throughput[rows] * response * (irradiance[lit] * (cos_s * share)[:, None])
         if not ctx.settings.shadows:
-            _accumulate(color, rays.pixel[index], contribution)
+            _accumulate(color, rays.pixel[rows], contribution)
             continue
-        origins.append(lifted[index])
-        directions.append(to_light[lit])
+        origins.append(hits.lifted[rows])
+        directions.append(to_light)
         finite = np.isfinite(distance[lit])
-        distances.append(np.where(finite, distance[lit] * (1 - 1e-4) - offset[index], 1e30).astype(np.float32))
+        distances.append(np.where(finite, distance[lit] * (1 - 1e-4) - hits.offset[rows], 1e30).astype(np.float32))
         contributions.append(contribution)
-        pixels.append(rays.pixel[index])
+        pixels.append(rays.pixel[rows])
     if origins:
         ctx.check_cancel()
         origins = np.concatenate(origins)
-        blocked = ctx.accel.occluded(origins, np.concatenate(directions), np.concatenate(distances))
+        visible = _transmittance(ctx, origins, np.concatenate(directions), np.concatenate(distances))
         counts["shadow_rays"] += len(origins)
-        visible = np.flatnonzero(~blocked)
-        _accumulate(color, np.concatenate(pixels)[visible], np.concatenate(contributions)[visible])
+        lit = np.flatnonzero(visible > 0)
+        _accumulate(color, np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit, None])
 
 
-def _highlight(ctx, lit, rough_rows, responsive, to_light, wo, normal, cos_s, cos_o, glossy_alpha, row, material,
-               front):
-    """GGX highlight (n_lit, 3) of the rough specular lobes for the lit subset of the responsive hits."""
-    result = np.zeros((len(lit), 3), np.float32)
-    rough_lit = np.flatnonzero(np.isin(lit, rough_rows, assume_unique=True))
-    if not len(rough_lit):
-        return result
-    local = lit[rough_lit]                       # rows of the responsive subset
-    hit = responsive[local]                      # rows of the whole batch
-    direction = to_light[local]
-    half = optics.normalize(direction + wo[hit])
-    cos_h = np.clip(optics.dot(normal[local], half), 0.0, 1.0)
+def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
+    """GGX highlight (m, 3) of the rough specular lobes at hits `rows` towards light directions (m, 3)."""
+    wo = hits.wo[rows]
+    normal = hits.shading[rows]
+    half = optics.normalize(direction + wo)
+    cos_h = np.clip(optics.dot(normal, half), 0.0, 1.0)
     cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
-    r = row[hit]
-    ior = np.where(front[hit, None], r[:, 20:23], 1.0 / r[:, 20:23])
+    r = row[rows]
+    eta = np.where(hits.front[rows], r[:, 20], 1.0 / r[:, 20])
     fresnel = (r[:, 14] * _dielectric_fresnel(ctx, cos_lh, r[:, 15]))[:, None] * r[:, 3:6] \
         + optics.fresnel_schlick(cos_lh, r[:, 7:10]) * r[:, 10, None] + r[:, 11:14] \
-        + (r[:, 16, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, ior[:, 0])[:, None]
-    lobe = _ggx(cos_h, np.maximum(cos_s[local], 1e-6), np.maximum(cos_o[hit], 1e-6),
-                np.maximum(glossy_alpha[hit], 1e-4))
-    result[rough_lit] = (r[:, 26, None] * fresnel) * lobe[:, None]
-    return result
+        + (r[:, 16, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
+    lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(hits.cos_o[rows], 1e-6),
+                np.maximum(glossy_alpha[rows], 1e-4))
+    return (r[:, 26, None] * fresnel) * lobe[:, None]
 
 
-def _render_tile(ctx, x0, y0, width, height, region):
-    """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult."""
+def _world_light(ctx, hits, diffuse, color, counts):
+    """World light on diffuse surfaces, occluded as in Cycles: env_samples cosine-distributed rays per hit."""
+    rays = hits.rays
+    receiving = np.flatnonzero(_max3(diffuse) > 0)
+    if not len(receiving):
+        return
+    samples = ctx.settings.env_samples
+    rows = np.repeat(receiving, samples)
+    directions = _cosine_directions(hits.shading[rows], sampling.jittered(rays.key[receiving], samples, sampling.WORLD))
+    above = np.flatnonzero(optics.dot(directions, hits.geometric[rows]) > 0)
+    rows, directions = rows[above], directions[above]
+    if not len(rows):
+        return
+    # With cosine sampling, albedo / pi * L * cos / pdf = albedo * L.
+    light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * np.float32(1 / samples)
+    keep = np.flatnonzero(_max3(light) > 0)
+    rows, directions, light = rows[keep], directions[keep], light[keep]
+    ctx.check_cancel()
+    visible = _transmittance(ctx, hits.lifted[rows], directions, np.full(len(rows), 1e30, np.float32))
+    counts["shadow_rays"] += len(rows)
+    _accumulate(color, rays.pixel[rows], light * visible[:, None])
+
+
+def _trace(ctx, px, py, keys, counts, passes):
+    """Trace camera samples at film positions px, py (n,) to completion.
+
+    Returns per-sample color (n, 3) float64, coverage (n,), and, when passes, depth (n,) and the
+    primary shading normal (n, 3).
+    """
     settings = ctx.settings
     scene = ctx.scene
-    spp = settings.samples * settings.samples
-    rng = np.random.default_rng([0x57484954, x0, y0])
-    px, py, pixel = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width, rng)
+    count = len(px)
     origins, directions, tmax, forward = primary_rays(scene.camera, px, py)
-    count = len(pixel)
-    pixels = width * height
     rays = _Rays(origins.astype(np.float32), directions.astype(np.float32), tmax.astype(np.float32),
-                 np.ones((count, 3), np.float32), pixel, np.zeros(count, np.int32), np.ones(count, bool),
-                 np.ones(count, np.float32))
-    color = np.zeros((pixels, 3), np.float64)
-    coverage = np.zeros(pixels, np.float64)
-    depth = np.full(pixels, BACKGROUND_DEPTH, np.float64) if settings.depth_pass else None
-    normal = np.zeros((pixels, 3), np.float64) if settings.normal_pass else None
-    counts = {"primary_rays": count, "shadow_rays": 0, "secondary_rays": 0}
+                 np.ones((count, 3), np.float32), np.arange(count, dtype=np.int32), np.zeros(count, np.int32),
+                 np.ones(count, bool), np.ones(count, np.float32), keys)
+    color = np.zeros((count, 3), np.float64)
+    coverage = np.zeros(count, np.float64)
+    depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else None
+    normal = np.zeros((count, 3), np.float32) if passes else None
+    counts["primary_rays"] += count
     forward = forward.astype(np.float32)
     for iteration in range(settings.max_depth + 1 + TRANSPARENT_LAYERS):
         if rays is None or not len(rays):
@@ -404,34 +549,77 @@ def _render_tile(ctx, x0, y0, width, height, region):
         escaped = np.flatnonzero(missed)
         if len(escaped):
             light = world_radiance(scene.world, rays.direction[escaped]) * rays.throughput[escaped]
+            camera = rays.camera[escaped]
             if settings.film_transparent:
-                light[rays.camera[escaped]] = 0
+                light[camera] = 0
             else:
-                coverage += np.bincount(rays.pixel[escaped], weights=rays.cover[escaped] * rays.camera[escaped],
-                                        minlength=pixels)
+                coverage[rays.pixel[escaped[camera]]] += rays.cover[escaped[camera]]
             _accumulate(color, rays.pixel[escaped], light)
-        hits = np.flatnonzero(~missed)
-        if not len(hits):
+        hit = np.flatnonzero(~missed)
+        if not len(hit):
             break
-        hit_rays = rays.take(hits)
-        rays, shading, position, alpha = _shade(ctx, hit_rays, triangle[hits], t[hits], u[hits], v[hits],
-                                                raw_normal[hits], color, counts)
-        camera = hit_rays.camera
-        coverage += np.bincount(hit_rays.pixel, weights=hit_rays.cover * camera * alpha, minlength=pixels)
-        if iteration == 0 and (depth is not None or normal is not None):
-            if depth is not None:
-                z = (position - ctx.camera_position) @ forward
-                np.minimum.at(depth, hit_rays.pixel, z)
-            if normal is not None:
-                _accumulate(normal, hit_rays.pixel, shading)
+        hit_rays = rays if len(hit) == len(rays) else rays.take(hit)
+        rays, hits, alpha = _shade(ctx, hit_rays, triangle[hit], t[hit], u[hit], v[hit], raw_normal[hit], color,
+                                   counts)
+        camera = np.flatnonzero(hit_rays.camera)
+        # every camera-path ray hits a different sample, so plain indexing accumulates correctly
+        coverage[hit_rays.pixel[camera]] += hit_rays.cover[camera] * alpha[camera]
+        if iteration == 0 and passes:
+            depth[hit_rays.pixel] = (hits.position - ctx.camera_position) @ forward
+            normal[hit_rays.pixel] = hits.shading
+    return color, coverage, depth, normal
+
+
+def _luminance(rgb):
+    return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
+
+
+def _render_tile(ctx, x0, y0, width, height, region):
+    """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult."""
+    settings = ctx.settings
+    passes = settings.depth_pass or settings.normal_pass
+    spp = settings.samples * settings.samples
+    pixels = width * height
+    counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
+    frame_width = ctx.scene.camera.width
+    px, py, _, keys = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width, frame_width)
+    color, coverage, depth, normal = _trace(ctx, px, py, keys, counts, passes)
+    sample_color = color.reshape(pixels, spp, 3)
+    total = sample_color.sum(axis=1)
+    total_coverage = coverage.reshape(pixels, spp).sum(axis=1)
+    weight = np.full(pixels, spp, np.float64)
+
+    extra = settings.adaptive_samples * settings.adaptive_samples
+    if settings.adaptive_threshold > 0 and extra > 0:
+        # Whitted's adaptive supersampling: where a pixel's samples, or it and its neighbours, disagree
+        # (edges, refractions, shadow boundaries), trace adaptive_samples^2 more.
+        mapped = _luminance(sample_color) / (1.0 + _luminance(sample_color))
+        mean = mapped.mean(axis=1).reshape(height, width)
+        spread = (mapped.max(axis=1) - mapped.min(axis=1)).reshape(height, width)
+        contrast = spread.copy()
+        contrast[:, 1:] = np.maximum(contrast[:, 1:], np.abs(mean[:, 1:] - mean[:, :-1]))
+        contrast[:, :-1] = np.maximum(contrast[:, :-1], np.abs(mean[:, 1:] - mean[:, :-1]))
+        contrast[1:] = np.maximum(contrast[1:], np.abs(mean[1:] - mean[:-1]))
+        contrast[:-1] = np.maximum(contrast[:-1], np.abs(mean[1:] - mean[:-1]))
+        refine = np.flatnonzero(contrast.ravel() > settings.adaptive_threshold)
+        if len(refine):
+            counts["refined_pixels"] += len(refine)
+            ctx.check_cancel()
+            rx, ry, _, keys = film_samples(x0 + refine % width, y0 + refine // width, settings.adaptive_samples,
+                                           settings.filter_width, frame_width, sampling.ADAPTIVE)
+            color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, counts, False)
+            total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
+            total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)
+            weight[refine] += extra
+
     combined = np.empty((height, width, 4), np.float32)
-    combined[:, :, :3] = (color / spp).reshape(height, width, 3)
-    combined[:, :, 3] = (coverage / spp).reshape(height, width)
+    combined[:, :, :3] = (total / weight[:, None]).reshape(height, width, 3)
+    combined[:, :, 3] = (total_coverage / weight).reshape(height, width)
     result = TileResult(x0 - region[0], y0 - region[1], combined, counts=counts)
-    if depth is not None:
-        result.depth = depth.reshape(height, width).astype(np.float32)
-    if normal is not None:
-        result.normal = optics.normalize(normal).reshape(height, width, 3).astype(np.float32)
+    if settings.depth_pass:
+        result.depth = depth.reshape(pixels, spp).min(axis=1).reshape(height, width).astype(np.float32)
+    if settings.normal_pass:
+        result.normal = optics.normalize(normal.reshape(pixels, spp, 3).sum(axis=1)).reshape(height, width, 3)
     return result
 
 
@@ -465,7 +653,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     depth = np.full((height, width), BACKGROUND_DEPTH, np.float32) if settings.depth_pass else None
     normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass else None
     tiles = tiles_of(region, settings.tile_size)
-    counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0}
+    counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
     threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
     cancelled = False
     done = 0

@@ -28,31 +28,107 @@ def area_of(lights, index):
     return area * (np.pi / 4 if lights.shape[index] == ELLIPSE else 1.0)
 
 
-def illuminate(lights, index, points):
-    """Light `index` seen from points (n, 3) float.
+def is_soft(lights, index):
+    """Whether the light has an extent to sample (soft shadows) or is a point / a parallel beam."""
+    kind = lights.kind[index]
+    if kind in (POINT, SPOT):
+        return lights.radius[index] > 0
+    if kind == SUN:
+        return lights.angle[index] > 0
+    return True
 
-    Returns (direction (n, 3) unit vectors from the points towards the light, distance (n,) to it
-    (inf for the sun), irradiance (n, 3) float32 on a surface facing the light). Soft lights are
-    treated here as their centre; the integrator's light sampling spreads them.
+
+def concentric_disk(samples):
+    """Shirley's concentric map of the unit square (n, 2) onto the unit disk, keeping strata apart."""
+    a = 2.0 * samples[:, 0] - 1.0
+    b = 2.0 * samples[:, 1] - 1.0
+    first = np.abs(a) > np.abs(b)
+    safe_a = np.where(a == 0, 1.0, a)
+    safe_b = np.where(b == 0, 1.0, b)
+    radius = np.where(first, a, b)
+    phi = np.where(first, np.pi / 4 * (b / safe_a), np.pi / 2 - np.pi / 4 * (a / safe_b))
+    return radius * np.cos(phi), radius * np.sin(phi)
+
+
+def orthonormal_basis(normal):
+    """Two unit vectors (n, 3) perpendicular to unit normals (n, 3) and to each other."""
+    sign = np.where(normal[:, 2] >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + normal[:, 2])
+    b = normal[:, 0] * normal[:, 1] * a
+    tangent = np.stack([1.0 + sign * normal[:, 0] ** 2 * a, sign * b, -sign * normal[:, 0]], axis=1)
+    bitangent = np.stack([b, sign + normal[:, 1] ** 2 * a, -normal[:, 1]], axis=1)
+    return tangent, bitangent
+
+
+def illuminate(lights, index, points, samples=None):
+    """Light `index` seen from points (n, 3).
+
+    samples: (n, 2) uniform numbers in [0, 1) choosing a point on the light's extent (radius, sun
+    angle, area), or None for its centre. Returns (direction (n, 3) unit vectors from the points
+    towards the light sample, distance (n,) to it (inf for the sun), irradiance (n, 3) float32 on a
+    surface facing that direction). Averaging over uniform samples gives the light's irradiance.
     """
     kind = lights.kind[index]
-    strength = lights.strength[index].astype(np.float64)
+    strength = lights.strength[index].astype(np.float32)
     if kind == SUN:
-        direction = np.broadcast_to(-lights.direction[index].astype(np.float64), points.shape)
-        distance = np.full(len(points), np.inf)
-        return direction, distance, np.broadcast_to(strength, points.shape).astype(np.float32)
-    offset = lights.position[index] - points
+        direction = np.broadcast_to(-lights.direction[index], points.shape).astype(np.float32)
+        if samples is not None and lights.angle[index] > 0:
+            # Uniform over the cone of the sun's angular diameter.
+            cos_max = np.cos(0.5 * lights.angle[index])
+            cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
+            sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0))
+            phi = 2 * np.pi * samples[:, 1]
+            tangent, bitangent = orthonormal_basis(direction[:1].astype(np.float64))
+            direction = (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
+                         + direction[:1] * cos_theta[:, None]).astype(np.float32)
+        distance = np.full(len(points), np.inf, np.float32)
+        return direction, distance, np.broadcast_to(strength, points.shape)
+    position = np.broadcast_to(lights.position[index], points.shape)
+    if kind in (POINT, SPOT):
+        radius = lights.radius[index]
+        center_offset = position - points
+        center_distance = np.linalg.norm(center_offset, axis=1)
+        axis = center_offset / np.maximum(center_distance, 1e-30)[:, None]
+        # Radiant intensity S / (4 pi); a spot does not focus its power into the cone.
+        irradiance = np.broadcast_to(strength / np.float32(4 * np.pi), points.shape) / np.maximum(
+            center_distance, 1e-30)[:, None] ** 2
+        direction, distance = axis, center_distance
+        outside = center_distance > radius * 1.0001
+        if samples is not None and radius > 0 and np.any(outside):
+            # A sphere of radiance S / (4 pi^2 r^2): sample the cone it subtends uniformly in solid angle;
+            # each sample carries L * solid angle, which averages to the sphere's irradiance.
+            sin_max = np.where(outside, radius / np.maximum(center_distance, 1e-30), 0.0)
+            cos_max = np.sqrt(np.maximum(1.0 - sin_max**2, 0.0))
+            cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
+            sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
+            phi = 2 * np.pi * samples[:, 1]
+            tangent, bitangent = orthonormal_basis(axis.astype(np.float64))
+            cone = (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
+                    + axis * cos_theta[:, None])
+            along = center_distance * cos_theta
+            surface = along - np.sqrt(np.maximum(radius**2 - (center_distance * sin_theta) ** 2, 0.0))
+            solid_angle = 2 * np.pi * (1.0 - cos_max)
+            sphere = strength / np.float32(4 * np.pi**2 * radius**2) * solid_angle[:, None]
+            direction = np.where(outside[:, None], cone, axis)
+            distance = np.where(outside, surface, center_distance)
+            irradiance = np.where(outside[:, None], sphere, irradiance)
+        if kind == SPOT:
+            irradiance = irradiance * spot_attenuation(lights, index, -axis)[:, None]
+        return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
+    assert kind == AREA
+    if samples is not None:
+        if lights.shape[index] == ELLIPSE:
+            x, y = concentric_disk(samples)
+            x, y = 0.5 * x, 0.5 * y
+        else:
+            x, y = samples[:, 0] - 0.5, samples[:, 1] - 0.5
+        position = position + (lights.axis_u[index] * (x * lights.size_u[index])[:, None]
+                               + lights.axis_v[index] * (y * lights.size_v[index])[:, None])
+    offset = position - points
     distance = np.linalg.norm(offset, axis=1)
     direction = offset / np.maximum(distance, 1e-30)[:, None]
-    if kind in (POINT, SPOT):
-        # Radiant intensity S / (4 pi); a spot does not focus its power into the cone.
-        irradiance = strength / (4 * np.pi) / np.maximum(distance, 1e-30)[:, None] ** 2
-        if kind == SPOT:
-            irradiance = irradiance * spot_attenuation(lights, index, -direction)[:, None]
-        return direction, distance, irradiance.astype(np.float32)
-    assert kind == AREA
-    # Radiance S / (pi A) from a one-sided emitter facing local -Z; a small patch of area A gives
+    # Radiance S / (pi A) from a one-sided emitter facing local -Z; a patch of area A gives
     # E = L A cos_light / d^2 = S cos_light / (pi d^2).
     cos_light = np.maximum(-direction @ lights.direction[index], 0.0)
-    irradiance = strength / np.pi * (cos_light / np.maximum(distance, 1e-30) ** 2)[:, None]
-    return direction, distance, irradiance.astype(np.float32)
+    irradiance = strength / np.float32(np.pi) * (cos_light / np.maximum(distance, 1e-30) ** 2)[:, None]
+    return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)

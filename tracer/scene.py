@@ -419,10 +419,22 @@ class Settings:
     normal_pass: bool = False
     film_transparent: bool = False
     border: tuple = (0.0, 0.0, 1.0, 1.0)  # (min_x, min_y, max_x, max_y) fractions, as Blender's border
+    light_samples: int = 2          # N: N x N shadow rays per hit to each light with a size (soft shadows)
+    env_samples: int = 4            # occluded world-light rays per diffuse hit; 0 = classic unoccluded ambient
+    glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
+    adaptive_threshold: float = 0.02  # refine pixels whose samples differ more than this; 0 = off
+    adaptive_samples: int = 4       # M: M x M extra samples in refined pixels
 
     def __post_init__(self):
         self.samples, self.max_depth, self.threads, self.tile_size = (
             int(self.samples), int(self.max_depth), int(self.threads), int(self.tile_size))
+        self.light_samples, self.env_samples, self.glossy_samples, self.adaptive_samples = (
+            int(self.light_samples), int(self.env_samples), int(self.glossy_samples), int(self.adaptive_samples))
+        self.adaptive_threshold = float(self.adaptive_threshold)
+        if self.light_samples < 1:
+            raise SceneError("Settings.light_samples must be >= 1")
+        if min(self.env_samples, self.glossy_samples, self.adaptive_samples) < 0 or self.adaptive_threshold < 0:
+            raise SceneError("Settings.env_samples, glossy_samples, adaptive_samples and adaptive_threshold must be >= 0")
         self.min_contribution, self.filter_width = float(self.min_contribution), float(self.filter_width)
         self.fresnel = str(self.fresnel).upper()
         self.shadows, self.depth_pass, self.normal_pass, self.film_transparent = (

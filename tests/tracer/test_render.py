@@ -111,6 +111,7 @@ def test_min_contribution_prunes_the_ray_tree():
 
 
 def test_occluded_point_receives_only_the_ambient_term():
+    """With env_samples 0 the world is the classic unoccluded ambient term."""
     albedo, world = 0.5, 0.3
     floor = quad((0, 0, 0), (10, 0, 0), (0, 10, 0), material=0)
     blocker = box((2.5, 0, 1.0), (0.5, 0.5, 0.5), material=0)
@@ -118,15 +119,16 @@ def test_occluded_point_receives_only_the_ambient_term():
     lights = Lights.make([light_row(position=(5, 0, 2), strength=5000)])
     camera = ortho_down((0, 0, 0), 1.0, 1e-4, pixels=2)
     scene = Scene(merge(floor, blocker), materials, camera, lights, World(color=(world,) * 3))
-    image = render(scene, settings()).combined
+    classic = settings(env_samples=0)
+    image = render(scene, classic).combined
     close(image[..., :3], albedo * world, rtol=1e-6)
     # without the blocker the light adds its Lambert term
-    lit = render(Scene(merge(floor), materials, camera, lights, World(color=(world,) * 3)), settings()).combined
+    lit = render(Scene(merge(floor), materials, camera, lights, World(color=(world,) * 3)), classic).combined
     distance2 = 25 + 4
     expected = albedo * world + albedo / np.pi * 5000 / (4 * np.pi * distance2) * (2 / np.sqrt(distance2))
     close(lit[..., :3], expected, rtol=1e-4)
     # shadows off: the blocker no longer blocks
-    unshadowed = render(scene, settings(shadows=False)).combined
+    unshadowed = render(scene, settings(shadows=False, env_samples=0)).combined
     close(unshadowed[..., :3], expected, rtol=1e-4)
 
 
@@ -197,3 +199,119 @@ def test_dispersion_splits_the_refracted_ray_per_channel():
     r = ((ior - 1) / (ior + 1)) ** 2
     close(image[4, 4, :3], (1 - r) ** 2, rtol=1e-5)
     assert image[4, 4, 2] < image[4, 4, 0], "blue reflects more at a denser interface"
+
+
+def test_white_plane_under_a_uniform_world_returns_its_radiance():
+    """FACTS: a white diffuse plane under a uniform world of radiance L, nothing occluding it, returns L."""
+    mesh = merge(quad((0, 0, 0), (10, 0, 0), (0, 10, 0)))
+    scene = Scene(mesh, Materials.make([material_row(diffuse_color=(1, 1, 1))]), ortho_down((0, 0, 0), 2, 0.5),
+                  world=World(color=(0.25, 0.5, 1.0), strength=2.0))
+    for env_samples in (0, 1, 4, 9):
+        image = render(scene, settings(env_samples=env_samples)).combined
+        close(image[..., :3], [0.5, 1.0, 2.0], rtol=1e-5)
+
+
+def test_world_light_is_occluded_like_cycles():
+    """A point at the foot of an infinite wall sees half of the sky: E = L / 2 (cosine-weighted)."""
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)     # the plane x = 0, facing +x
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0))])
+    camera = ortho_down((1e-3, 0, 0), 1.0, 1e-4, pixels=1)
+    scene = Scene(merge(floor, wall), materials, camera, world=World(color=(1, 1, 1)))
+    value = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0)).combined[0, 0, 0]
+    assert value == pytest.approx(0.5, abs=0.02)
+    # the classic ambient term ignores the wall
+    classic = render(scene, settings(env_samples=0)).combined[0, 0, 0]
+    assert classic == pytest.approx(1.0, rel=1e-6)
+
+
+def rectangle_irradiance(radiance, half_u, half_v, height):
+    """Irradiance below the centre of a parallel Lambertian rectangle (view factor of four corner cells)."""
+    x, y = half_u / height, half_v / height
+    corner = (x / np.sqrt(1 + x * x) * np.arctan(y / np.sqrt(1 + x * x))
+              + y / np.sqrt(1 + y * y) * np.arctan(x / np.sqrt(1 + y * y))) / (2 * np.pi)
+    return np.pi * radiance * 4 * corner
+
+
+def floor_scene(lights, albedo=1.0, pixels=1, scale=1e-4, center=(0, 0, 0)):
+    mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)))
+    return Scene(mesh, Materials.make([material_row(diffuse_color=(albedo,) * 3)]),
+                 ortho_down(center, 0.5, scale, pixels=pixels), Lights.make(lights), World(color=(0, 0, 0)))
+
+
+def test_area_light_irradiance_matches_the_view_factor():
+    power, size_u, size_v, height = 100.0, 2.0, 1.0, 1.0
+    scene = floor_scene([light_row(kind="AREA", position=(0, 0, height), strength=power, size_u=size_u,
+                                   size_v=size_v)])
+    value = render(scene, settings(samples=2, light_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
+    radiance = power / (np.pi * size_u * size_v)
+    expected = rectangle_irradiance(radiance, size_u / 2, size_v / 2, height) / np.pi
+    assert value == pytest.approx(expected, rel=5e-3)
+    # far away it tends to a point source of intensity S cos / pi: E = S / (pi d^2)
+    far = floor_scene([light_row(kind="AREA", position=(0, 0, 50), strength=power, size_u=0.1, size_v=0.1)])
+    value = render(far, settings(light_samples=1)).combined[0, 0, 0]
+    assert value == pytest.approx(power / (np.pi * 2500) / np.pi, rel=1e-4)
+    # one-sided: turned upwards it lights nothing below
+    up = floor_scene([light_row(kind="AREA", position=(0, 0, 1), direction=(0, 0, 1), strength=power)])
+    assert render(up, settings()).combined[0, 0, 0] == 0
+
+
+def test_disk_area_light_uses_pi_over_four_of_its_square():
+    power, size, height = 100.0, 1.0, 20.0
+    disk = floor_scene([light_row(kind="AREA", shape=1, position=(0, 0, height), strength=power, size_u=size,
+                                  size_v=size)])
+    value = render(disk, settings(light_samples=4)).combined[0, 0, 0]
+    # far field: E = S / (pi d^2) whatever the shape, since radiance S / (pi A) times A cancels
+    assert value == pytest.approx(power / (np.pi * height**2) / np.pi, rel=2e-3)
+
+
+def test_spot_light_cone_and_blend():
+    power, height = 1000.0, 2.0
+    size, blend = np.radians(60), 0.2
+    spot = light_row(kind="SPOT", position=(0, 0, height), strength=power, spot_size=size, spot_blend=blend)
+    point_value = power / (4 * np.pi * height**2) / np.pi
+    assert render(floor_scene([spot]), settings()).combined[0, 0, 0] == pytest.approx(point_value, rel=1e-5)
+    # at 35 degrees off the axis: outside the 30-degree half cone
+    x = height * np.tan(np.radians(35))
+    assert render(floor_scene([spot], center=(x, 0, 0)), settings()).combined[0, 0, 0] == 0
+    # inside the blend band the smoothstep of FACTS.md applies
+    theta = np.radians(28)
+    x = height * np.tan(theta)
+    cos_half = np.cos(size / 2)
+    s = np.clip((np.cos(theta) - cos_half) / ((1 - cos_half) * blend), 0, 1)
+    distance2 = height**2 + x**2
+    expected = power / (4 * np.pi * distance2) * (height / np.sqrt(distance2)) / np.pi * (3 * s**2 - 2 * s**3)
+    value = render(floor_scene([spot], center=(x, 0, 0)), settings()).combined[0, 0, 0]
+    assert value == pytest.approx(expected, rel=1e-3)
+
+
+def test_sun_irradiance_and_soft_sun_shadow_edge():
+    sun = light_row(kind="SUN", direction=(0, 0, -1), strength=3.0)
+    assert render(floor_scene([sun]), settings()).combined[0, 0, 0] == pytest.approx(3.0 / np.pi, rel=1e-6)
+    # a sun of angular diameter 10 degrees over a half-plane blocker: straight under the edge half is hidden
+    wall = box((-25.0, 0, 1.0), (25.0, 25.0, 0.01))
+    soft = light_row(kind="SUN", direction=(0, 0, -1), strength=3.0, angle=np.radians(10))
+    scene = floor_scene([soft])
+    scene = Scene(merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), wall), scene.materials, scene.camera, scene.lights,
+                  scene.world)
+    value = render(scene, settings(samples=2, light_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
+    cos_half = np.cos(np.radians(5))
+    assert value == pytest.approx(3.0 / np.pi * 0.5 * (1 + cos_half) / 2, rel=0.02)
+
+
+def test_point_light_radius_gives_the_same_unshadowed_light():
+    hard = render(floor_scene([light_row(position=(0, 0, 2), strength=1000)]), settings()).combined[0, 0, 0]
+    soft = render(floor_scene([light_row(position=(0, 0, 2), strength=1000, radius=0.5)]),
+                  settings(light_samples=4)).combined[0, 0, 0]
+    assert soft == pytest.approx(hard, rel=0.02)
+
+
+def test_transparent_shadows_pass_one_minus_alpha():
+    light = light_row(kind="SUN", direction=(0, 0, -1), strength=1.0)
+    sheet = quad((0, 0, 1), (50, 0, 0), (0, 50, 0), material=1)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(alpha=0.25)])
+    scene = floor_scene([light])
+    scene = Scene(merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), sheet), materials, look_at(
+        (0, 0, 0.5), (0, 0, 0), up=(0, 1, 0), width=1, height=1, lens=5000), scene.lights, scene.world)
+    value = render(scene, settings()).combined[0, 0, 0]
+    assert value == pytest.approx(0.75 / np.pi, rel=1e-5)

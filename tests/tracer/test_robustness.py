@@ -49,6 +49,15 @@ def test_same_scene_renders_to_the_same_bits_whatever_the_threads():
     assert one.tobytes() == two.tobytes() == again.tobytes()
 
 
+def test_a_region_renders_the_same_pixels_as_the_full_frame_whatever_the_tiles():
+    scene = classic_scene(width=80, height=48)
+    scene.lights = Lights.make([light_row(position=(3, -3, 6), strength=2000, radius=0.3)])
+    full = render(scene, Settings(samples=2, tile_size=64)).combined
+    region = (13, 7, 61, 40)
+    part = render(scene, Settings(samples=2, tile_size=16), region=region).combined
+    assert part.tobytes() == full[7:40, 13:61].tobytes()
+
+
 def test_cancel_stops_promptly_and_keeps_finished_tiles():
     scene = classic_scene(width=640, height=480)
     tiles = []
