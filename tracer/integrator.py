@@ -591,17 +591,13 @@ def _render_tile(ctx, x0, y0, width, height, region):
 
     extra = settings.adaptive_samples * settings.adaptive_samples
     if settings.adaptive_threshold > 0 and extra > 0:
-        # Whitted's adaptive supersampling: where a pixel's samples, or it and its neighbours, disagree
-        # (edges, refractions, shadow boundaries), trace adaptive_samples^2 more.
+        # Whitted's adaptive supersampling: where a pixel's samples disagree (edges, refractions, shadow
+        # boundaries; the filter spreads them over 3 pixels, so they see the neighbours too), trace
+        # adaptive_samples^2 more. Judged on tone-mapped luminance, within the pixel only, so that the
+        # choice does not depend on where the tile ends.
         mapped = _luminance(sample_color) / (1.0 + _luminance(sample_color))
-        mean = mapped.mean(axis=1).reshape(height, width)
-        spread = (mapped.max(axis=1) - mapped.min(axis=1)).reshape(height, width)
-        contrast = spread.copy()
-        contrast[:, 1:] = np.maximum(contrast[:, 1:], np.abs(mean[:, 1:] - mean[:, :-1]))
-        contrast[:, :-1] = np.maximum(contrast[:, :-1], np.abs(mean[:, 1:] - mean[:, :-1]))
-        contrast[1:] = np.maximum(contrast[1:], np.abs(mean[1:] - mean[:-1]))
-        contrast[:-1] = np.maximum(contrast[:-1], np.abs(mean[1:] - mean[:-1]))
-        refine = np.flatnonzero(contrast.ravel() > settings.adaptive_threshold)
+        contrast = mapped.max(axis=1) - mapped.min(axis=1)
+        refine = np.flatnonzero(contrast > settings.adaptive_threshold)
         if len(refine):
             counts["refined_pixels"] += len(refine)
             ctx.check_cancel()
