@@ -45,8 +45,10 @@ test: setup extension
 demo: setup extension
 	$(PY) scripts/demo.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out
 
-compare:
-	@echo "make compare: not yet implemented (Whitted vs Cycles, another issue)"; exit 1
+# Parity scenes rendered by Cycles (Whitted's light paths, 2048 and 64 samples, cached in out/compare/cache)
+# and by WHITTED; writes out/compare/index.html, report.md and a strip per scene.
+compare: setup extension
+	$(PY) scripts/compare/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out/compare
 
 # Every benchmark scene through Blender with WHITTED and Cycles 64 spp, one process each: table + out/bench.json.
 bench: setup extension

@@ -1,0 +1,86 @@
+"""Render a bpy scene with Cycles (set to Whitted's light paths, or its defaults) or WHITTED into a float EXR.
+
+Both engines write scene-linear OpenEXR; the comparison sRGB-encodes both the same way (metrics.py), so
+Blender's view transform never takes part.
+"""
+import pathlib
+import time
+
+import numpy as np
+import OpenEXR
+
+# The Cycles settings that compute exactly Whitted's light paths (../../../shared/FACTS.md): no caustics,
+# no diffuse bounces, enough specular bounces for Whitted's default Max Depth 8, no clamping, no denoising,
+# no adaptive sampling (a fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
+WHITTED_PATHS = {
+    "device": "CPU",
+    "use_adaptive_sampling": False,
+    "use_denoising": False,
+    "caustics_reflective": False,
+    "caustics_refractive": False,
+    "max_bounces": 8,
+    "diffuse_bounces": 0,
+    "glossy_bounces": 8,
+    "transmission_bounces": 8,
+    "transparent_max_bounces": 16,
+    "volume_bounces": 0,
+    "sample_clamp_direct": 0.0,
+    "sample_clamp_indirect": 0.0,
+    "blur_glossy": 0.0,
+    "light_sampling_threshold": 0.0,
+    "pixel_filter_type": "BLACKMAN_HARRIS",
+    "filter_width": 1.5,
+}
+
+# Cycles as a user gets it (caustics, diffuse bounces, clamping), only with a fixed sample count and no
+# denoiser: the reference for what Whitted cannot do.
+FULL_PATHS = {
+    "device": "CPU",
+    "use_adaptive_sampling": False,
+    "use_denoising": False,
+}
+
+
+def use_cycles(scene, samples, seed=0, paths=WHITTED_PATHS):
+    """Switch scene to Cycles with samples per pixel and the given light-path settings."""
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    for name, value in paths.items():
+        setattr(cycles, name, value)
+    cycles.samples = samples
+    cycles.seed = seed
+    cycles.use_animated_seed = False
+    return scene
+
+
+def use_whitted(scene):
+    """Switch scene to WHITTED; its own settings (scene.whitted) stay at whatever the scene has (the defaults)."""
+    scene.render.engine = "WHITTED"
+    return scene
+
+
+def render_exr(bpy, scene, path):
+    """Render the scene's camera into a float RGBA OpenEXR at path; returns the wall-clock seconds."""
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):     # Blender 5.0+
+        settings.media_type = "IMAGE"
+    settings.file_format = "OPEN_EXR"
+    settings.color_depth = "32"
+    settings.color_mode = "RGBA"
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scene.render.filepath = str(path)
+    scene.render.use_file_extension = False
+    started = time.perf_counter()
+    result = bpy.ops.render.render(write_still=True)
+    seconds = time.perf_counter() - started
+    if result != {"FINISHED"} or not path.is_file():
+        raise RuntimeError(f"{scene.render.engine} did not write {path} ({result})")
+    return seconds
+
+
+def read_exr(path):
+    """(h, w, 3) float32 scene-linear RGB, top row first, from a single-part OpenEXR."""
+    with OpenEXR.File(str(path), separate_channels=True) as exr:
+        channels = exr.parts[0].channels
+        return np.stack([channels[c].pixels for c in "RGB"], axis=-1).astype(np.float32)

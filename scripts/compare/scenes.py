@@ -1,0 +1,361 @@
+"""The parity scenes, built with bpy. Each builder replaces the open file and returns the scene.
+
+    import scenes
+    scene = scenes.build("glass_sphere_checker", width=480, height=270, assets=pathlib.Path("out/compare/assets"))
+
+PARITY lists the scenes that count towards the target (Whitted computes the same light paths as Cycles set to
+them); LIMITS the scenes that show what Whitted cannot do. Textures (an HDRI, a floor image) are made here
+from formulas and written under `assets`, so nothing is downloaded. Lights have radius 0 / angle 0 (hard
+shadows, delta lights) except the area light, whose size is part of what is compared.
+"""
+import math
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+# -- materials ---------------------------------------------------------------------------------------
+
+
+def _material(name, build_nodes):
+    material = bpy.data.materials.new(name)
+    material.use_nodes = True
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    nodes.clear()
+    output = nodes.new("ShaderNodeOutputMaterial")
+    shader = build_nodes(nodes, links)
+    links.new(shader.outputs[0], output.inputs["Surface"])
+    return material
+
+
+def glass(name="Glass", color=(1, 1, 1), ior=1.5, roughness=0.0):
+    def nodes_(nodes, links):
+        node = nodes.new("ShaderNodeBsdfGlass")
+        node.inputs["Color"].default_value = (*color, 1)
+        node.inputs["IOR"].default_value = ior
+        node.inputs["Roughness"].default_value = roughness
+        return node
+    return _material(name, nodes_)
+
+
+def metal(name, color, roughness=0.0):
+    def nodes_(nodes, links):
+        node = nodes.new("ShaderNodeBsdfPrincipled")
+        node.inputs["Base Color"].default_value = (*color, 1)
+        node.inputs["Metallic"].default_value = 1.0
+        node.inputs["Roughness"].default_value = roughness
+        return node
+    return _material(name, nodes_)
+
+
+def diffuse(name, color):
+    def nodes_(nodes, links):
+        node = nodes.new("ShaderNodeBsdfDiffuse")
+        node.inputs["Color"].default_value = (*color, 1)
+        return node
+    return _material(name, nodes_)
+
+
+def checker(name="Checker", scale=8.0, light=(0.8, 0.8, 0.8), dark=(0.05, 0.05, 0.05)):
+    """A Diffuse BSDF with a Checker Texture on Generated coordinates (the texture's default)."""
+    def nodes_(nodes, links):
+        texture = nodes.new("ShaderNodeTexChecker")
+        texture.inputs["Color1"].default_value = (*light, 1)
+        texture.inputs["Color2"].default_value = (*dark, 1)
+        texture.inputs["Scale"].default_value = scale
+        node = nodes.new("ShaderNodeBsdfDiffuse")
+        links.new(texture.outputs["Color"], node.inputs["Color"])
+        return node
+    return _material(name, nodes_)
+
+
+def image_principled(name, image, repeat=3.0, roughness=0.5):
+    """A Principled BSDF (default specular) whose Base Color is an Image Texture on UVs, repeated by a Mapping node."""
+    def nodes_(nodes, links):
+        coordinates = nodes.new("ShaderNodeTexCoord")
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Scale"].default_value = (repeat, repeat, 1.0)
+        texture = nodes.new("ShaderNodeTexImage")
+        texture.image = image
+        node = nodes.new("ShaderNodeBsdfPrincipled")
+        node.inputs["Roughness"].default_value = roughness
+        links.new(coordinates.outputs["UV"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+        links.new(texture.outputs["Color"], node.inputs["Base Color"])
+        return node
+    return _material(name, nodes_)
+
+
+# -- textures made from formulas ---------------------------------------------------------------------
+
+def _save_image(name, rgb, path, file_format, is_float):
+    """A bpy image from (h, w, 3) rows top-down, written to path and loaded back from disk as a user's would be."""
+    height, width = rgb.shape[:2]
+    rgba = np.concatenate([rgb, np.ones((height, width, 1))], axis=-1)[::-1]     # Blender rows are bottom-up
+    image = bpy.data.images.new(name + "-generated", width, height, alpha=False, float_buffer=is_float)
+    image.pixels.foreach_set(rgba.astype(np.float32).ravel())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image.filepath_raw = str(path)
+    image.file_format = file_format
+    image.save()
+    bpy.data.images.remove(image)
+    loaded = bpy.data.images.load(str(path))
+    loaded.name = name
+    return loaded
+
+
+def sky_hdri(path, width=512, height=256):
+    """An equirectangular float EXR: blue-to-white sky, a small bright sun, coloured posts on the horizon, dark ground."""
+    v = (np.arange(height)[::-1] + 0.5) / height            # 1 at the top row
+    u = (np.arange(width) + 0.5) / width
+    elevation = (v - 0.5) * math.pi
+    azimuth = (u - 0.5) * 2 * math.pi
+    elevation, azimuth = np.meshgrid(elevation, azimuth, indexing="ij")
+    up = np.clip(np.sin(elevation), 0, 1)[..., None]
+    sky = (1 - up) * np.array([1.0, 0.95, 0.9]) + up * np.array([0.25, 0.45, 0.95])
+    ground = np.array([0.18, 0.14, 0.1])
+    rgb = np.where(elevation[..., None] > 0, sky, ground)
+    # Posts of colour along the horizon, so refraction through the glass shows where rays go.
+    posts = (np.abs(elevation) < 0.25) & (np.cos(azimuth * 9) > 0.6)
+    hue = (np.floor(azimuth * 9 / (2 * math.pi)) % 3).astype(int)
+    colours = np.array([[0.9, 0.2, 0.1], [0.1, 0.7, 0.2], [0.15, 0.2, 0.9]])
+    rgb = np.where(posts[..., None], colours[hue] * 2.0, rgb)
+    # The sun: 25x the sky, about 4 degrees across, 35 degrees up.
+    sun = np.array([math.cos(math.radians(35)) * math.cos(0.8), math.cos(math.radians(35)) * math.sin(0.8),
+                    math.sin(math.radians(35))])
+    direction = np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                          np.sin(elevation)], axis=-1)
+    rgb = np.where((direction @ sun > math.cos(math.radians(2)))[..., None], np.array([25.0, 23.0, 20.0]), rgb)
+    return _save_image("Sky", rgb, path, "OPEN_EXR", is_float=True)
+
+
+def floor_texture(path, size=256):
+    """An sRGB PNG: a coloured grid of tiles with thin white lines and a gradient, so both texture filtering and
+    colour are visible."""
+    y, x = np.mgrid[0:size, 0:size] / size
+    tile = (np.floor(x * 4) + 4 * np.floor(y * 4)).astype(int)
+    palette = np.array([[0.85, 0.3, 0.2], [0.9, 0.8, 0.3], [0.25, 0.6, 0.35], [0.2, 0.4, 0.8]])
+    rgb = palette[(tile + tile // 4) % 4] * (0.55 + 0.45 * x)[..., None]
+    lines = (np.minimum((x * 4) % 1, (y * 4) % 1) < 0.04)
+    rgb = np.where(lines[..., None], 0.95, rgb)
+    image = _save_image("Tiles", rgb, path, "PNG", is_float=False)
+    image.colorspace_settings.name = "sRGB"
+    return image
+
+
+# -- objects -----------------------------------------------------------------------------------------
+
+def _active(name, material=None, smooth=False):
+    obj = bpy.context.active_object
+    obj.name = name
+    if smooth:
+        bpy.ops.object.shade_smooth()
+    if material is not None:
+        obj.data.materials.append(material)
+    return obj
+
+
+def floor(material, size=14.0, location=(0, 0, 0)):
+    bpy.ops.mesh.primitive_plane_add(size=size, location=location)
+    return _active("Floor", material)
+
+
+def uv_sphere(name, location, radius, material):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=radius, location=location)
+    return _active(name, material, smooth=True)
+
+
+def camera(scene, location, target, lens=40.0):
+    data = bpy.data.cameras.new("Camera")
+    data.lens = lens
+    obj = bpy.data.objects.new("Camera", data)
+    scene.collection.objects.link(obj)
+    obj.location = location
+    obj.rotation_euler = (Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    scene.camera = obj
+    return obj
+
+
+def light(scene, kind, location, energy, color=(1, 1, 1), target=None, **settings):
+    data = bpy.data.lights.new(kind.title(), kind)
+    data.energy = energy
+    data.color = color
+    if kind in ("POINT", "SPOT"):
+        data.shadow_soft_size = 0.0
+    if kind == "SUN":
+        data.angle = 0.0
+    for name, value in settings.items():
+        setattr(data, name, value)
+    obj = bpy.data.objects.new(data.name, data)
+    scene.collection.objects.link(obj)
+    obj.location = location
+    if target is not None:
+        obj.rotation_euler = (Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    return obj
+
+
+def world_color(scene, color, strength=1.0):
+    world = bpy.data.worlds.new("World")
+    world.use_nodes = True
+    background = world.node_tree.nodes["Background"]
+    background.inputs["Color"].default_value = (*color, 1)
+    background.inputs["Strength"].default_value = strength
+    scene.world = world
+    return world
+
+
+def world_image(scene, image, strength=1.0):
+    world = world_color(scene, (1, 1, 1), strength)
+    nodes = world.node_tree.nodes
+    environment = nodes.new("ShaderNodeTexEnvironment")
+    environment.image = image
+    world.node_tree.links.new(environment.outputs["Color"], nodes["Background"].inputs["Color"])
+    return world
+
+
+def _new_scene(width, height):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = False
+    return scene
+
+
+# -- the scenes --------------------------------------------------------------------------------------
+
+def glass_sphere_checker(width, height, assets):
+    """The classic: a glass sphere over a checkerboard, one point light, a dim grey world."""
+    scene = _new_scene(width, height)
+    floor(checker())
+    uv_sphere("Glass Sphere", (0, 0, 1.0), 1.0, glass())
+    light(scene, "POINT", (3, -3, 6), 1200.0)
+    world_color(scene, (0.05, 0.05, 0.05))
+    camera(scene, (0, -7, 3.2), (0, 0, 0.8))
+    return scene
+
+
+def glass_monkey_hdri(width, height, assets):
+    """A glass Suzanne with a Subdivision modifier (level 2) on a grey floor, lit only by a procedural HDRI."""
+    scene = _new_scene(width, height)
+    floor(diffuse("Grey", (0.5, 0.5, 0.5)))
+    bpy.ops.mesh.primitive_monkey_add(size=2.0, location=(0, 0, 1.0), rotation=(math.radians(-15), 0, 0))
+    monkey = _active("Glass Monkey", glass(ior=1.45), smooth=True)
+    subdivision = monkey.modifiers.new("Subdivision", "SUBSURF")
+    subdivision.levels = subdivision.render_levels = 2
+    world_image(scene, sky_hdri(assets / "sky.exr"))
+    camera(scene, (0.5, -6, 2.0), (0, 0, 0.9))
+    return scene
+
+
+def metal_glass_sun_point(width, height, assets):
+    """A gold and a chrome sphere and a glass sphere on a grey floor under a sun and a warm point light."""
+    scene = _new_scene(width, height)
+    floor(diffuse("Grey", (0.6, 0.6, 0.6)))
+    uv_sphere("Gold", (-2.1, 0.4, 0.9), 0.9, metal("Gold", (1.0, 0.77, 0.34)))
+    uv_sphere("Chrome", (2.1, 0.6, 0.9), 0.9, metal("Chrome", (0.9, 0.9, 0.9)))
+    uv_sphere("Glass Sphere", (0, -0.6, 0.9), 0.9, glass(ior=1.5))
+    light(scene, "SUN", (0, 0, 10), 2.5, target=(-2.0, 3.0, -6.0))
+    light(scene, "POINT", (3.5, -3.0, 3.0), 600.0, color=(1.0, 0.75, 0.5))
+    world_color(scene, (0.2, 0.27, 0.35))
+    camera(scene, (0, -8, 3.0), (0, 0, 0.7))
+    return scene
+
+
+def glass_instances_ortho(width, height, assets):
+    """A 3 x 3 grid of collection instances (a glass cube and a glass sphere) seen by an orthographic camera with
+    lens shift, over a checkerboard under a sun."""
+    scene = _new_scene(width, height)
+    floor(checker(scale=10.0), size=20.0)
+    glassware = bpy.data.collections.new("Glassware")
+    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(0, 0, 0.4))
+    cube = _active("Glass Cube", glass("Glass Blue", color=(0.7, 0.85, 1.0)))
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, radius=0.35, location=(0, 0, 1.15))
+    sphere = _active("Glass Ball", glass(ior=1.5), smooth=True)
+    for obj in (cube, sphere):
+        for collection in obj.users_collection:
+            collection.objects.unlink(obj)
+        glassware.objects.link(obj)
+    for index in range(9):
+        row, column = divmod(index, 3)
+        instance = bpy.data.objects.new(f"Glassware {index}", None)
+        instance.instance_type = "COLLECTION"
+        instance.instance_collection = glassware
+        instance.location = ((column - 1) * 2.0, (row - 1) * 2.0, 0)
+        instance.rotation_euler = (0, 0, math.radians(17 * index))
+        scene.collection.objects.link(instance)
+    light(scene, "SUN", (0, 0, 10), 3.0, target=(1.5, 2.0, -4.0))
+    world_color(scene, (0.1, 0.1, 0.12))
+    view = camera(scene, (6, -7, 6), (0, 0, 0.5))
+    view.data.type = "ORTHO"
+    view.data.ortho_scale = 8.5
+    view.data.shift_x = 0.08
+    view.data.shift_y = -0.05
+    return scene
+
+
+def textured_floor_spot_area(width, height, assets):
+    """A Principled floor with a script-made image texture (UVs, Mapping x3), a white cube and cylinder, under a
+    spot light (blend 0.15) and a 2 x 1 m rectangular area light."""
+    scene = _new_scene(width, height)
+    floor(image_principled("Tiles", floor_texture(assets / "tiles.png")), size=10.0)
+    white = diffuse("White", (0.8, 0.8, 0.8))
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(-0.8, 0.3, 0.5), rotation=(0, 0, math.radians(30)))
+    _active("Cube", white)
+    bpy.ops.mesh.primitive_cylinder_add(vertices=64, radius=0.4, depth=1.4, location=(1.0, -0.2, 0.7))
+    _active("Cylinder", white, smooth=True)
+    light(scene, "SPOT", (-3.0, -2.5, 4.5), 1500.0, color=(1.0, 0.9, 0.8), target=(0, 0, 0),
+          spot_size=math.radians(50), spot_blend=0.15)
+    light(scene, "AREA", (3.0, 1.5, 3.0), 400.0, color=(0.8, 0.9, 1.0), target=(0.5, 0, 0),
+          shape="RECTANGLE", size=2.0, size_y=1.0)
+    world_color(scene, (0.02, 0.02, 0.02))
+    camera(scene, (0, -6.5, 4.0), (0, 0, 0.3), lens=35.0)
+    return scene
+
+
+def dense_glass_mesh(width, height, assets):
+    """A flattened glass ico sphere with 327,680 triangles (7 subdivisions) over a checkerboard, one point light."""
+    scene = _new_scene(width, height)
+    floor(checker(scale=10.0))
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=7, radius=1.0, location=(0, 0, 0.9))
+    sphere = _active("Dense Glass", glass(ior=1.5), smooth=True)
+    sphere.scale = (1.4, 1.0, 0.9)
+    light(scene, "POINT", (-3, -4, 6), 1200.0)
+    world_color(scene, (0.08, 0.08, 0.1))
+    camera(scene, (0, -5.5, 2.6), (0, 0, 0.7))
+    return scene
+
+
+def limits_caustics_bleeding_rough(width, height, assets):
+    """What Whitted cannot do: a glass sphere under an area light (a caustic on the floor), a red wall next to a
+    white floor (colour bleeding) and a rough glass pane (roughness 0.3) in front of the checker wall."""
+    scene = _new_scene(width, height)
+    floor(diffuse("White", (0.8, 0.8, 0.8)))
+    bpy.ops.mesh.primitive_plane_add(size=6.0, location=(-2.5, 0, 3.0), rotation=(0, math.radians(90), 0))
+    _active("Red Wall", diffuse("Red", (0.8, 0.1, 0.08)))
+    bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0, 2.5, 3.0), rotation=(math.radians(90), 0, 0))
+    _active("Back Wall", checker("Wall Checker", scale=6.0))
+    uv_sphere("Glass Sphere", (-0.6, -0.3, 0.8), 0.8, glass(ior=1.5))
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(1.4, 0.3, 0.9), scale=(0.8, 0.05, 0.9))
+    _active("Rough Glass Pane", glass("Rough Glass", roughness=0.3))
+    light(scene, "AREA", (0.5, -1.0, 4.5), 600.0, target=(0, 0, 0), shape="SQUARE", size=1.0)
+    world_color(scene, (0.03, 0.03, 0.03))
+    camera(scene, (0.5, -7, 2.5), (0, 0, 1.0))
+    return scene
+
+
+PARITY = {builder.__name__: builder for builder in (
+    glass_sphere_checker, glass_monkey_hdri, metal_glass_sun_point, glass_instances_ortho,
+    textured_floor_spot_area, dense_glass_mesh)}
+LIMITS = {builder.__name__: builder for builder in (limits_caustics_bleeding_rough,)}
+ALL = {**PARITY, **LIMITS}
+
+
+def build(name, width, height, assets):
+    """Build scene `name` (a key of ALL) at width x height; textures go into the folder `assets`."""
+    return ALL[name](width, height, assets)
+
+
+def describe(name):
+    """The builder's docstring as one line."""
+    return " ".join(ALL[name].__doc__.split())
