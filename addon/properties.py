@@ -33,6 +33,30 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="Filter Width",
         description="Width in pixels of the Blackman-Harris pixel filter (Cycles' default is 1.5)",
         default=1.5, min=0.01, soft_max=5.0, max=10.0, subtype="PIXEL")
+    light_samples: IntProperty(
+        name="Light Samples",
+        description="Soft shadows: N gives N x N shadow rays per shaded point towards each light with a size "
+                    "(point/spot radius, sun angle, area lights). 1 = one ray to the light's centre",
+        default=2, min=1, soft_max=8, max=32)
+    env_samples: IntProperty(
+        name="World Samples",
+        description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles. "
+                    "0 = the classic Whitted ambient term: the world's mean colour, never occluded",
+        default=4, min=0, soft_max=64, max=1024)
+    glossy_samples: IntProperty(
+        name="Glossy Samples",
+        description="Rays spread over the lobe of rough reflections and refractions at the first hit "
+                    "(distributed ray tracing; one ray deeper down). 0 = always perfectly sharp, the classic look",
+        default=4, min=0, soft_max=32, max=256)
+    adaptive_threshold: FloatProperty(
+        name="Adaptive Threshold",
+        description="Adaptive supersampling: pixels whose samples differ by more than this (tone-mapped "
+                    "luminance) get Adaptive Samples more rays, as in Whitted's 1980 paper. 0 = off",
+        default=0.02, min=0.0, max=1.0, precision=3, step=0.1)
+    adaptive_samples: IntProperty(
+        name="Adaptive Samples",
+        description="M: M x M extra camera rays in each pixel that adaptive supersampling refines",
+        default=4, min=0, soft_max=8, max=32)
     threads: IntProperty(
         name="Threads",
         description="Ray-casting threads (0 = one per CPU core)",
@@ -86,6 +110,11 @@ def settings_from_scene(scene, view_layer):
         filter_width=whitted.filter_width,
         threads=whitted.threads,
         tile_size=whitted.tile_size,
+        light_samples=whitted.light_samples,
+        env_samples=whitted.env_samples,
+        glossy_samples=whitted.glossy_samples,
+        adaptive_threshold=whitted.adaptive_threshold,
+        adaptive_samples=whitted.adaptive_samples,
         depth_pass=bool(view_layer.use_pass_z),
         normal_pass=bool(view_layer.use_pass_normal),
         film_transparent=bool(render.film_transparent),

@@ -47,6 +47,25 @@ class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
         column.prop(settings, "shadows")
 
 
+class WHITTED_RENDER_PT_sampling(WhittedPanel, bpy.types.Panel):
+    bl_label = "Sampling"
+    bl_context = "render"
+    bl_parent_id = "WHITTED_RENDER_PT_settings"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.whitted
+        column = layout.column()
+        column.prop(settings, "light_samples")
+        column.prop(settings, "env_samples")
+        column.prop(settings, "glossy_samples")
+        column = layout.column(heading="Adaptive")
+        column.prop(settings, "adaptive_threshold")
+        column.prop(settings, "adaptive_samples")
+
+
 class WHITTED_RENDER_PT_film(WhittedPanel, bpy.types.Panel):
     bl_label = "Film"
     bl_context = "render"
@@ -125,5 +144,5 @@ def unregister():
         panel.COMPAT_ENGINES.discard(ENGINE)
 
 
-classes = (WHITTED_RENDER_PT_settings, WHITTED_RENDER_PT_film, WHITTED_RENDER_PT_performance,
+classes = (WHITTED_RENDER_PT_settings, WHITTED_RENDER_PT_sampling, WHITTED_RENDER_PT_film, WHITTED_RENDER_PT_performance,
            WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings)
