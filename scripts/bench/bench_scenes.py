@@ -14,6 +14,11 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 # Frame size of every scene that is not about frame size: a quarter of 1080p keeps make bench short.
 SMALL = (960, 540)
+# make compare's scenes, frame size, folder and reference samples: rows built from them can be scored
+# against its cached high-sample Cycles renders (<COMPARE_OUT>/cache).
+COMPARE_SIZE = (480, 270)
+COMPARE_OUT = pathlib.Path(__file__).resolve().parents[2] / "out" / "compare"
+COMPARE_REFERENCE_SAMPLES = 2048
 
 
 def _classic(width, height, samples=2):
@@ -117,6 +122,14 @@ def instances(count_per_side=10):
     return scene
 
 
+def compare_scene(name):
+    """make compare's scene `name` (scripts/compare/scenes.py) at its frame size, engine WHITTED."""
+    import scenes as compare_scenes   # scripts/compare is on sys.path (render_one.py puts it there)
+    scene = compare_scenes.build(name, *COMPARE_SIZE, COMPARE_OUT / "assets")
+    scene.render.engine = "WHITTED"
+    return scene
+
+
 # name -> (builder, whether Cycles renders it too, whether its images are written). The table's order.
 # glass_sphere_0 is the RSS baseline of the triangle scaling rows; the 8K render is about memory only
 # (its EXR would be 530 MB).
@@ -130,7 +143,11 @@ SCENES = {
     "glass_suzanne_1m": (glass_suzanne, True, True),
     "instances_1000": (instances, True, True),
     "classic_8k_memory": (lambda: classic(7680, 4320, samples=1), False, False),
+    "compare_glass_sphere_checker": (lambda: compare_scene("glass_sphere_checker"), True, True),
+    "compare_dense_glass_mesh": (lambda: compare_scene("dense_glass_mesh"), True, True),
 }
+# The rows that are make compare's scenes: name -> its name there.
+COMPARE_ROWS = {"compare_glass_sphere_checker": "glass_sphere_checker", "compare_dense_glass_mesh": "dense_glass_mesh"}
 
 
 def build(name):

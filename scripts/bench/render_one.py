@@ -8,6 +8,7 @@ mark (taken right after the Whitted render, before Cycles runs).
 """
 import argparse
 import json
+import os
 import pathlib
 import resource
 import sys
@@ -34,6 +35,22 @@ def render(bpy, engines, scene, path):
     if result != {"FINISHED"}:
         sys.exit(f"bench: rendering {scene.name} with {scene.render.engine} failed: {result}")
     return time.perf_counter() - started
+
+
+def compare_reference(bpy, bench_scenes, engines, name):
+    """Where make compare caches its high-sample Cycles render of this row's scene (None if it is not one of its
+    scenes); the file may not exist yet. The key is make compare's own (scripts/compare/run.py cache_key)."""
+    if name not in bench_scenes.COMPARE_ROWS:
+        return None
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "compare_run", pathlib.Path(__file__).resolve().parents[1] / "compare" / "run.py")
+    compare_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare_run)
+    width, height = bench_scenes.COMPARE_SIZE
+    compare_name, samples = bench_scenes.COMPARE_ROWS[name], bench_scenes.COMPARE_REFERENCE_SAMPLES
+    key = compare_run.cache_key(compare_name, {"width": width, "height": height}, samples, 0, engines.WHITTED_PATHS)
+    return str(bench_scenes.COMPARE_OUT / "cache" / f"{compare_name}-cycles{samples}-{key}.exr")
 
 
 def main():
@@ -67,6 +84,7 @@ def main():
     build_seconds = time.perf_counter() - started
 
     rss_before = rss_mb("VmRSS")
+    load_before = os.getloadavg()[0]
     whitted_image = None if arguments.no_images else out / f"{arguments.scene}_whitted.exr"
     wall_seconds = render(bpy, engines, scene, whitted_image)
     peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KB on Linux
@@ -93,6 +111,8 @@ def main():
         "threads": stats.get("threads"),
         "scene_build_seconds": build_seconds,
         "rss_before_render_mb": rss_before,
+        # Other work on the machine slows every timing: the 1-minute load average when Whitted started.
+        "load_average": load_before,
         "peak_rss_mb": peak_rss,
         "whitted_image": str(whitted_image) if whitted_image else None,
         "cycles_samples": None,
@@ -100,6 +120,7 @@ def main():
         "cycles_image": None,
     }
 
+    record["reference_image"] = compare_reference(bpy, bench_scenes, engines, arguments.scene)
     if arguments.cycles:
         engines.use_cycles(scene, arguments.cycles_samples)
         cycles_image = None if arguments.no_images else out / f"{arguments.scene}_cycles{arguments.cycles_samples}.exr"

@@ -4,6 +4,7 @@
 """
 import json
 import math
+import os
 import pathlib
 import sys
 
@@ -12,8 +13,6 @@ EMBREE_BVH_BYTES_PER_TRIANGLE = 70
 TARGET_EMBREE_RATIO, AIM_EMBREE_RATIO = 2.0, 1.5
 TARGET_EXPORT_TRIANGLES_PER_SECOND = 5e6
 TARGET_BYTES_PER_TRIANGLE = 200
-# The references of make compare (helper scripts/compare): <cache>/<scene>.exr, a high-sample Cycles render.
-COMPARE_CACHE = pathlib.Path("compare") / "cache"
 
 COLUMNS = [
     # header, record -> text
@@ -31,7 +30,18 @@ COLUMNS = [
     ("peak MB", lambda r: f"{r['peak_rss_mb']:.0f}"),
     ("FLIP W", lambda r: "-" if r.get("flip_whitted") is None else f"{r['flip_whitted']:.3f}"),
     ("FLIP C64", lambda r: "-" if r.get("flip_cycles64") is None else f"{r['flip_cycles64']:.3f}"),
+    ("load", lambda r: "-" if r.get("load_average") is None else f"{r['load_average']:.1f}"),
 ]
+
+
+def machine():
+    """'<n> CPUs, <model name>' of this machine (os.cpu_count and /proc/cpuinfo)."""
+    model = "unknown CPU"
+    for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            model = line.split(":", 1)[1].strip()
+            break
+    return f"{os.cpu_count()} CPUs, {model}"
 
 
 def ratio(record):
@@ -126,15 +136,14 @@ def targets(records):
 
 def flip_scores(record, out):
     """flip_whitted / flip_cycles64 against make compare's cached reference for this scene, when there is one."""
-    scores = {"flip_whitted": None, "flip_cycles64": None, "reference_image": None}
-    reference = pathlib.Path(out) / COMPARE_CACHE / f"{record['scene']}.exr"
-    if not reference.is_file():
+    scores = {"flip_whitted": None, "flip_cycles64": None}
+    reference = record.get("reference_image")
+    if not reference or not pathlib.Path(reference).is_file():
         return scores
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "compare"))
     import engines   # make compare's EXR reader and FLIP, so both targets score images the same way
     import metrics
     expected = engines.read_exr(reference)
-    scores["reference_image"] = str(reference)
     for key, image in (("flip_whitted", record["whitted_image"]), ("flip_cycles64", record["cycles_image"])):
         if image:
             actual = engines.read_exr(image)

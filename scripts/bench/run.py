@@ -69,7 +69,7 @@ def main():
     print(report.table(records))
     print()
     print(report.targets(records))
-    print(f"\nbench: {len(records)} scenes in {total / 60:.1f} min; records in {json_path}")
+    print(f"\nbench: {len(records)} scenes in {total / 60:.1f} min on {report.machine()}; records in {json_path}")
 
 
 def run_scene(name, env, images, user_folder, arguments):

@@ -1,0 +1,93 @@
+"""Where the tracer's time goes on one benchmark scene: export it with Blender (the whitted.export_scene
+operator, as File > Export does), then run tracer.render under cProfile in this plain Python process.
+
+    .venv/bin/python scripts/bench/profile_scene.py glass_sphere_1m --zip dist/whitted-0.1.0-linux_x64.zip
+
+cProfile only sees the thread that enables it, and the tracer renders tiles on a thread pool, so every
+tile runs under its own profiler here and the statistics are merged at the end.
+"""
+import argparse
+import cProfile
+import os
+import pathlib
+import pstats
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+
+EXPORT = """
+import sys, bpy
+sys.path.insert(0, {here!r})
+result = bpy.ops.extensions.package_install_files(repo="user_default", filepath={zip!r}, enable_on_install=True)
+assert result == {{"FINISHED"}}, result
+import bench_scenes
+bench_scenes.build({scene!r})
+result = bpy.ops.whitted.export_scene(filepath={npz!r})
+assert result == {{"FINISHED"}}, result
+"""
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scene")
+    parser.add_argument("--zip", required=True)
+    parser.add_argument("--npz", help="use (or keep) the exported scene here")
+    parser.add_argument("--top", type=int, default=30)
+    parser.add_argument("--stats", help="write the merged pstats here")
+    arguments = parser.parse_args()
+
+    npz = pathlib.Path(arguments.npz or tempfile.gettempdir() + f"/whitted-{arguments.scene}.npz").resolve()
+    if not npz.is_file():
+        user_folder = tempfile.mkdtemp(prefix="whitted-profile-user-")
+        try:
+            code = EXPORT.format(here=str(HERE), zip=str(pathlib.Path(arguments.zip).resolve()),
+                                 scene=arguments.scene, npz=str(npz))
+            subprocess.run([sys.executable, "-c", code], check=True, cwd=tempfile.gettempdir(),
+                           env=dict(os.environ, BLENDER_USER_RESOURCES=user_folder))
+        finally:
+            shutil.rmtree(user_folder, ignore_errors=True)
+
+    sys.path.insert(0, str(REPO))
+    import tracer
+    from tracer import integrator
+
+    scene = tracer.Scene.load(str(npz))
+    profiles, lock = [], threading.Lock()
+    render_tile = integrator._render_tile
+
+    def profiled_tile(*args, **kwargs):
+        profile = cProfile.Profile()
+        try:
+            return profile.runcall(render_tile, *args, **kwargs)
+        finally:
+            with lock:
+                profiles.append(profile)
+
+    integrator._render_tile = profiled_tile
+    started = time.perf_counter()
+    result = tracer.render(scene)
+    wall = time.perf_counter() - started
+    stats = result.stats
+    print(f"{arguments.scene}: {scene.mesh.triangle_count:,} triangles, {scene.camera.width}x{scene.camera.height}, "
+          f"{stats['rays']:,} rays; render {stats['render_seconds']:.2f} s (wall {wall:.2f} s under cProfile), "
+          f"embree {stats['embree_seconds']:.2f} s ({stats['embree_thread_seconds']:.2f} thread-s, "
+          f"{stats['threads']} threads)")
+    merged = pstats.Stats(profiles[0])
+    for profile in profiles[1:]:
+        merged.add(profile)
+    if arguments.stats:
+        merged.dump_stats(arguments.stats)
+    print("\nthread-seconds by own time (tottime), all tiles:")
+    merged.sort_stats("tottime").print_stats(arguments.top)
+    print("\nby cumulative time:")
+    merged.sort_stats("cumulative").print_stats(arguments.top)
+
+
+if __name__ == "__main__":
+    main()

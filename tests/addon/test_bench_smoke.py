@@ -1,0 +1,46 @@
+"""make bench's per-scene runner on one small scene: every field of the record is there and sane (no timings judged)."""
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+BENCH = REPO / "scripts" / "bench"
+FIELDS = ("scene", "triangles", "pixels", "samples", "rays", "render_seconds", "embree_seconds", "export_seconds",
+          "peak_rss_mb", "cycles_seconds")
+
+
+def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
+    record_path = tmp_path / "record.json"
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
+    finished = subprocess.run(
+        [sys.executable, str(BENCH / "render_one.py"), "glass_sphere_10k", "--resolution", "64x36",
+         "--out", str(tmp_path), "--record", str(record_path), "--cycles", "--cycles-samples", "1"],
+        env=env, capture_output=True, text=True, timeout=300, cwd=tempfile.gettempdir())
+    assert finished.returncode == 0, finished.stdout[-2000:] + finished.stderr[-2000:]
+    record = json.loads(record_path.read_text())
+
+    missing = [field for field in FIELDS if field not in record]
+    assert not missing, f"record lacks {missing}: {record}"
+    assert record["scene"] == "glass_sphere_10k"
+    # A sphere of about 10,000 triangles, the mirror sphere (64 x 32 UV sphere: 3,968) and the two-triangle floor.
+    assert abs(record["triangles"] - (10_000 + 3_968 + 2)) <= 100, record["triangles"]
+    assert (record["width"], record["height"], record["pixels"]) == (64, 36, 64 * 36)
+    assert record["samples"] == 4                                   # default Samples 2: 2 x 2 camera rays
+    assert record["primary_rays"] >= record["pixels"]                # adaptive sampling may add camera rays
+    assert record["rays"] == record["primary_rays"] + record["shadow_rays"] + record["secondary_rays"]
+    for field in ("render_seconds", "embree_seconds", "export_seconds", "whitted_wall_seconds", "cycles_seconds"):
+        assert math.isfinite(record[field]) and record[field] > 0, (field, record[field])
+    assert record["embree_seconds"] <= record["embree_thread_seconds"] + 1e-9
+    assert record["peak_rss_mb"] >= record["rss_before_render_mb"] > 50
+    assert record["cycles_samples"] == 1
+    for image in (record["whitted_image"], record["cycles_image"]):
+        assert pathlib.Path(image).is_file(), image
+
+    # The table and the targets print for any set of records, including one without the scaling rows.
+    sys.path.insert(0, str(BENCH))
+    import report
+    assert "glass_sphere_10k" in report.table([record]) and report.targets([record]) is not None
