@@ -23,7 +23,7 @@ from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
 from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION, SceneError,
                     Settings)
-from .textures import sample_textures, world_average, world_radiance
+from .textures import EnvironmentSampler, sample_textures, world_average, world_radiance
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
 # this many extra layers are followed at most.
@@ -112,6 +112,8 @@ class _Context:
         self.has_emission = bool(np.any(scene.materials.emission > 0))
         self.has_alpha = bool(np.any(scene.materials.alpha < 1))
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
+        self.environment_sampler = EnvironmentSampler(scene.world) if self.env_sampling and scene.world.has_image \
+            else None
         # All material columns in one float32 table: one gather per bounce instead of one per field.
         m = scene.materials
         self.table = np.ascontiguousarray(np.concatenate([
@@ -229,7 +231,7 @@ class _Hits:
         return self._below
 
 
-def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
+def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     """Shade a batch of hits; add their light to color (n_samples, 3) and return the rays they spawn.
 
     Returns (spawned rays or None, hits).
@@ -300,9 +302,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, row, color,
-                  counts)
+                  counts, budget.light_samples)
     if ctx.env_sampling:
-        _world_light(ctx, hits, diffuse, color, counts)
+        _world_light(ctx, hits, diffuse, color, counts, budget.env_samples)
 
     # Secondary rays.
     spawned = []
@@ -317,7 +319,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts):
         spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
                               sampling.child_keys(rays.key[keep], sampling.BRANCH_REFLECT)))
     if np.any(glossy):
-        spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha))
+        spawned.append(_glossy_rays(hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
+                                    budget.glossy_samples))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
@@ -376,10 +379,10 @@ def _spawn(rays, index, origin, direction, throughput, depth, keys):
                  np.zeros(count, np.float32), keys)
 
 
-def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha):
+def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
     """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down."""
     rays = hits.rays
-    count = np.where(rays.depth[index] == 0, ctx.settings.glossy_samples, 1)
+    count = np.where(rays.depth[index] == 0, samples, 1)
     rows = np.repeat(index, count)
     share = np.repeat(1.0 / count, count).astype(np.float32)
     a = glossy_alpha[rows]
@@ -432,7 +435,7 @@ def _transmittance(ctx, origins, directions, distances):
     return transmittance
 
 
-def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts):
+def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts, per_axis):
     """Lambert and GGX highlight from every light, behind shadow rays (N x N of them for soft lights)."""
     lights = ctx.lights
     if not lights.count:
@@ -441,7 +444,6 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
     responsive = np.flatnonzero(rough | (_max3(diffuse) > 0))
     if not len(responsive):
         return
-    per_axis = ctx.settings.light_samples
     origins, directions, distances, contributions, pixels = [], [], [], [], []
     for light in range(lights.count):
         if per_axis > 1 and is_soft(lights, light):
@@ -496,21 +498,40 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     return (r[:, 26, None] * fresnel) * lobe[:, None]
 
 
-def _world_light(ctx, hits, diffuse, color, counts):
-    """World light on diffuse surfaces, occluded as in Cycles: env_samples cosine-distributed rays per hit."""
+def _world_light(ctx, hits, diffuse, color, counts, samples):
+    """World light on diffuse surfaces, occluded as in Cycles.
+
+    `samples` rays per hit: cosine-distributed, and for an HDRI half of them drawn by the image's
+    luminance, combined with the balance heuristic: each ray adds f L cos / sum_k n_k p_k.
+    """
     rays = hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
     if not len(receiving):
         return
-    samples = ctx.settings.env_samples
+    sampler = ctx.environment_sampler
+    by_image = samples // 2 if sampler is not None else 0
+    by_cosine = samples - by_image
     rows = np.repeat(receiving, samples)
-    directions = _cosine_directions(hits.shading[rows], sampling.jittered(rays.key[receiving], samples, sampling.WORLD))
-    above = np.flatnonzero(optics.dot(directions, hits.geometric[rows]) > 0)
-    rows, directions = rows[above], directions[above]
+    keys = rays.key[receiving]
+    directions = np.empty((len(receiving), samples, 3), np.float32)
+    # each technique stratifies its own set of samples over the whole unit square
+    uv = sampling.jittered(keys, by_cosine, sampling.WORLD)
+    directions[:, :by_cosine] = _cosine_directions(np.repeat(hits.shading[receiving], by_cosine, axis=0),
+                                                   uv).reshape(-1, by_cosine, 3)
+    if by_image:
+        uv = sampling.jittered(keys, by_image, sampling.WORLD_IMAGE)
+        directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
+    directions = directions.reshape(-1, 3)
+    cos = optics.dot(directions, hits.shading[rows])
+    above = np.flatnonzero((cos > 0) & (optics.dot(directions, hits.geometric[rows]) > 0))
+    rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):
         return
-    # With cosine sampling, albedo / pi * L * cos / pdf = albedo * L.
-    light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * np.float32(1 / samples)
+    density = by_cosine * cos / np.pi
+    if by_image:
+        density = density + by_image * sampler.pdf(directions)
+    weight = (cos / np.pi / density).astype(np.float32)
+    light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * weight[:, None]
     keep = np.flatnonzero(_max3(light) > 0)
     rows, directions, light = rows[keep], directions[keep], light[keep]
     ctx.check_cancel()
@@ -519,7 +540,14 @@ def _world_light(ctx, hits, diffuse, color, counts):
     _accumulate(color, rays.pixel[rows], light * visible[:, None])
 
 
-def _trace(ctx, px, py, keys, counts, passes):
+class _Budget:
+    """Per camera sample: N x N light samples, world rays and glossy rays at the first hit."""
+
+    def __init__(self, light_samples, env_samples, glossy_samples):
+        self.light_samples, self.env_samples, self.glossy_samples = light_samples, env_samples, glossy_samples
+
+
+def _trace(ctx, px, py, keys, counts, passes, budget):
     """Trace camera samples at film positions px, py (n,) to completion.
 
     Returns per-sample color (n, 3) float64, coverage (n,), and, when passes, depth (n,) and the
@@ -560,7 +588,7 @@ def _trace(ctx, px, py, keys, counts, passes):
             break
         hit_rays = rays if len(hit) == len(rays) else rays.take(hit)
         rays, hits, alpha = _shade(ctx, hit_rays, triangle[hit], t[hit], u[hit], v[hit], raw_normal[hit], color,
-                                   counts)
+                                   counts, budget)
         camera = np.flatnonzero(hit_rays.camera)
         # every camera-path ray hits a different sample, so plain indexing accumulates correctly
         coverage[hit_rays.pixel[camera]] += hit_rays.cover[camera] * alpha[camera]
@@ -583,7 +611,8 @@ def _render_tile(ctx, x0, y0, width, height, region):
     counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
     frame_width = ctx.scene.camera.width
     px, py, _, keys = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width, frame_width)
-    color, coverage, depth, normal = _trace(ctx, px, py, keys, counts, passes)
+    budget = _Budget(settings.light_samples, settings.env_samples, settings.glossy_samples)
+    color, coverage, depth, normal = _trace(ctx, px, py, keys, counts, passes, budget)
     sample_color = color.reshape(pixels, spp, 3)
     total = sample_color.sum(axis=1)
     total_coverage = coverage.reshape(pixels, spp).sum(axis=1)
@@ -603,7 +632,10 @@ def _render_tile(ctx, x0, y0, width, height, region):
             ctx.check_cancel()
             rx, ry, _, keys = film_samples(x0 + refine % width, y0 + refine // width, settings.adaptive_samples,
                                            settings.filter_width, frame_width, sampling.ADAPTIVE)
-            color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, counts, False)
+            # The extra camera rays already spread light, world and glossy sampling over the pixel: each
+            # carries one sample of each, keeping the rays per pixel in proportion.
+            refined = _Budget(1, min(settings.env_samples, 1), min(settings.glossy_samples, 1))
+            color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, counts, False, refined)
             total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
             total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)
             weight[refine] += extra

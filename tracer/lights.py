@@ -102,7 +102,7 @@ def illuminate(lights, index, points, samples=None):
             cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
             sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
             phi = 2 * np.pi * samples[:, 1]
-            tangent, bitangent = orthonormal_basis(axis.astype(np.float64))
+            tangent, bitangent = orthonormal_basis(axis.astype(np.float32))
             cone = (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
                     + axis * cos_theta[:, None])
             along = center_distance * cos_theta

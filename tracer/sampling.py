@@ -7,10 +7,20 @@ renders the same whatever the tile size, thread count or border region around it
 import numpy as np
 
 # Purposes: one stream each, so no two uses of a ray's key coincide.
-FILM_X, FILM_Y, LIGHT, WORLD, GLOSSY, REFRACT = range(1, 7)
+FILM_X, FILM_Y, LIGHT, WORLD, WORLD_IMAGE, GLOSSY, REFRACT = range(1, 8)
 # Branch numbers for child keys.
 BRANCH_REFLECT, BRANCH_REFRACT, BRANCH_THROUGH, BRANCH_CHANNEL, BRANCH_GLOSSY = range(1, 6)
 ADAPTIVE = 0x9E3779B9
+
+
+def _mix(h):
+    """The "lowbias32" finaliser: a bijective, well-mixed scramble of uint32 values (in place)."""
+    h ^= h >> np.uint32(16)
+    h *= np.uint32(0x7FEB352D)
+    h ^= h >> np.uint32(15)
+    h *= np.uint32(0x846CA68B)
+    h ^= h >> np.uint32(16)
+    return h
 
 
 def hash32(*values):
@@ -19,13 +29,18 @@ def hash32(*values):
         h = np.full(np.broadcast(*values).shape, 0x811C9DC5, np.uint32)
         for value in values:
             h ^= np.asarray(value).astype(np.uint32)
-            # the "lowbias32" finaliser
-            h ^= h >> np.uint32(16)
-            h *= np.uint32(0x7FEB352D)
-            h ^= h >> np.uint32(15)
-            h *= np.uint32(0x846CA68B)
-            h ^= h >> np.uint32(16)
+            _mix(h)
     return h
+
+
+def _draw(keys, purpose, index, dimension):
+    """One mixing round over keys (already well mixed) offset by the other inputs: cheap and sufficient."""
+    salt = np.uint32((purpose * 0x85EBCA6B ^ dimension * 0xC2B2AE35 ^ 0x27D4EB2F) & 0xFFFFFFFF)
+    with np.errstate(over="ignore"):
+        h = np.asarray(keys, np.uint32) ^ salt
+        if not np.isscalar(index) or index:
+            h = h + np.asarray(index, np.uint32) * np.uint32(0x9E3779B9)
+        return _mix(h)
 
 
 def to_unit(h):
@@ -35,7 +50,7 @@ def to_unit(h):
 
 def uniform(keys, purpose, index=0, dimension=0):
     """Uniform numbers in [0, 1) (float64) for keys (n,) and the given purpose / index / dimension."""
-    return to_unit(hash32(keys, purpose, index, dimension))
+    return to_unit(_draw(keys, purpose, index, dimension))
 
 
 def stratified(keys, per_axis, purpose):

@@ -115,3 +115,63 @@ def world_average(world):
     weights = np.cos(latitude)
     rows = world.image.astype(np.float64).mean(axis=1)
     return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
+
+
+def equirectangular_direction(u, v):
+    """Inverse of equirectangular_uv: unit world directions (n, 3) for image coordinates u, v (n,)."""
+    phi = (np.asarray(u, np.float64) - 0.5) * 2 * np.pi
+    elevation = (np.asarray(v, np.float64) - 0.5) * np.pi
+    return np.stack([-np.cos(phi) * np.cos(elevation), np.sin(phi) * np.cos(elevation), np.sin(elevation)], axis=1)
+
+
+class EnvironmentSampler:
+    """Importance sampling of an equirectangular world by texel luminance times solid angle."""
+
+    def __init__(self, world):
+        image = world.image.astype(np.float64)
+        self.height, self.width = image.shape[:2]
+        self.rotation = world.rotation.astype(np.float64)
+        luminance = np.maximum(image[..., 0] * 0.2126 + image[..., 1] * 0.7152 + image[..., 2] * 0.0722, 0)
+        # Bilinear lookups spread a bright texel into its neighbours: sample by the 3 x 3 maximum so that
+        # every direction the filtered image lights up gets a fair share of samples.
+        spread = np.maximum(luminance, np.maximum(np.roll(luminance, 1, axis=1), np.roll(luminance, -1, axis=1)))
+        luminance = spread.copy()
+        luminance[1:] = np.maximum(luminance[1:], spread[:-1])
+        luminance[:-1] = np.maximum(luminance[:-1], spread[1:])
+        elevation = ((np.arange(self.height) + 0.5) / self.height - 0.5) * np.pi
+        weight = luminance * np.cos(elevation)[:, None]
+        # a floor keeps every direction possible, so the estimate stays unbiased where the image is black
+        weight += max(weight.mean(), 1e-12) * 1e-3
+        rows = weight.sum(axis=1)
+        self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
+        self.column_cdf = np.concatenate([np.zeros((self.height, 1)), np.cumsum(weight, axis=1)], axis=1)
+        self.column_cdf /= self.column_cdf[:, -1:]
+        self.texel_probability = weight / weight.sum()
+
+    def sample(self, samples):
+        """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""
+        row = np.clip(np.searchsorted(self.row_cdf, samples[:, 0], side="right") - 1, 0, self.height - 1)
+        # invert each sample's row CDF with one flat search: sample i's row is shifted into [i, i + 1]
+        shift = np.arange(len(row))
+        flat = (self.column_cdf[row] + shift[:, None]).ravel()
+        column = np.searchsorted(flat, samples[:, 1] + shift, side="right") - 1 - shift * (self.width + 1)
+        column = np.clip(column, 0, self.width - 1)
+        # a uniform point inside the chosen texel (reuse the leftover precision of the samples)
+        low = self.column_cdf[row, column]
+        high = self.column_cdf[row, column + 1]
+        inside_u = np.clip((samples[:, 1] - low) / np.maximum(high - low, 1e-30), 0, 1)
+        low_r, high_r = self.row_cdf[row], self.row_cdf[row + 1]
+        inside_v = np.clip((samples[:, 0] - low_r) / np.maximum(high_r - low_r, 1e-30), 0, 1)
+        u = (column + inside_u) / self.width
+        v = (row + inside_v) / self.height
+        directions = equirectangular_direction(u, v) @ self.rotation
+        return directions.astype(np.float32), self.pdf(directions)
+
+    def pdf(self, directions):
+        """Solid-angle density (n,) of sample() for world directions (n, 3)."""
+        u, v = equirectangular_uv(np.asarray(directions, np.float64) @ self.rotation.T)
+        column = np.clip((u * self.width).astype(np.int64), 0, self.width - 1)
+        row = np.clip((v * self.height).astype(np.int64), 0, self.height - 1)
+        elevation = (v - 0.5) * np.pi
+        solid_angle = (2 * np.pi / self.width) * (np.pi / self.height) * np.maximum(np.cos(elevation), 1e-8)
+        return self.texel_probability[row, column] / solid_angle

@@ -315,3 +315,49 @@ def test_transparent_shadows_pass_one_minus_alpha():
         (0, 0, 0.5), (0, 0, 0), up=(0, 1, 0), width=1, height=1, lens=5000), scene.lights, scene.world)
     value = render(scene, settings()).combined[0, 0, 0]
     assert value == pytest.approx(0.75 / np.pi, rel=1e-5)
+
+
+def sun_sky_image(height=64, width=128):
+    """A dim blue sky with a small, 2000x brighter sun 40 degrees up; scene-linear, rows bottom-up."""
+    image = np.zeros((height, width, 3), np.float32)
+    image[height // 2:] = (0.2, 0.3, 0.5)
+    row = int((40 / 180 + 0.5) * height)
+    image[row:row + 2, 40:42] = 400.0
+    return image
+
+
+def hemisphere_irradiance(image):
+    """Irradiance on an upward plane from an equirectangular image: sum of L cos dOmega over texels."""
+    height, width = image.shape[:2]
+    elevation = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
+    solid_angle = (2 * np.pi / width) * (np.pi / height) * np.cos(elevation)
+    cos = np.maximum(np.sin(elevation), 0)
+    return np.einsum("hwc,h->c", image.astype(np.float64), solid_angle * cos)
+
+
+def test_environment_sampler_density_matches_its_samples():
+    from tracer.textures import EnvironmentSampler
+    world = World(image=sun_sky_image())
+    sampler = EnvironmentSampler(world)
+    rng = np.random.default_rng(3)
+    directions, pdf = sampler.sample(rng.random((200_000, 2)))
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1, atol=1e-5)
+    # (a sample on a texel edge may be looked up in its neighbour: allow one in ten thousand)
+    assert np.mean(np.abs(pdf / sampler.pdf(directions) - 1) < 1e-4) > 0.9999
+    # the bright sun (with the texels its filtering reaches), 0.2 % of the sphere, gets most of the samples
+    assert np.mean(pdf > 20) > 0.5
+    # E[1 / pdf] over the samples is the solid angle: of the sky half, where every texel is lit (the black
+    # half has only the floor probability, which makes its share of the estimate too noisy to test)
+    upper = directions[:, 2] > 0
+    assert np.mean(upper / pdf) == pytest.approx(2 * np.pi, rel=0.01)
+
+
+def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature():
+    image = sun_sky_image()
+    expected = hemisphere_irradiance(image) / np.pi
+    mesh = merge(quad((0, 0, 0), (10, 0, 0), (0, 10, 0)))
+    scene = Scene(mesh, Materials.make([material_row(diffuse_color=(1, 1, 1))]), ortho_down((0, 0, 0), 2, 1e-3, 8),
+                  world=World(image=image))
+    value = render(scene, settings(samples=4, env_samples=16, adaptive_threshold=0)).combined[..., :3].mean(axis=(0, 1))
+    # 16k world rays in all: Monte Carlo noise well under 2 %
+    np.testing.assert_allclose(value, expected, rtol=0.02)
