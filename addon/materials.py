@@ -236,19 +236,21 @@ class Lobes:
     """The closures of a shader, premultiplied by their weights, so mixing is linear.
 
     Colour lobes (3,): diffuse, metal (weight x F0), mirror, emission; specular is coat x Specular Tint.
-    Scalars: metal_weight, coat, transmission, transparency; *_sum fields are weight x value, divided
-    out at the end.
+    Scalars: metal_weight, coat, transmission (refraction_only: the part of it from Refraction BSDFs),
+    transparency (coverage lost to Transparent BSDFs / Alpha; transparent_color is the light they pass);
+    *_sum fields are weight x value, divided out at the end.
     texture / mask: the one texture this shader uses and the TEX_* lobes it multiplies.
     """
 
-    FIELDS = COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "metal_weight", "coat", "coat_ior_sum",
-                            "transmission", "transparency", "roughness_sum", "roughness_weight")
+    FIELDS = COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "transparent_color", "metal_weight", "coat",
+                            "coat_ior_sum", "transmission", "refraction_only", "transparency", "roughness_sum",
+                            "roughness_weight")
 
     def __init__(self):
-        for name in COLOR_LOBES + ("transmission_tint_sum", "ior_sum"):
+        for name in COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "transparent_color"):
             setattr(self, name, np.zeros(3))
-        for name in ("metal_weight", "coat", "coat_ior_sum", "transmission", "transparency", "roughness_sum",
-                     "roughness_weight"):
+        for name in ("metal_weight", "coat", "coat_ior_sum", "transmission", "refraction_only", "transparency",
+                     "roughness_sum", "roughness_weight"):
             setattr(self, name, 0.0)
         self.texture, self.mask = -1, 0
 
@@ -319,6 +321,9 @@ def row_from_lobes(name, lobes):
         transmission_weight=transmission * opaque,
         transmission_color=lobes.transmission_tint_sum / transmission if transmission > 0 else np.ones(3),
         ior=lobes.ior_sum / transmission if transmission > 0 else np.full(3, 1.5),
+        glass_reflection=1.0 - lobes.refraction_only / transmission if transmission > 0 else 1.0,
+        # what passes straight through is not shaded, so it is not divided by alpha
+        transparent_color=lobes.transparent_color,
         roughness=lobes.roughness_sum / lobes.roughness_weight if lobes.roughness_weight > 0 else 0.5,
         alpha=alpha, texture=lobes.texture, texture_mask=lobes.mask if lobes.texture >= 0 else 0)
     for key, value in row.items():
@@ -477,6 +482,7 @@ def _principled(node, stack, context):
     if alpha < 1:
         lobes = lobes.scaled(alpha)
         lobes.transparency = 1 - alpha
+        lobes.transparent_color = np.full(3, 1 - alpha)
     return lobes
 
 
@@ -490,6 +496,8 @@ def _glass(node, stack, context):
     color, texture = _color(node.inputs["Color"], stack, context)
     lobes = Lobes()
     lobes.transmission = 1.0
+    # Cycles' Refraction BSDF has no Fresnel reflection: all of its light refracts.
+    lobes.refraction_only = 1.0 if node.type == "BSDF_REFRACTION" else 0.0
     _colored(lobes, "transmission", color, texture)
     ior = max(_value(node.inputs["IOR"], stack, context), 1e-3)
     lobes.ior_sum = tracer.dispersive_ior(ior, abbe_number(context.material)).astype(np.float64)
@@ -515,13 +523,15 @@ def _emission(node, stack, context):
 
 
 def _transparent(node, stack, context):
-    # The pass-through weight is the colour's luminance: rows have a scalar alpha, so the tint is lost.
+    # The colour is what passes straight through (and through shadows); coverage is 1 - its mean, as
+    # Cycles computes a pixel's alpha from the transparent closures' average weight.
     color, texture = _color(node.inputs["Color"], stack, context)
     if texture >= 0:
         color = color * context.textures.mean_color(texture)
         context.unsupported(f"{node.name}:Color", f"{_node_label(node)} with a texture (its mean colour is used)")
     lobes = Lobes()
-    lobes.transparency = float(np.clip(color @ LUMINANCE, 0, 1))
+    lobes.transparent_color = np.clip(np.asarray(color, np.float64), 0, None)
+    lobes.transparency = float(np.clip(np.mean(color), 0, 1))
     return lobes
 
 

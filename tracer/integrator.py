@@ -110,7 +110,7 @@ class _Context:
         self.camera_position = scene.camera.matrix[:3, 3].astype(np.float32)
         self.cancel_event = threading.Event()
         self.has_emission = bool(np.any(scene.materials.emission > 0))
-        self.has_alpha = bool(np.any(scene.materials.alpha < 1))
+        self.has_alpha = bool(np.any(scene.materials.transparent_color > 0))
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
         self.environment_sampler = EnvironmentSampler(scene.world) if self.env_sampling and scene.world.has_image \
             else None
@@ -119,7 +119,8 @@ class _Context:
         self.table = np.ascontiguousarray(np.concatenate([
             m.diffuse_color, m.specular_color, m.roughness[:, None], m.metal_color, m.metal_weight[:, None],
             m.mirror_color, m.coat_weight[:, None], m.coat_ior[:, None], m.transmission_weight[:, None],
-            m.transmission_color, m.ior, m.emission, m.alpha[:, None]], axis=1), np.float32)
+            m.transmission_color, m.ior, m.emission, m.alpha[:, None], m.transparent_color,
+            m.glass_reflection[:, None]], axis=1), np.float32)
 
     def check_cancel(self):
         if self.cancel_event.is_set():
@@ -248,7 +249,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     diffuse, specular_tint, metal, mirror = row[:, 0:3], row[:, 3:6], row[:, 7:10], row[:, 11:14]
     tint, ior, emission = row[:, 17:20], row[:, 20:23], row[:, 23:26]
     roughness, metal_weight, coat_weight, coat_ior = row[:, 6], row[:, 10], row[:, 14], row[:, 15]
-    transmission, alpha = row[:, 16], row[:, 26]
+    transmission, alpha, transparent, glass_reflection = row[:, 16], row[:, 26], row[:, 27:30], row[:, 30]
     if ctx.has_textures:
         texture = ctx.materials.texture[material]
         rows = np.flatnonzero(texture >= 0)
@@ -287,6 +288,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
             glass_fresnel[dispersive, channel] = _dielectric_fresnel(ctx, cos_o[glass[dispersive]],
                                                                      eta[dispersive, channel])
         glass_tint = transmission[glass, None] * tint[glass]
+        # The Refraction BSDF has no reflection lobe and refracts everything (glass_reflection 0).
+        glass_fresnel *= glass_reflection[glass, None]
         reflectance[glass] += glass_tint * glass_fresnel
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light.
     reflectance *= alpha[:, None]
@@ -359,9 +362,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
             branch = sampling.BRANCH_REFRACT if channel is None else sampling.BRANCH_CHANNEL
             spawned.append(_spawn(rays, index, hits.below[index], direction_t, weight, rays.depth[index] + 1,
                                   sampling.child_keys(rays.key[index], branch, channel or 0)))
-    through = np.flatnonzero(alpha < 1)
+    through = np.flatnonzero(_max3(transparent) > 0)
     if len(through):
-        weight = throughput[through] * (1.0 - alpha[through])[:, None]
+        weight = throughput[through] * transparent[through]
         ok = _max3(weight) >= minimum
         through, weight = through[ok], weight[ok]
         spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
@@ -408,14 +411,16 @@ def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
 
 
 def _transmittance(ctx, origins, directions, distances):
-    """Fraction (n,) float32 of light passing between origins and origin + distance * direction.
+    """Light passing between origins and origin + distance * direction: (n, 1) float32, or (n, 3) when
+    the scene has transparent materials.
 
-    Every surface blocks except materials with alpha < 1, which pass (1 - alpha) (Cycles'
-    transparent shadows); glass blocks, as Cycles' direct light does with caustics off.
+    Every surface blocks except materials that let light through (Transparent BSDF, Principled Alpha),
+    which pass their transparent colour (Cycles' transparent shadows); glass blocks, as Cycles' direct
+    light does with caustics off.
     """
     if not ctx.has_alpha:
-        return (~ctx.accel.occluded(origins, directions, distances)).astype(np.float32)
-    transmittance = np.ones(len(origins), np.float32)
+        return (~ctx.accel.occluded(origins, directions, distances)).astype(np.float32)[:, None]
+    transmittance = np.ones((len(origins), 3), np.float32)
     active = np.arange(len(origins))
     origins = origins.copy()
     remaining = distances.astype(np.float32).copy()
@@ -425,12 +430,11 @@ def _transmittance(ctx, origins, directions, distances):
         triangle, t, _, _, _ = ctx.accel.intersect(origins[active], directions[active], remaining[active])
         hit = triangle >= 0
         active = active[hit]
-        alpha = ctx.materials.alpha[ctx.scene.mesh.material_index[triangle[hit]]]
-        transmittance[active] *= 1.0 - alpha
+        transmittance[active] *= ctx.materials.transparent_color[ctx.scene.mesh.material_index[triangle[hit]]]
         step = t[hit] + ctx.offset_scene * 2
         origins[active] += directions[active] * step[:, None]
         remaining[active] -= step
-        active = active[(transmittance[active] > 0) & (remaining[active] > 0)]
+        active = active[(_max3(transmittance[active]) > 0) & (remaining[active] > 0)]
     transmittance[active] = 0.0
     return transmittance
 
@@ -477,8 +481,8 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         origins = np.concatenate(origins)
         visible = _transmittance(ctx, origins, np.concatenate(directions), np.concatenate(distances))
         counts["shadow_rays"] += len(origins)
-        lit = np.flatnonzero(visible > 0)
-        _accumulate(color, np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit, None])
+        lit = np.flatnonzero(_max3(visible) > 0 if visible.shape[1] == 3 else visible[:, 0] > 0)
+        _accumulate(color, np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit])
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
@@ -492,7 +496,7 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     eta = np.where(hits.front[rows], r[:, 20], 1.0 / r[:, 20])
     fresnel = (r[:, 14] * _dielectric_fresnel(ctx, cos_lh, r[:, 15]))[:, None] * r[:, 3:6] \
         + optics.fresnel_schlick(cos_lh, r[:, 7:10]) * r[:, 10, None] + r[:, 11:14] \
-        + (r[:, 16, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
+        + (r[:, 16, None] * r[:, 30, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
     lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(hits.cos_o[rows], 1e-6),
                 np.maximum(glossy_alpha[rows], 1e-4))
     return (r[:, 26, None] * fresnel) * lobe[:, None]
@@ -537,7 +541,7 @@ def _world_light(ctx, hits, diffuse, color, counts, samples):
     ctx.check_cancel()
     visible = _transmittance(ctx, hits.lifted[rows], directions, np.full(len(rows), 1e30, np.float32))
     counts["shadow_rays"] += len(rows)
-    _accumulate(color, rays.pixel[rows], light * visible[:, None])
+    _accumulate(color, rays.pixel[rows], light * visible)
 
 
 class _Budget:

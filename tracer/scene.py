@@ -113,7 +113,8 @@ class Materials:
     + metal_weight x metal (Schlick reflection, F0 = metal_color per channel) + mirror (constant reflectance)
     + coat (dielectric Fresnel reflection at coat_ior; what it reflects is taken from the diffuse)
     + transmission (glass: exact or Schlick Fresnel split into reflection and refraction, tinted).
-    alpha < 1 lets (1 - alpha) of the light pass straight through, shadows included.
+    alpha < 1 shades only alpha of the light with these lobes and lets transparent_color pass straight
+    through (also to shadow rays); alpha is the coverage the film sees.
     """
     names: np.ndarray               # (M,) str, material names (for messages)
     diffuse_color: np.ndarray       # (M, 3) float32, Lambert albedo (weights folded in)
@@ -131,10 +132,18 @@ class Materials:
     texture: np.ndarray             # (M,) int32, row in Textures multiplying the colours in texture_mask, -1 none
     texture_mask: np.ndarray        # (M,) int32, TEX_* bits: which colours the texture multiplies
     metal_weight: np.ndarray = None  # (M,) float32, weight of the metal lobe (Principled Metallic); None = 0
+    transparent_color: np.ndarray = None  # (M, 3) float32, light passing straight through; None = 1 - alpha
+    glass_reflection: np.ndarray = None  # (M,) float32, 1 = Glass (Fresnel split), 0 = Refraction BSDF (no
+    #                                       reflection: all light refracts); None = 1
 
     def __post_init__(self):
+        count = len(np.atleast_1d(self.roughness))
         if self.metal_weight is None:
-            self.metal_weight = np.zeros(len(np.atleast_1d(self.roughness)), np.float32)
+            self.metal_weight = np.zeros(count, np.float32)
+        if self.transparent_color is None:
+            self.transparent_color = np.repeat(1.0 - np.asarray(self.alpha, np.float32).reshape(-1, 1), 3, axis=1)
+        if self.glass_reflection is None:
+            self.glass_reflection = np.ones(count, np.float32)
         _check_fields(self, {
             "diffuse_color": (np.float32, (None, 3)), "specular_color": (np.float32, (None, 3)),
             "roughness": (np.float32, (None,)), "metal_color": (np.float32, (None, 3)),
@@ -143,13 +152,15 @@ class Materials:
             "transmission_color": (np.float32, (None, 3)), "ior": (np.float32, (None, 3)),
             "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
             "texture": (np.int32, (None,)), "texture_mask": (np.int32, (None,)),
-            "metal_weight": (np.float32, (None,)),
+            "metal_weight": (np.float32, (None,)), "transparent_color": (np.float32, (None, 3)),
+            "glass_reflection": (np.float32, (None,)),
         })
         self.names = np.asarray(self.names, dtype=str).reshape(-1)
         count = len(self.diffuse_color)
         _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
         for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
-                     "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight"):
+                     "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight",
+                     "transparent_color", "glass_reflection"):
             values = getattr(self, name)
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise SceneError(f"Materials.{name}: values must be finite and >= 0")
@@ -171,18 +182,24 @@ class Materials:
 def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=(0, 0, 0), roughness=0.5,
                  metal_color=(0, 0, 0), metal_weight=0.0, mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
                  transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
-                 alpha=1.0, texture=-1, texture_mask=0):
-    """One material row as a dict; the defaults are Blender's default grey diffuse."""
+                 alpha=1.0, texture=-1, texture_mask=0, transparent_color=None, glass_reflection=1.0):
+    """One material row as a dict; the defaults are Blender's default grey diffuse.
+
+    transparent_color defaults to (1 - alpha) grey: what Principled's Alpha lets through.
+    """
     ior = np.broadcast_to(np.asarray(ior, np.float32), (3,)).copy()
+    if transparent_color is None:
+        transparent_color = np.full(3, 1.0 - float(alpha), np.float32)
     return dict(names=name, diffuse_color=diffuse_color, specular_color=specular_color, roughness=roughness,
                 metal_color=metal_color, metal_weight=metal_weight, mirror_color=mirror_color, coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
-                emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask)
+                emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask,
+                transparent_color=transparent_color, glass_reflection=glass_reflection)
 
 
 def _empty_material_field(name):
     vector = {"diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
-              "emission"}
+              "emission", "transparent_color"}
     if name == "names":
         return np.zeros(0, dtype=str)
     return np.zeros((0, 3) if name in vector else (0,))

@@ -143,11 +143,14 @@ def test_glass_with_an_abbe_number_disperses(materials, tracer, fresh_file):
     assert rows.ior[0, 2] > rows.ior[0, 1] > rows.ior[0, 0]
 
 
-def test_refraction_is_a_glass_lobe(materials, tracer, fresh_file):
+def test_refraction_is_a_glass_lobe_without_reflection(materials, tracer, fresh_file):
     material, _, _ = new_material()
     single(material, "ShaderNodeBsdfRefraction", Color=(1, 0.5, 1, 1), IOR=1.33)
     rows, _, _ = row_of(materials, tracer, material)
-    assert_row(rows, transmission_weight=1.0, transmission_color=(1, 0.5, 1), ior=1.33)
+    assert_row(rows, transmission_weight=1.0, transmission_color=(1, 0.5, 1), ior=1.33, glass_reflection=0.0)
+    single(material, "ShaderNodeBsdfGlass", IOR=1.33)
+    rows, _, _ = row_of(materials, tracer, material)
+    assert_row(rows, transmission_weight=1.0, glass_reflection=1.0)
 
 
 def test_glossy_is_a_mirror(materials, tracer, fresh_file):
@@ -171,14 +174,14 @@ def test_emission(materials, tracer, fresh_file):
     assert_row(rows, emission=(8, 4, 2), diffuse_color=0.0)
 
 
-def test_transparent_alpha_is_one_minus_luminance(materials, tracer, fresh_file):
+def test_transparent_passes_its_colour_and_covers_one_minus_its_mean(materials, tracer, fresh_file):
     material, _, _ = new_material()
     single(material, "ShaderNodeBsdfTransparent", Color=(1, 1, 1, 1))
     rows, _, _ = row_of(materials, tracer, material)
-    assert_row(rows, alpha=0.0)
-    single(material, "ShaderNodeBsdfTransparent", Color=(0.5, 0.5, 0.5, 1))
+    assert_row(rows, alpha=0.0, transparent_color=1.0)
+    single(material, "ShaderNodeBsdfTransparent", Color=(0.9, 0.6, 0.0, 1))
     rows, _, _ = row_of(materials, tracer, material)
-    assert_row(rows, alpha=0.5)
+    assert_row(rows, alpha=0.5, transparent_color=(0.9, 0.6, 0.0))
 
 
 def test_mix_shader_at_a_quarter(materials, tracer, fresh_file):
@@ -199,7 +202,7 @@ def test_mix_with_transparent_sets_alpha(materials, tracer, fresh_file):
     link(shader(material, "ShaderNodeBsdfTransparent").outputs[0], mix.inputs[1])
     link(shader(material, "ShaderNodeBsdfDiffuse", Color=(0, 0.5, 1, 1)).outputs[0], mix.inputs[2])
     rows, _, _ = row_of(materials, tracer, material)
-    assert_row(rows, alpha=0.6, diffuse_color=(0, 0.5, 1))
+    assert_row(rows, alpha=0.6, diffuse_color=(0, 0.5, 1), transparent_color=0.4)
 
 
 def test_add_shader(materials, tracer, fresh_file):

@@ -361,3 +361,26 @@ def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature():
     value = render(scene, settings(samples=4, env_samples=16, adaptive_threshold=0)).combined[..., :3].mean(axis=(0, 1))
     # 16k world rays in all: Monte Carlo noise well under 2 %
     np.testing.assert_allclose(value, expected, rtol=0.02)
+
+
+def test_transparent_colour_tints_what_passes_and_the_shadow():
+    light = light_row(kind="SUN", direction=(0, 0, -1), strength=1.0)
+    sheet = quad((0, 0, 1), (50, 0, 0), (0, 50, 0), material=1)
+    tint = (1.0, 0.5, 0.25)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                material_row(diffuse_color=(0, 0, 0), alpha=0.0, transparent_color=tint)])
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0))
+    camera = look_at((0, 0, 0.5), (0, 0, 0), up=(0, 1, 0), width=1, height=1, lens=5000)
+    scene = Scene(merge(floor, sheet), materials, camera, Lights.make([light]), World(color=(0, 0, 0)))
+    close(render(scene, settings()).combined[0, 0, :3], np.array(tint) / np.pi, rtol=1e-5)
+    # seen through the sheet from above, the shadowed floor is tinted twice
+    above = look_at((0, 0, 2), (0, 0, 0), up=(0, 1, 0), width=1, height=1, lens=5000)
+    image = render(Scene(scene.mesh, materials, above, scene.lights, scene.world), settings()).combined
+    close(image[0, 0, :3], np.square(tint) / np.pi, rtol=1e-5)
+
+
+def test_refraction_bsdf_has_no_reflection():
+    scene = slab_scene()
+    scene.materials.glass_reflection[0] = 0.0
+    image = render(Scene(scene.mesh, scene.materials, scene.camera, world=scene.world), settings(max_depth=8)).combined
+    close(image[..., :3], 1.0, rtol=1e-6)
