@@ -1,0 +1,115 @@
+"""Whitted against Cycles on small versions of `make compare`'s parity scenes, through the installed zip.
+
+Each scene (scripts/compare/scenes.py, 96 x 64 pixels) is rendered in the test by Cycles set to Whitted's light
+paths at 1024 samples (the reference) and 64 samples (another seed), and by WHITTED at its default settings.
+Images are compared as `make compare` does: scene-linear EXR, clipped and sRGB-encoded, FLIP (LDR) and PSNR.
+On failure the three images and the FLIP heatmap are written to out/test-artifacts/.
+"""
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+ARTIFACTS = REPO / "out" / "test-artifacts"
+sys.path.insert(0, str(REPO / "scripts" / "compare"))
+
+WIDTH, HEIGHT = 96, 64
+REFERENCE_SAMPLES, LOW_SAMPLES = 1024, 64
+
+# scene: (largest FLIP(Whitted, Cycles 1024), smallest PSNR in dB), measured with margin (see the numbers in
+# the failure message when they move).
+# Measured at the tracer of commit 009c499 (FLIP / PSNR): 0.0187 / 34.8 dB, 0.0152 / 39.3 dB, 0.0852 / 27.9 dB.
+# The textured floor was 0.0587 / 29.5 dB at 60cc695: noisier area-light sheen on the glossy floor since.
+THRESHOLDS = {
+    "glass_sphere_checker": (0.025, 33.0),
+    "metal_glass_sun_point": (0.02, 37.0),
+    "textured_floor_spot_area": (0.10, 26.5),
+}
+
+
+class Renders:
+    """The three renders of each scene, made once per test session."""
+
+    def __init__(self, folder):
+        self.folder = folder
+        self.images = {}
+
+    def get(self, name):
+        if name not in self.images:
+            import bpy
+            import engines
+            import metrics
+            import scenes
+
+            scene = scenes.build(name, WIDTH, HEIGHT, self.folder / "assets")
+            images = {}
+            for label, samples, seed in (("reference", REFERENCE_SAMPLES, 0), ("cycles64", LOW_SAMPLES, 1)):
+                engines.use_cycles(scene, samples, seed=seed)
+                engines.render_exr(bpy, scene, self.folder / f"{name}-{label}.exr")
+                images[label] = engines.read_exr(self.folder / f"{name}-{label}.exr")
+            engines.use_whitted(scene)
+            engines.render_exr(bpy, scene, self.folder / f"{name}-whitted.exr")
+            images["whitted"] = engines.read_exr(self.folder / f"{name}-whitted.exr")
+            flip_whitted, heatmap = metrics.flip(images["reference"], images["whitted"])
+            images.update(
+                flip_whitted=flip_whitted, heatmap=heatmap,
+                flip_low=metrics.flip(images["reference"], images["cycles64"])[0],
+                psnr_whitted=metrics.psnr(images["reference"], images["whitted"]),
+                psnr_low=metrics.psnr(images["reference"], images["cycles64"]),
+                brightness=metrics.mean_ratio(images["reference"], images["whitted"]))
+            self.images[name] = images
+        return self.images[name]
+
+
+@pytest.fixture(scope="session")
+def renders(whitted, tmp_path_factory):
+    return Renders(tmp_path_factory.mktemp("parity"))
+
+
+def numbers(name, images):
+    return (f"{name}: FLIP(Whitted, Cycles {REFERENCE_SAMPLES}) = {images['flip_whitted']:.4f}, "
+            f"FLIP(Cycles {LOW_SAMPLES}, Cycles {REFERENCE_SAMPLES}) = {images['flip_low']:.4f}, "
+            f"PSNR Whitted {images['psnr_whitted']:.2f} dB, Cycles {LOW_SAMPLES} {images['psnr_low']:.2f} dB, "
+            f"brightness Whitted / Cycles {images['brightness']:.3f}")
+
+
+def write_artifacts(name, images):
+    import report
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"parity-{name}.png"
+    report.write_strip([images["whitted"], images["reference"], images["cycles64"], (images["heatmap"], True)],
+                       ["Whitted", f"Cycles {REFERENCE_SAMPLES}", f"Cycles {LOW_SAMPLES}", "FLIP"], path)
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(THRESHOLDS))
+def test_whitted_matches_cycles(renders, name):
+    images = renders.get(name)
+    flip_max, psnr_min = THRESHOLDS[name]
+    print(numbers(name, images))
+    if images["flip_whitted"] > flip_max or images["psnr_whitted"] < psnr_min:
+        path = write_artifacts(name, images)
+        pytest.fail(f"{numbers(name, images)}; allowed FLIP <= {flip_max}, PSNR >= {psnr_min} dB; images: {path}")
+
+
+# Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples: strict
+# xfail, with the numbers measured when this was written, so the test starts failing (XPASS) once it holds.
+TARGET_NOT_MET = {
+    "glass_sphere_checker": "measured FLIP Whitted 0.0187 vs Cycles 64 0.0075 (PSNR 34.8 vs 45.2 dB): speckle on "
+                            "the floor, aliased far checker squares",
+    "metal_glass_sun_point": "measured FLIP Whitted 0.0152 vs Cycles 64 0.0081 (PSNR 39.3 vs 44.8 dB)",
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0852 vs Cycles 64 0.0208 (PSNR 27.9 vs 39.5 dB): noisy "
+                                "area-light penumbrae and glossy floor, area-light highlight on the cylinder differs",
+}
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=TARGET_NOT_MET[name]))
+    if name in TARGET_NOT_MET else name for name in sorted(THRESHOLDS)])
+def test_whitted_is_closer_to_cycles_than_cycles_64(renders, name):
+    images = renders.get(name)
+    if images["flip_whitted"] > images["flip_low"]:
+        path = write_artifacts(name, images)
+        pytest.fail(f"{numbers(name, images)}; images: {path}")
