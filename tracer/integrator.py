@@ -451,12 +451,13 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
     origins, directions, distances, contributions, pixels = [], [], [], [], []
     for light in range(lights.count):
         if per_axis > 1 and is_soft(lights, light):
+            repeat = per_axis * per_axis
             samples = sampling.stratified(rays.key[responsive], per_axis, sampling.LIGHT + 16 * light)
-            rows = np.repeat(responsive, per_axis * per_axis)
-            share = np.float32(1.0 / (per_axis * per_axis))
+            rows = np.repeat(responsive, repeat)
         else:
-            samples, rows, share = None, responsive, np.float32(1.0)
-        to_light, distance, irradiance = illuminate(lights, light, hits.position[rows], samples)
+            repeat, samples, rows = 1, None, responsive
+        share = np.float32(1.0 / repeat)
+        to_light, distance, irradiance = illuminate(lights, light, hits.position[responsive], samples, repeat)
         cos_s = optics.dot(hits.shading[rows], to_light)
         lit = np.flatnonzero((cos_s > 0) & (optics.dot(hits.geometric[rows], to_light) > 0) & (_max3(irradiance) > 0))
         if not len(lit):

@@ -60,62 +60,78 @@ def orthonormal_basis(normal):
     return tangent, bitangent
 
 
-def illuminate(lights, index, points, samples=None):
-    """Light `index` seen from points (n, 3).
+def _length(v):
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
 
-    samples: (n, 2) uniform numbers in [0, 1) choosing a point on the light's extent (radius, sun
-    angle, area), or None for its centre. Returns (direction (n, 3) unit vectors from the points
-    towards the light sample, distance (n,) to it (inf for the sun), irradiance (n, 3) float32 on a
-    surface facing that direction). Averaging over uniform samples gives the light's irradiance.
+
+def illuminate(lights, index, points, samples=None, repeat=1):
+    """Light `index` seen from points (m, 3) float32.
+
+    samples: (m * repeat, 2) uniform numbers in [0, 1) choosing points on the light's extent (radius,
+    sun angle, area), `repeat` consecutive ones per point; None for the light's centre (repeat 1).
+    Returns (direction (n, 3) unit vectors from the points towards the light sample, distance (n,)
+    to it (inf for the sun), irradiance (n, 3) float32 on a surface facing that direction), n = m *
+    repeat. Averaging over uniform samples gives the light's irradiance.
     """
     kind = lights.kind[index]
     strength = lights.strength[index].astype(np.float32)
+    count = len(points) * repeat
     if kind == SUN:
-        direction = np.broadcast_to(-lights.direction[index], points.shape).astype(np.float32)
+        toward = -lights.direction[index].astype(np.float32)
+        direction = np.broadcast_to(toward, (count, 3))
         if samples is not None and lights.angle[index] > 0:
             # Uniform over the cone of the sun's angular diameter.
             cos_max = np.cos(0.5 * lights.angle[index])
             cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
             sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0))
-            phi = 2 * np.pi * samples[:, 1]
-            tangent, bitangent = orthonormal_basis(direction[:1].astype(np.float64))
-            direction = (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
-                         + direction[:1] * cos_theta[:, None]).astype(np.float32)
-        distance = np.full(len(points), np.inf, np.float32)
-        return direction, distance, np.broadcast_to(strength, points.shape)
-    position = np.broadcast_to(lights.position[index], points.shape)
+            phi = np.float32(2 * np.pi) * samples[:, 1]
+            tangent, bitangent = orthonormal_basis(toward[None])
+            direction = tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None] \
+                + toward * cos_theta[:, None]
+        distance = np.full(count, np.inf, np.float32)
+        return direction.astype(np.float32), distance, np.broadcast_to(strength, (count, 3))
+    position = lights.position[index].astype(np.float32)
     if kind in (POINT, SPOT):
-        radius = lights.radius[index]
+        radius = np.float32(lights.radius[index])
         center_offset = position - points
-        center_distance = np.linalg.norm(center_offset, axis=1)
-        axis = center_offset / np.maximum(center_distance, 1e-30)[:, None]
+        center_distance = np.maximum(_length(center_offset), np.float32(1e-30))
+        axis = center_offset / center_distance[:, None]
         # Radiant intensity S / (4 pi); a spot does not focus its power into the cone.
-        irradiance = np.broadcast_to(strength / np.float32(4 * np.pi), points.shape) / np.maximum(
-            center_distance, 1e-30)[:, None] ** 2
-        direction, distance = axis, center_distance
-        outside = center_distance > radius * 1.0001
-        if samples is not None and radius > 0 and np.any(outside):
-            # A sphere of radiance S / (4 pi^2 r^2): sample the cone it subtends uniformly in solid angle;
-            # each sample carries L * solid angle, which averages to the sphere's irradiance.
-            sin_max = np.where(outside, radius / np.maximum(center_distance, 1e-30), 0.0)
-            cos_max = np.sqrt(np.maximum(1.0 - sin_max**2, 0.0))
-            cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
-            sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
-            phi = 2 * np.pi * samples[:, 1]
-            tangent, bitangent = orthonormal_basis(axis.astype(np.float32))
-            cone = (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
-                    + axis * cos_theta[:, None])
-            along = center_distance * cos_theta
-            surface = along - np.sqrt(np.maximum(radius**2 - (center_distance * sin_theta) ** 2, 0.0))
-            solid_angle = 2 * np.pi * (1.0 - cos_max)
-            sphere = strength / np.float32(4 * np.pi**2 * radius**2) * solid_angle[:, None]
-            direction = np.where(outside[:, None], cone, axis)
-            distance = np.where(outside, surface, center_distance)
-            irradiance = np.where(outside[:, None], sphere, irradiance)
+        irradiance = strength[None] * (np.float32(1 / (4 * np.pi)) / center_distance**2)[:, None]
         if kind == SPOT:
             irradiance = irradiance * spot_attenuation(lights, index, -axis)[:, None]
+        soft = samples is not None and radius > 0
+        if not soft:
+            direction, distance = axis, center_distance
+            if repeat > 1:
+                direction, distance, irradiance = (np.repeat(a, repeat, axis=0) for a in (direction, distance, irradiance))
+            return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
+        # A sphere of radiance S / (4 pi^2 r^2): sample the cone it subtends uniformly in solid angle;
+        # each sample carries L * solid angle, which averages to the sphere's irradiance. Points inside
+        # the sphere see it as a point.
+        outside = center_distance > radius * np.float32(1.0001)
+        sin_max = np.where(outside, radius / center_distance, np.float32(0))
+        cos_max = np.sqrt(np.maximum(1.0 - sin_max**2, 0.0))
+        solid_angle = np.float32(2 * np.pi) * (1.0 - cos_max)
+        sphere = strength[None] * (solid_angle / np.float32(4 * np.pi**2 * radius**2))[:, None]
+        if kind == SPOT:
+            sphere = sphere * spot_attenuation(lights, index, -axis)[:, None]
+        irradiance = np.where(outside[:, None], sphere, irradiance)
+        tangent, bitangent = orthonormal_basis(axis)
+        # per-point quantities, then one row per sample
+        axis, tangent, bitangent, irradiance, center_distance, cos_max = (
+            np.repeat(a, repeat, axis=0) for a in (axis, tangent, bitangent, irradiance, center_distance, cos_max))
+        cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
+        sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
+        phi = np.float32(2 * np.pi) * samples[:, 1]
+        direction = tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None] \
+            + axis * cos_theta[:, None]
+        distance = center_distance * cos_theta - np.sqrt(np.maximum(radius**2 - (center_distance * sin_theta) ** 2, 0))
         return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
     assert kind == AREA
+    if repeat > 1:
+        points = np.repeat(points, repeat, axis=0)
+    position = np.broadcast_to(position, points.shape)
     if samples is not None:
         if lights.shape[index] == ELLIPSE:
             x, y = concentric_disk(samples)
@@ -125,10 +141,10 @@ def illuminate(lights, index, points, samples=None):
         position = position + (lights.axis_u[index] * (x * lights.size_u[index])[:, None]
                                + lights.axis_v[index] * (y * lights.size_v[index])[:, None])
     offset = position - points
-    distance = np.linalg.norm(offset, axis=1)
-    direction = offset / np.maximum(distance, 1e-30)[:, None]
+    distance = np.maximum(_length(offset), np.float32(1e-30))
+    direction = offset / distance[:, None]
     # Radiance S / (pi A) from a one-sided emitter facing local -Z; a patch of area A gives
     # E = L A cos_light / d^2 = S cos_light / (pi d^2).
     cos_light = np.maximum(-direction @ lights.direction[index], 0.0)
-    irradiance = strength / np.float32(np.pi) * (cos_light / np.maximum(distance, 1e-30) ** 2)[:, None]
+    irradiance = strength[None] * (cos_light / (np.float32(np.pi) * distance**2))[:, None]
     return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
