@@ -76,6 +76,12 @@ def _markdown_table(columns, rows):
     return "\n".join(lines)
 
 
+def uncached_seconds(results):
+    """The render seconds of a run that finds no cached Cycles image."""
+    return sum(result["seconds_whitted"] + result["seconds_reference"] + result.get("seconds_low", 0.0)
+               for result in results)
+
+
 def write_markdown(path, parity, limits, settings, total_seconds):
     passed = sum(result["passed"] for result in parity)
     text = [
@@ -91,14 +97,17 @@ def write_markdown(path, parity, limits, settings, total_seconds):
         "before FLIP (flip-evaluator, LDR, 67 pixels per degree) and PSNR (peak 1), so Blender's view transform "
         "plays no part. Brightness W/C is Whitted's mean linear luminance over the reference's.",
         "",
-        "Target: FLIP(Whitted, Cycles 2048) <= FLIP(Cycles 64, Cycles 2048) on every parity scene.",
+        f"Target: FLIP(Whitted, Cycles {settings['samples']}) <= FLIP(Cycles {settings['low_samples']}, "
+        f"Cycles {settings['samples']}) on every parity scene (the columns named 2048 and 64 hold these two "
+        "sample counts).",
         f"**Target met on {passed} of {len(parity)} scenes.**",
         "",
         _markdown_table(PARITY_COLUMNS, [_parity_row(result) for result in parity]),
         "",
         "Seconds are wall-clock for bpy.ops.render.render (scene sync, BVH, rendering, writing the EXR) on this "
         f"machine; cached Cycles renders show the time measured when they were made. This run took "
-        f"{total_seconds:.0f} s.",
+        f"{total_seconds:.0f} s; without the cache it takes about {uncached_seconds(parity + limits):.0f} s "
+        "plus scene building (the sum of every render's seconds).",
         "",
     ]
     for result in parity:
@@ -136,7 +145,8 @@ img{{max-width:100%}}</style></head><body>
 <p>{settings['width']} x {settings['height']} pixels; reference Cycles {settings['samples']} samples set to Whitted's
 light paths; Cycles {settings['low_samples']} samples with another seed; Whitted at its defaults. FLIP (LDR) and PSNR
 on both images clipped and sRGB-encoded the same way. Target: FLIP(Whitted) &lt;= FLIP(Cycles {settings['low_samples']}).
-<b>Met on {passed} of {len(parity)} scenes.</b> This run took {total_seconds:.0f} s. Details: <a href="report.md">report.md</a>.</p>
+<b>Met on {passed} of {len(parity)} scenes.</b> This run took {total_seconds:.0f} s (about
+{uncached_seconds(parity + limits):.0f} s of rendering without the cache). Details: <a href="report.md">report.md</a>.</p>
 {_html_table(PARITY_COLUMNS, [_parity_row(r) for r in parity])}
 {figures}
 <h2>Where Whitted cannot match Cycles</h2><p>{html.escape(LIMITS_TEXT)}</p>
