@@ -40,6 +40,8 @@ def main():
     parser.add_argument("--npz", help="use (or keep) the exported scene here")
     parser.add_argument("--top", type=int, default=30)
     parser.add_argument("--stats", help="write the merged pstats here")
+    parser.add_argument("--lines", action="store_true",
+                        help="sample the tracer's source lines every millisecond instead of cProfile")
     arguments = parser.parse_args()
 
     npz = pathlib.Path(arguments.npz or tempfile.gettempdir() + f"/whitted-{arguments.scene}.npz").resolve()
@@ -69,10 +71,18 @@ def main():
             with lock:
                 profiles.append(profile)
 
-    integrator._render_tile = profiled_tile
+    if arguments.lines:
+        sampler = LineSampler(REPO / "tracer")
+        sampler.start()
+    else:
+        integrator._render_tile = profiled_tile
     started = time.perf_counter()
     result = tracer.render(scene)
     wall = time.perf_counter() - started
+    if arguments.lines:
+        sampler.stop()
+        sampler.report(arguments.top)
+        return
     stats = result.stats
     print(f"{arguments.scene}: {scene.mesh.triangle_count:,} triangles, {scene.camera.width}x{scene.camera.height}, "
           f"{stats['rays']:,} rays; render {stats['render_seconds']:.2f} s (wall {wall:.2f} s under cProfile), "
@@ -87,6 +97,48 @@ def main():
     merged.sort_stats("tottime").print_stats(arguments.top)
     print("\nby cumulative time:")
     merged.sort_stats("cumulative").print_stats(arguments.top)
+
+
+class LineSampler(threading.Thread):
+    """Every `interval` seconds, the innermost frame inside `folder` of every other thread: a statistical
+    line profile (a line inside an embreex call counts as that call's line)."""
+
+    def __init__(self, folder, interval=0.001):
+        super().__init__(daemon=True)
+        self.folder, self.interval = str(folder), interval
+        self.caller = threading.get_ident()   # the thread that waits for the tiles: not work
+        self.counts, self.samples, self.running = {}, 0, True
+
+    def run(self):
+        me = threading.get_ident()
+        while self.running:
+            for thread, frame in sys._current_frames().items():
+                if thread in (me, self.caller):
+                    continue
+                while frame is not None and not frame.f_code.co_filename.startswith(self.folder):
+                    frame = frame.f_back
+                if frame is not None:
+                    key = (pathlib.Path(frame.f_code.co_filename).name, frame.f_lineno, frame.f_code.co_name)
+                    self.counts[key] = self.counts.get(key, 0) + 1
+                    self.samples += 1
+            time.sleep(self.interval)
+
+    def stop(self):
+        self.running = False
+        self.join()
+
+    def report(self, top):
+        import linecache
+        functions = {}
+        for (name, _line, function), count in self.counts.items():
+            functions[(name, function)] = functions.get((name, function), 0) + count
+        print(f"\n{self.samples} samples of the tile threads; share by function (own lines only):")
+        for (name, function), count in sorted(functions.items(), key=lambda item: -item[1])[:top // 2]:
+            print(f"{100 * count / max(self.samples, 1):5.1f}%  {name} {function}")
+        print("\nshare by line, file:line function: source")
+        for (name, line, function), count in sorted(self.counts.items(), key=lambda item: -item[1])[:top]:
+            source = linecache.getline(str(REPO / "tracer" / name), line).strip()
+            print(f"{100 * count / max(self.samples, 1):5.1f}%  {name}:{line} {function}: {source[:90]}")
 
 
 if __name__ == "__main__":
