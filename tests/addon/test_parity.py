@@ -20,7 +20,7 @@ REFERENCE_SAMPLES, LOW_SAMPLES = 1024, 64
 
 # scene: (largest FLIP(Whitted, Cycles 1024), smallest PSNR in dB), measured with margin (see the numbers in
 # the failure message when they move).
-# Measured at the tracer of commit 009c499 (FLIP / PSNR): 0.0187 / 34.8 dB, 0.0152 / 39.3 dB, 0.0852 / 27.9 dB.
+# Measured at commit 53d7fc9 (FLIP / PSNR): 0.0187 / 34.8 dB, 0.0152 / 39.3 dB, 0.0842 / 27.9 dB.
 # The textured floor was 0.0587 / 29.5 dB at 60cc695: noisier area-light sheen on the glossy floor since.
 THRESHOLDS = {
     "glass_sphere_checker": (0.025, 33.0),
@@ -100,7 +100,7 @@ TARGET_NOT_MET = {
     "glass_sphere_checker": "measured FLIP Whitted 0.0187 vs Cycles 64 0.0075 (PSNR 34.8 vs 45.2 dB): speckle on "
                             "the floor, aliased far checker squares",
     "metal_glass_sun_point": "measured FLIP Whitted 0.0152 vs Cycles 64 0.0081 (PSNR 39.3 vs 44.8 dB)",
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0852 vs Cycles 64 0.0208 (PSNR 27.9 vs 39.5 dB): noisy "
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0842 vs Cycles 64 0.0208 (PSNR 27.9 vs 39.5 dB): noisy "
                                 "area-light penumbrae and glossy floor, area-light highlight on the cylinder differs",
 }
 
