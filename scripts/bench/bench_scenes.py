@@ -122,6 +122,17 @@ def instances(count_per_side=10):
     return scene
 
 
+def memory_8k():
+    """The checkerboard and the point light alone at 7680 x 4320, 1 x 1 samples, max depth 0: the frame's
+    memory with as little tracing as possible."""
+    import bpy
+    scene = _classic(7680, 4320, samples=1)
+    for name in ("Glass Sphere", "Mirror Sphere"):
+        bpy.data.objects.remove(bpy.data.objects[name])
+    scene.whitted.max_depth = 0
+    return scene
+
+
 def compare_scene(name):
     """make compare's scene `name` (scripts/compare/scenes.py) at its frame size, engine WHITTED."""
     import scenes as compare_scenes   # scripts/compare is on sys.path (render_one.py puts it there)
@@ -142,7 +153,7 @@ SCENES = {
     "glass_sphere_1m": (lambda: glass_sphere(1_000_000), True, True),
     "glass_suzanne_1m": (glass_suzanne, True, True),
     "instances_1000": (instances, True, True),
-    "classic_8k_memory": (lambda: classic(7680, 4320, samples=1), False, False),
+    "floor_8k_memory": (memory_8k, False, False),
     "compare_glass_sphere_checker": (lambda: compare_scene("glass_sphere_checker"), True, True),
     "compare_dense_glass_mesh": (lambda: compare_scene("dense_glass_mesh"), True, True),
 }

@@ -114,8 +114,8 @@ def targets(records):
                      f"glass_sphere_1m and glass_sphere_0, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}; includes Blender's "
                      f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}")
 
-    if "classic_8k_memory" in named:
-        r = named["classic_8k_memory"]
+    if "floor_8k_memory" in named:
+        r = named["floor_8k_memory"]
         grown = r["peak_rss_mb"] - r["rss_before_render_mb"]
         lines.append(f"8K ({r['width']}x{r['height']}, {r['samples']} spp) peak RSS {r['peak_rss_mb']:.0f} MB, "
                      f"{grown:.0f} MB above the loaded scene = {grown * 2**20 / r['pixels']:.0f} bytes/pixel "
