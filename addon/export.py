@@ -281,12 +281,32 @@ def export_camera(depsgraph, report=None):
     width, height = render_resolution(scene.render)
     fits = {"AUTO": tracer.scene.FIT_AUTO, "HORIZONTAL": tracer.scene.FIT_HORIZONTAL,
             "VERTICAL": tracer.scene.FIT_VERTICAL}
+    matrix = _without_scale(_matrix(camera_object.matrix_world))
+    aperture_radius, focus_distance = depth_of_field(data, matrix, depsgraph)
     return tracer.Camera(
-        matrix=_without_scale(_matrix(camera_object.matrix_world)), projection=projection, lens=data.lens,
+        aperture_radius=aperture_radius, focus_distance=focus_distance, matrix=matrix, projection=projection,
+        lens=data.lens,
         ortho_scale=data.ortho_scale, sensor_width=data.sensor_width, sensor_height=data.sensor_height,
         sensor_fit=fits.get(data.sensor_fit, tracer.scene.FIT_AUTO), shift_x=data.shift_x, shift_y=data.shift_y,
         clip_start=data.clip_start, clip_end=data.clip_end, width=width, height=height,
         pixel_aspect_x=scene.render.pixel_aspect_x, pixel_aspect_y=scene.render.pixel_aspect_y)
+
+
+def depth_of_field(data, matrix, depsgraph):
+    """(aperture radius in m, focus distance in m) of a camera, as Cycles reads them (FACTS.md).
+
+    Radius (lens / 1000) / (2 f-stop); the focus object, when set, is projected onto the view axis.
+    Off (or an f-stop of 0): a pinhole, (0, focus distance).
+    """
+    dof = data.dof
+    distance = float(dof.focus_distance)
+    if dof.focus_object is not None:
+        target = dof.focus_object.evaluated_get(depsgraph).matrix_world.translation
+        distance = float(np.dot(np.array(target) - matrix[:3, 3], -matrix[:3, 2]))
+    distance = max(distance, 1e-6)
+    if not dof.use_dof or dof.aperture_fstop <= 0:
+        return 0.0, distance
+    return (data.lens / 1000.0) / (2.0 * dof.aperture_fstop), distance
 
 
 # -- lights ---------------------------------------------------------------------------------------

@@ -4,9 +4,10 @@ import bpy
 ENGINE = "WHITTED"
 
 # Blender's own panels a Whitted user needs (material surface, world, light, camera, output):
-# every panel that serves the generic BLENDER_RENDER engine, plus these EEVEE-only ones.
-# Depth of field is left out on purpose: the tracer has a pinhole camera and would ignore it.
+# every panel that serves the generic BLENDER_RENDER engine, plus these EEVEE/Cycles ones.
 BORROWED_PANELS = (
+    "DATA_PT_camera_dof",
+    "DATA_PT_camera_dof_aperture",
     "EEVEE_MATERIAL_PT_context_material",
     "EEVEE_MATERIAL_PT_surface",
     "MATERIAL_PT_preview",

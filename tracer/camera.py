@@ -4,6 +4,7 @@ import functools
 import numpy as np
 
 from . import sampling
+from .lights import concentric_disk
 
 from .scene import FIT_AUTO, FIT_HORIZONTAL, ORTHOGRAPHIC
 
@@ -54,13 +55,14 @@ def frame_extent(camera):
     return 0.5 * full * aspect_x / aspect_y, 0.5 * full, full
 
 
-def primary_rays(camera, px, py):
+def primary_rays(camera, px, py, lens_samples=None):
     """Camera rays through film positions.
 
     px, py: (n,) float pixel coordinates of the full frame, x right, y up from the bottom edge
-    (pixel i covers [i, i + 1)). Returns origins (n, 3) float64, unit directions (n, 3) float64,
-    tmax (n,) float64 (distance to the far clip plane) and the camera's view axis (3,).
-    Origins already sit on the near clip plane.
+    (pixel i covers [i, i + 1)). lens_samples: (n, 2) uniform numbers choosing a point on the lens
+    when the camera has an aperture (depth of field), else None. Returns origins (n, 3) float64,
+    unit directions (n, 3) float64, tmax (n,) float64 (distance to the far clip plane) and the
+    camera's view axis (3,). Origins already sit on the near clip plane.
     """
     half_x, half_y, fitted = frame_extent(camera)
     sx = (2.0 * np.asarray(px) / camera.width - 1.0) * half_x + camera.shift_x * fitted
@@ -69,18 +71,23 @@ def primary_rays(camera, px, py):
     position = camera.matrix[:3, 3]
     forward = -rotation[:, 2]
     if camera.projection == ORTHOGRAPHIC:
-        local_origin = np.stack([sx, sy, np.full_like(sx, -camera.clip_start)], axis=1)
-        origins = local_origin @ rotation.T + position
-        directions = np.broadcast_to(forward, origins.shape).copy()
-        tmax = np.full(len(sx), camera.clip_end - camera.clip_start)
-        return origins, directions, tmax, forward
-    local = np.stack([sx, sy, -np.ones_like(sx)], axis=1)
-    length = np.linalg.norm(local, axis=1)
-    directions = (local / length[:, None]) @ rotation.T
+        start = np.stack([sx, sy, np.zeros_like(sx)], axis=1)
+        local = np.broadcast_to([0.0, 0.0, -1.0], start.shape)
+    else:
+        start = np.zeros((len(sx), 3))
+        local = np.stack([sx, sy, -np.ones_like(sx)], axis=1)
+    if lens_samples is not None and camera.aperture_radius > 0:
+        # Thin lens: every ray through the film point meets the same point on the plane in focus.
+        focus = start + local * camera.focus_distance
+        lx, ly = concentric_disk(np.asarray(lens_samples, np.float64))
+        start = start + np.stack([lx, ly, np.zeros_like(lx)], axis=1) * camera.aperture_radius
+        local = focus - start
+    local = local / np.linalg.norm(local, axis=1)[:, None]
     # Blender clips against planes at clip_start / clip_end along the view axis, not spheres.
-    t_start = camera.clip_start * length
-    origins = position + directions * t_start[:, None]
-    tmax = (camera.clip_end - camera.clip_start) * length
+    per_depth = 1.0 / -local[:, 2]
+    directions = local @ rotation.T
+    origins = (start + local * (camera.clip_start * per_depth)[:, None]) @ rotation.T + position
+    tmax = (camera.clip_end - camera.clip_start) * per_depth
     return origins, directions, tmax, forward
 
 

@@ -561,7 +561,10 @@ def _trace(ctx, px, py, keys, counts, passes, budget):
     settings = ctx.settings
     scene = ctx.scene
     count = len(px)
-    origins, directions, tmax, forward = primary_rays(scene.camera, px, py)
+    lens = None
+    if scene.camera.aperture_radius > 0:
+        lens = np.stack([sampling.uniform(keys, sampling.LENS, 0, d) for d in (0, 1)], axis=1)
+    origins, directions, tmax, forward = primary_rays(scene.camera, px, py, lens)
     rays = _Rays(origins.astype(np.float32), directions.astype(np.float32), tmax.astype(np.float32),
                  np.ones((count, 3), np.float32), np.arange(count, dtype=np.int32), np.zeros(count, np.int32),
                  np.ones(count, bool), np.ones(count, np.float32), keys)

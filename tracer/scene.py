@@ -379,11 +379,13 @@ class Camera:
     height: int = 480
     pixel_aspect_x: float = 1.0
     pixel_aspect_y: float = 1.0
+    aperture_radius: float = 0.0    # m, thin-lens depth of field; 0 = pinhole
+    focus_distance: float = 10.0    # m along the view axis to the plane in focus
 
     def __post_init__(self):
         self.matrix = _array("Camera.matrix", self.matrix, np.float64, (4, 4))
         for name in ("lens", "ortho_scale", "sensor_width", "sensor_height", "shift_x", "shift_y", "clip_start",
-                     "clip_end", "pixel_aspect_x", "pixel_aspect_y"):
+                     "clip_end", "pixel_aspect_x", "pixel_aspect_y", "aperture_radius", "focus_distance"):
             value = float(getattr(self, name))
             if not np.isfinite(value):
                 raise SceneError(f"Camera.{name}: must be finite")
@@ -394,6 +396,8 @@ class Camera:
             raise SceneError(f"Camera resolution must be at least 1 x 1, got {self.width} x {self.height}")
         if self.lens <= 0 or self.sensor_width <= 0 or self.sensor_height <= 0 or self.ortho_scale <= 0:
             raise SceneError("Camera.lens, sensor size and ortho_scale must be > 0")
+        if self.aperture_radius < 0 or (self.aperture_radius > 0 and self.focus_distance <= 0):
+            raise SceneError("Camera.aperture_radius must be >= 0, with a focus_distance > 0")
         if not np.all(np.isfinite(self.matrix)):
             raise SceneError("Camera.matrix: must be finite")
 

@@ -254,10 +254,9 @@ def test_defaults_match_the_tracer_and_every_setting_has_a_tooltip(whitted, fres
 def test_standard_panels_are_shown_for_whitted(whitted):
     for name in ("EEVEE_MATERIAL_PT_surface", "EEVEE_MATERIAL_PT_context_material", "EEVEE_WORLD_PT_surface",
                  "DATA_PT_light", "DATA_PT_spot", "DATA_PT_camera", "DATA_PT_lens", "RENDER_PT_format",
-                 "MATERIAL_PT_preview", "WORLD_PT_context_world"):
+                 "MATERIAL_PT_preview", "WORLD_PT_context_world", "DATA_PT_camera_dof",
+                 "DATA_PT_camera_dof_aperture"):
         assert "WHITTED" in getattr(bpy.types, name).COMPAT_ENGINES, name
-    # The tracer's camera is a pinhole: no depth-of-field panel that would be silently ignored.
-    assert "WHITTED" not in bpy.types.DATA_PT_camera_dof.COMPAT_ENGINES
     for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings"):
         assert getattr(bpy.types, name).COMPAT_ENGINES == {"WHITTED"}
 

@@ -1,7 +1,6 @@
 """addon/export.py through the installed extension: depsgraph -> tracer.Scene, checked by numbers."""
 import importlib
 import math
-import time
 
 import bpy
 import numpy as np
@@ -343,16 +342,13 @@ def test_edit_mode_mesh_is_exported_with_its_modifiers(export, fresh_file):
     assert mesh.triangle_count == 48 and cache.reads == 1
 
 
-def test_export_is_vectorised(export, fresh_file):
-    """About 400k triangles: foreach_get and numpy throughout keep this well under a few seconds."""
+def test_a_large_smooth_grid_exports_every_triangle_with_unit_normals(export, fresh_file):
+    """About 400k triangles (export speed itself is measured by `make bench`, not asserted here)."""
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=450, y_subdivisions=450)
     bpy.ops.object.shade_smooth()
-    graph = depsgraph()
-    start = time.perf_counter()
-    mesh = export.export_meshes(graph, export.MaterialTable(Reports()), Reports())
-    elapsed = time.perf_counter() - start
+    mesh = export.export_meshes(depsgraph(), export.MaterialTable(Reports()), Reports())
     assert mesh.triangle_count == 450 * 450 * 2
-    assert elapsed < 2.0, f"exporting {mesh.triangle_count} triangles took {elapsed:.2f} s"
+    assert np.allclose(np.linalg.norm(mesh.normals, axis=2), 1, atol=1e-5)
 
 
 # -- camera ---------------------------------------------------------------------------------------
@@ -385,6 +381,22 @@ def test_camera_portrait_orthographic_frame(export, fresh_file):
     assert (result.width, result.height) == (270, 480)
     assert result.projection == 1 and result.sensor_fit == 2
     assert (result.ortho_scale, result.sensor_height) == pytest.approx((12.5, 30.0))
+
+
+def test_depth_of_field_aperture_and_focus(export, fresh_file):
+    scene = fresh_file
+    camera = add_camera(scene, location=(0, 0, 5), rotation=(0, 0, 0))
+    data = camera.data
+    assert export.export_camera(depsgraph()).aperture_radius == 0          # off: a pinhole
+    data.dof.use_dof, data.dof.aperture_fstop, data.dof.focus_distance, data.lens = True, 2.0, 3.5, 50.0
+    result = export.export_camera(depsgraph())
+    assert result.aperture_radius == pytest.approx(0.05 / 4) and result.focus_distance == pytest.approx(3.5)
+    # a focus object counts by its distance along the view axis (the camera looks down -Z here)
+    target = bpy.data.objects.new("Target", None)
+    scene.collection.objects.link(target)
+    target.location = (1.0, 2.0, 1.0)
+    data.dof.focus_object = target
+    assert export.export_camera(depsgraph()).focus_distance == pytest.approx(4.0)
 
 
 def test_panoramic_camera_warns_and_falls_back(export, fresh_file):

@@ -89,3 +89,29 @@ def test_stratified_samples_cover_each_pixel():
     cell = (np.clip(np.digitize(offset_x, quantiles) - 1, 0, 3) + 4 * np.clip(np.digitize(offset_y, quantiles) - 1, 0, 3))
     for p in range(12):
         assert sorted(cell[pixel == p]) == list(range(16))
+
+
+def test_depth_of_field_blurs_by_the_thin_lens_circle_of_confusion():
+    """A bright half-plane x < 0 at depth d, focus at f, aperture R: each pixel sees the half-plane
+    through a disk of radius r = R (d - f) / f around its central ray, so it gets the part of that
+    disk beyond the edge."""
+    from tracer import Materials, Scene, Settings, World, material_row, render
+    from tracer.shapes import look_at, merge, quad
+    depth, focus, radius = 4.0, 2.0, 0.05
+    spread = radius * (depth - focus) / focus
+    bright = quad((-50, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    materials = Materials.make([material_row(diffuse_color=(0, 0, 0), emission=(1, 1, 1))])
+    settings = Settings(samples=16, env_samples=0, adaptive_threshold=0)
+    for offset in (0.0, 0.5 * spread, -0.5 * spread, 1.2 * spread):
+        camera = look_at((offset, 0, depth), (offset, 0, 0), up=(0, 1, 0), width=1, height=1, lens=50000,
+                         aperture_radius=radius, focus_distance=focus)
+        value = render(Scene(merge(bright), materials, camera, world=World(color=(0, 0, 0))), settings).combined[0, 0, 0]
+        a = abs(offset) / spread
+        segment = (2 * np.arccos(min(a, 1)) - np.sin(2 * np.arccos(min(a, 1)))) / (2 * np.pi)
+        expected = segment if offset >= 0 else 1 - segment
+        assert value == pytest.approx(expected, abs=0.02), offset
+    # in focus, the same edge is sharp again
+    camera = look_at((0.5 * spread, 0, depth), (0.5 * spread, 0, 0), up=(0, 1, 0), width=1, height=1, lens=50000,
+                     aperture_radius=radius, focus_distance=depth)
+    assert render(Scene(merge(bright), materials, camera, world=World(color=(0, 0, 0))),
+                  settings).combined[0, 0, 0] == pytest.approx(0.0, abs=1e-6)
