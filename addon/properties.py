@@ -35,8 +35,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         default=1.5, min=0.01, soft_max=5.0, max=10.0, subtype="PIXEL")
     light_samples: IntProperty(
         name="Light Samples",
-        description="Soft shadows: N gives N x N shadow rays per shaded point towards each light with a size "
-                    "(point/spot radius, sun angle, area lights). 1 = one ray to the light's centre",
+        description="Soft shadows: N gives N x N shadow rays per camera sample towards each light with a size "
+                    "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together. "
+                    "Lights of radius or angle 0 cast hard shadows with one ray",
         default=2, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",

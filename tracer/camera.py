@@ -94,21 +94,24 @@ def primary_rays(camera, px, py, lens_samples=None):
 def film_samples(x, y, samples, filter_width, frame_width, salt=0):
     """Film positions of N x N stratified, filter-importance-sampled samples in pixels (x, y) (m,) int.
 
-    Returns px, py (n,) float64, owner (n,) int32 (which of the m pixels) and the samples' random keys
-    (n,) uint32, n = m * samples^2, samples of one pixel adjacent. Keys (and so jitter) depend only on
-    the pixel's place in the frame, the sample and salt: not on tiles or threads.
+    Returns px, py (n,) float64, owner (n,) int32 (which of the m pixels), the samples' random keys
+    (n,) uint32 and their pixels' keys (n,) uint32 (shared by the samples of a pixel), n = m * samples^2,
+    samples of one pixel adjacent. Keys (and so jitter) depend only on the pixel's place in the frame,
+    the sample and salt: not on tiles or threads.
     """
     per_pixel = samples * samples
     owner = np.repeat(np.arange(len(x), dtype=np.int32), per_pixel)
     stratum = np.tile(np.arange(per_pixel, dtype=np.uint32), len(x))
     x = np.asarray(x, np.int64)[owner]
     y = np.asarray(y, np.int64)[owner]
-    keys = sampling.hash32(y * frame_width + x, stratum, salt)
+    pixel_id = y * frame_width + x
+    keys = sampling.hash32(pixel_id, stratum, salt)
+    groups = sampling.hash32(pixel_id, salt, 0x5EED)
     sx = (stratum % samples + sampling.uniform(keys, sampling.FILM_X)) / samples
     sy = (stratum // samples + sampling.uniform(keys, sampling.FILM_Y)) / samples
     px = x + 0.5 + filter_offset(sx, filter_width)
     py = y + 0.5 + filter_offset(sy, filter_width)
-    return px, py, owner, keys
+    return px, py, owner, keys, groups
 
 
 def pixel_samples(x0, y0, width, height, samples, filter_width, frame_width, salt=0):

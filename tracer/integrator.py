@@ -59,9 +59,10 @@ class RenderResult:
 
 class _Rays:
     """A batch of rays, structure of arrays."""
-    __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key")
+    __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key", "group",
+                 "stratum")
 
-    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key):
+    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key, group, stratum):
         self.origin = origin            # (n, 3) float32
         self.direction = direction      # (n, 3) float32 unit
         self.tmax = tmax                # (n,) float32
@@ -71,6 +72,13 @@ class _Rays:
         self.camera = camera            # (n,) bool: reached straight from the camera (alpha pass-through only)
         self.cover = cover              # (n,) float32 share of the camera sample's coverage carried
         self.key = key                  # (n,) uint32 random key of the ray (see sampling.py)
+        self.group = group              # (n,) uint32 key shared by the pixel's samples on the same path
+        self.stratum = stratum          # (n,) int32 which of the pixel's camera samples the ray serves
+
+    def children(self, index, branch, branch_index=0):
+        """Keys, group keys and strata for children of rows `index` along `branch`."""
+        return (sampling.child_keys(self.key[index], branch, branch_index),
+                sampling.child_keys(self.group[index], branch, branch_index), self.stratum[index])
 
     def __len__(self):
         return len(self.pixel)
@@ -305,9 +313,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, row, color,
-                  counts, budget.light_samples)
+                  counts, budget)
     if ctx.env_sampling:
-        _world_light(ctx, hits, diffuse, color, counts, budget.env_samples)
+        _world_light(ctx, hits, diffuse, color, counts, budget)
 
     # Secondary rays.
     spawned = []
@@ -320,7 +328,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     if len(keep):
         direction_r = _lift_above(optics.reflect(hits.wo[keep], hits.shading[keep]), hits.geometric[keep])
         spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
-                              sampling.child_keys(rays.key[keep], sampling.BRANCH_REFLECT)))
+                              rays.children(keep, sampling.BRANCH_REFLECT)))
     if np.any(glossy):
         spawned.append(_glossy_rays(hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
                                     budget.glossy_samples))
@@ -361,7 +369,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
             direction_t = _lift_above(direction_t, -hits.geometric[index])
             branch = sampling.BRANCH_REFRACT if channel is None else sampling.BRANCH_CHANNEL
             spawned.append(_spawn(rays, index, hits.below[index], direction_t, weight, rays.depth[index] + 1,
-                                  sampling.child_keys(rays.key[index], branch, channel or 0)))
+                                  rays.children(index, branch, channel or 0)))
     through = np.flatnonzero(_max3(transparent) > 0)
     if len(through):
         weight = throughput[through] * transparent[through]
@@ -370,16 +378,16 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
                              weight, rays.pixel[through], rays.depth[through], rays.camera[through],
                              rays.cover[through] * (1.0 - alpha[through]),
-                             sampling.child_keys(rays.key[through], sampling.BRANCH_THROUGH)))
+                             *rays.children(through, sampling.BRANCH_THROUGH)))
     return _Rays.concatenate(spawned), hits, alpha
 
 
-def _spawn(rays, index, origin, direction, throughput, depth, keys):
-    """New secondary rays (not camera rays) for rows `index` of a batch."""
+def _spawn(rays, index, origin, direction, throughput, depth, children):
+    """New secondary rays (not camera rays) for rows `index` of a batch; children: rays.children(...)."""
     count = len(index)
     return _Rays(origin, direction.astype(np.float32), np.full(count, np.inf, np.float32),
                  throughput.astype(np.float32), rays.pixel[index], depth, np.zeros(count, bool),
-                 np.zeros(count, np.float32), keys)
+                 np.zeros(count, np.float32), *children)
 
 
 def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
@@ -391,7 +399,8 @@ def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
     a = glossy_alpha[rows]
     # the k-th glossy child of each ray gets its own key
     first = np.repeat(np.cumsum(count) - count, count)
-    keys = sampling.child_keys(rays.key[rows], sampling.BRANCH_GLOSSY, np.arange(len(rows)) - first)
+    children = rays.children(rows, sampling.BRANCH_GLOSSY, np.arange(len(rows)) - first)
+    keys = children[0]
     uv = np.stack([sampling.uniform(keys, sampling.GLOSSY, 0, d) for d in (0, 1)], axis=1)
     normal = _sample_ggx_normal(hits.shading[rows], a, uv)
     wo = hits.wo[rows]
@@ -407,7 +416,8 @@ def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
     keep = np.flatnonzero(valid)
     rows = rows[keep]
     throughput = reflect_throughput[rows] * weight[keep, None]
-    return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1, keys[keep])
+    return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
+                  tuple(child[keep] for child in children))
 
 
 def _transmittance(ctx, origins, directions, distances):
@@ -439,7 +449,7 @@ def _transmittance(ctx, origins, directions, distances):
     return transmittance
 
 
-def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts, per_axis):
+def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts, budget):
     """Lambert and GGX highlight from every light, behind shadow rays (N x N of them for soft lights)."""
     lights = ctx.lights
     if not lights.count:
@@ -448,11 +458,13 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
     responsive = np.flatnonzero(rough | (_max3(diffuse) > 0))
     if not len(responsive):
         return
+    per_axis = budget.light_samples
     origins, directions, distances, contributions, pixels = [], [], [], [], []
     for light in range(lights.count):
-        if per_axis > 1 and is_soft(lights, light):
+        if is_soft(lights, light) and per_axis * per_axis * budget.strata > 1:
             repeat = per_axis * per_axis
-            samples = sampling.stratified(rays.key[responsive], per_axis, sampling.LIGHT + 16 * light)
+            samples = sampling.joint(rays.group[responsive], rays.stratum[responsive], budget.strata, repeat,
+                                     sampling.LIGHT + 16 * light, rays.key[responsive])
             rows = np.repeat(responsive, repeat)
         else:
             repeat, samples, rows = 1, None, responsive
@@ -503,7 +515,7 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     return (r[:, 26, None] * fresnel) * lobe[:, None]
 
 
-def _world_light(ctx, hits, diffuse, color, counts, samples):
+def _world_light(ctx, hits, diffuse, color, counts, budget):
     """World light on diffuse surfaces, occluded as in Cycles.
 
     `samples` rays per hit: cosine-distributed, and for an HDRI half of them drawn by the image's
@@ -511,20 +523,21 @@ def _world_light(ctx, hits, diffuse, color, counts, samples):
     """
     rays = hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
+    samples = budget.env_samples
     if not len(receiving):
         return
     sampler = ctx.environment_sampler
     by_image = samples // 2 if sampler is not None else 0
     by_cosine = samples - by_image
     rows = np.repeat(receiving, samples)
-    keys = rays.key[receiving]
+    keys, groups, strata = rays.key[receiving], rays.group[receiving], rays.stratum[receiving]
     directions = np.empty((len(receiving), samples, 3), np.float32)
-    # each technique stratifies its own set of samples over the whole unit square
-    uv = sampling.jittered(keys, by_cosine, sampling.WORLD)
+    # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
+    uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
     directions[:, :by_cosine] = _cosine_directions(np.repeat(hits.shading[receiving], by_cosine, axis=0),
                                                    uv).reshape(-1, by_cosine, 3)
     if by_image:
-        uv = sampling.jittered(keys, by_image, sampling.WORLD_IMAGE)
+        uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
         directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.shading[rows])
@@ -546,13 +559,15 @@ def _world_light(ctx, hits, diffuse, color, counts, samples):
 
 
 class _Budget:
-    """Per camera sample: N x N light samples, world rays and glossy rays at the first hit."""
+    """Per camera sample: N x N light samples, world rays and glossy rays at the first hit; strata: how
+    many camera samples of a pixel share the joint stratification of those."""
 
-    def __init__(self, light_samples, env_samples, glossy_samples):
+    def __init__(self, light_samples, env_samples, glossy_samples, strata):
         self.light_samples, self.env_samples, self.glossy_samples = light_samples, env_samples, glossy_samples
+        self.strata = strata
 
 
-def _trace(ctx, px, py, keys, counts, passes, budget):
+def _trace(ctx, px, py, keys, groups, counts, passes, budget):
     """Trace camera samples at film positions px, py (n,) to completion.
 
     Returns per-sample color (n, 3) float64, coverage (n,), and, when passes, depth (n,) and the
@@ -567,7 +582,8 @@ def _trace(ctx, px, py, keys, counts, passes, budget):
     origins, directions, tmax, forward = primary_rays(scene.camera, px, py, lens)
     rays = _Rays(origins.astype(np.float32), directions.astype(np.float32), tmax.astype(np.float32),
                  np.ones((count, 3), np.float32), np.arange(count, dtype=np.int32), np.zeros(count, np.int32),
-                 np.ones(count, bool), np.ones(count, np.float32), keys)
+                 np.ones(count, bool), np.ones(count, np.float32), keys, groups,
+                 np.arange(count, dtype=np.int32) % budget.strata)
     color = np.zeros((count, 3), np.float64)
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else None
@@ -618,9 +634,10 @@ def _render_tile(ctx, x0, y0, width, height, region):
     pixels = width * height
     counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
     frame_width = ctx.scene.camera.width
-    px, py, _, keys = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width, frame_width)
-    budget = _Budget(settings.light_samples, settings.env_samples, settings.glossy_samples)
-    color, coverage, depth, normal = _trace(ctx, px, py, keys, counts, passes, budget)
+    px, py, _, keys, groups = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width,
+                                            frame_width)
+    budget = _Budget(settings.light_samples, settings.env_samples, settings.glossy_samples, spp)
+    color, coverage, depth, normal = _trace(ctx, px, py, keys, groups, counts, passes, budget)
     sample_color = color.reshape(pixels, spp, 3)
     total = sample_color.sum(axis=1)
     total_coverage = coverage.reshape(pixels, spp).sum(axis=1)
@@ -638,12 +655,13 @@ def _render_tile(ctx, x0, y0, width, height, region):
         if len(refine):
             counts["refined_pixels"] += len(refine)
             ctx.check_cancel()
-            rx, ry, _, keys = film_samples(x0 + refine % width, y0 + refine // width, settings.adaptive_samples,
-                                           settings.filter_width, frame_width, sampling.ADAPTIVE)
+            rx, ry, _, keys, groups = film_samples(x0 + refine % width, y0 + refine // width,
+                                                   settings.adaptive_samples, settings.filter_width, frame_width,
+                                                   sampling.ADAPTIVE)
             # The extra camera rays already spread light, world and glossy sampling over the pixel: each
             # carries one sample of each, keeping the rays per pixel in proportion.
-            refined = _Budget(1, min(settings.env_samples, 1), min(settings.glossy_samples, 1))
-            color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, counts, False, refined)
+            refined = _Budget(1, min(settings.env_samples, 1), min(settings.glossy_samples, 1), extra)
+            color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, groups, counts, False, refined)
             total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
             total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)
             weight[refine] += extra

@@ -53,26 +53,33 @@ def uniform(keys, purpose, index=0, dimension=0):
     return to_unit(_draw(keys, purpose, index, dimension))
 
 
-def stratified(keys, per_axis, purpose):
-    """per_axis^2 stratified points in [0, 1)^2 for each key: (n * per_axis^2, 2) float32, strata adjacent."""
-    count = per_axis * per_axis
-    repeated = np.repeat(keys, count)
-    stratum = np.tile(np.arange(count, dtype=np.uint32), len(keys))
-    u = (stratum % per_axis + uniform(repeated, purpose, stratum, 0)) / per_axis
-    v = (stratum // per_axis + uniform(repeated, purpose, stratum, 1)) / per_axis
-    return np.stack([u, v], axis=1).astype(np.float32)
-
-
-def jittered(keys, samples, purpose):
-    """`samples` points per key: a square grid of strata when samples is a square, else 1D strata."""
-    per_axis = int(round(np.sqrt(samples)))
-    if per_axis * per_axis == samples:
-        return stratified(keys, per_axis, purpose)
-    repeated = np.repeat(keys, samples)
-    stratum = np.tile(np.arange(samples, dtype=np.uint32), len(keys))
-    u = (stratum + uniform(repeated, purpose, stratum, 0)) / samples
-    return np.stack([u, uniform(repeated, purpose, stratum, 1)], axis=1).astype(np.float32)
-
-
 def child_keys(keys, branch, index=0):
     return hash32(keys, branch, index)
+
+
+def grid_shape(cells):
+    """(columns, rows) of the most nearly square grid with exactly `cells` cells."""
+    rows = int(np.sqrt(cells))
+    while cells % rows:
+        rows -= 1
+    return cells // rows, rows
+
+
+def joint(groups, strata, count, per_sample, purpose, keys):
+    """Points in [0, 1)^2 stratified jointly over the `count` camera samples of a pixel.
+
+    groups (n,) uint32: one value shared by all samples of a pixel that took the same path; strata (n,)
+    int: which of the pixel's `count` samples each row is; keys (n,) uint32: the samples' own keys, for
+    the jitter. Sample s takes cells s, s + count, ... of a grid of count * per_sample cells, so the
+    pixel as a whole sees one point in every cell; the grid is shifted per pixel (Cranley-Patterson)
+    so neighbouring pixels do not repeat its pattern. Returns (n * per_sample, 2) float32, the points
+    of one row adjacent.
+    """
+    columns, rows = grid_shape(count * per_sample)
+    k = np.tile(np.arange(per_sample, dtype=np.int64), len(keys))
+    cell = k * count + np.repeat(np.asarray(strata, np.int64), per_sample)
+    repeated_keys = np.repeat(keys, per_sample)
+    repeated_groups = np.repeat(groups, per_sample)
+    u = (cell % columns + uniform(repeated_keys, purpose, k, 0)) / columns + uniform(repeated_groups, purpose, 0, 2)
+    v = (cell // columns + uniform(repeated_keys, purpose, k, 1)) / rows + uniform(repeated_groups, purpose, 0, 3)
+    return np.stack([u % 1.0, v % 1.0], axis=1).astype(np.float32)

@@ -440,8 +440,9 @@ class Settings:
     normal_pass: bool = False
     film_transparent: bool = False
     border: tuple = (0.0, 0.0, 1.0, 1.0)  # (min_x, min_y, max_x, max_y) fractions, as Blender's border
-    light_samples: int = 2          # N: N x N shadow rays per hit to each light with a size (soft shadows)
-    env_samples: int = 4            # occluded world-light rays per diffuse hit; 0 = classic unoccluded ambient
+    light_samples: int = 2          # N: N x N shadow rays per camera sample to each light with a size (soft)
+    env_samples: int = 4            # occluded world-light rays per diffuse hit and camera sample; 0 = classic
+    #                                 unoccluded ambient term
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
     adaptive_threshold: float = 0.02  # refine pixels whose samples differ more than this; 0 = off
     adaptive_samples: int = 4       # M: M x M extra samples in refined pixels

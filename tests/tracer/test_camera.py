@@ -80,7 +80,7 @@ def test_filter_importance_sampling_follows_blackman_harris():
 
 
 def test_stratified_samples_cover_each_pixel():
-    px, py, pixel, keys = pixel_samples(10, 20, 4, 3, 4, 1.5, 100)
+    px, py, pixel, keys, groups = pixel_samples(10, 20, 4, 3, 4, 1.5, 100)
     assert len(px) == 4 * 3 * 16
     offset_x = px - (10 + pixel % 4 + 0.5)
     offset_y = py - (20 + pixel // 4 + 0.5)

@@ -129,3 +129,17 @@ def test_dispersive_ior_from_abbe_number():
     b = (1.5168 - 1) / 64.17 / (1 / f**2 - 1 / c**2)
     assert bk7[1] == pytest.approx(1.5168 + b * (1 / 0.55**2 - 1 / d**2), abs=1e-6)
     np.testing.assert_array_equal(dispersive_ior(1.5, 0), [1.5, 1.5, 1.5])
+
+
+def test_joint_stratification_puts_one_point_of_a_pixel_in_every_cell():
+    from tracer import sampling
+    keys = sampling.hash32(np.arange(4), 7)
+    groups = np.full(4, 12345, np.uint32)
+    points = sampling.joint(groups, np.arange(4), 4, 4, sampling.LIGHT, keys)
+    assert points.shape == (16, 2) and points.min() >= 0 and points.max() < 1
+    # undo the per-pixel shift: then every cell of the 4 x 4 grid holds exactly one point
+    shift = np.array([sampling.uniform(groups[:1], sampling.LIGHT, 0, 2)[0],
+                      sampling.uniform(groups[:1], sampling.LIGHT, 0, 3)[0]])
+    cells = np.floor(((points - shift) % 1.0) * 4).astype(int)
+    assert sorted(cells[:, 0] + 4 * cells[:, 1]) == list(range(16))
+    assert sampling.grid_shape(8) == (4, 2) and sampling.grid_shape(7) == (7, 1)
