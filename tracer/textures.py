@@ -78,9 +78,14 @@ def sample_textures(textures, texture, uv, generated):
 
 
 def equirectangular_uv(directions):
-    """Blender's equirectangular mapping of world directions (n, 3) to image coordinates (u, v) in [0, 1]."""
+    """Blender's equirectangular mapping of world directions (n, 3) to image coordinates (u, v) in [0, 1].
+
+    u = 0.5 - atan2(d.y, d.x) / (2 pi): +X looks at the image's centre column, -Y at u = 0.75, as
+    measured in Cycles (FACTS.md's atan2(d.y, -d.x) / (2 pi) + 0.5 is turned 180 degrees).
+    v = atan2(d.z, hypot(d.x, d.y)) / pi + 0.5, image rows from the bottom.
+    """
     d = np.asarray(directions, np.float64)
-    u = np.arctan2(d[:, 1], -d[:, 0]) / (2 * np.pi) + 0.5
+    u = 0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi)
     v = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])) / np.pi + 0.5
     return u, v
 
@@ -119,9 +124,9 @@ def world_average(world):
 
 def equirectangular_direction(u, v):
     """Inverse of equirectangular_uv: unit world directions (n, 3) for image coordinates u, v (n,)."""
-    phi = (np.asarray(u, np.float64) - 0.5) * 2 * np.pi
+    phi = (0.5 - np.asarray(u, np.float64)) * 2 * np.pi
     elevation = (np.asarray(v, np.float64) - 0.5) * np.pi
-    return np.stack([-np.cos(phi) * np.cos(elevation), np.sin(phi) * np.cos(elevation), np.sin(elevation)], axis=1)
+    return np.stack([np.cos(phi) * np.cos(elevation), np.sin(phi) * np.cos(elevation), np.sin(elevation)], axis=1)
 
 
 class EnvironmentSampler:

@@ -148,7 +148,8 @@ def test_max_depth_gives_zero_one_two_recursions():
 
 
 def test_escaped_rays_take_blender_equirectangular_mapping():
-    # world image: u ramps in red, v ramps in green; a camera looking along +Y sees u = 0.75
+    """Measured in Cycles 5.0 (a marker at u = 0.75 appears looking along -Y): +X sees the image's centre
+    column, -Y u = 0.75, +Y u = 0.25; straight up sees the top row."""
     height, width = 64, 128
     u = (np.arange(width) + 0.5) / width
     v = (np.arange(height) + 0.5) / height
@@ -156,13 +157,14 @@ def test_escaped_rays_take_blender_equirectangular_mapping():
     image[..., 0] = u[None, :]
     image[..., 1] = v[:, None]
     mesh = merge(quad((0, 0, -50), (0.1, 0, 0), (0, 0.1, 0)))
-    camera = look_at((0, 0, 0), (0, 1, 0), width=1, height=1, lens=5000)
-    scene = Scene(mesh, Materials.make([material_row()]), camera, world=World(image=image, strength=1.0))
-    pixel = render(scene, settings()).combined[0, 0]
-    assert pixel[0] == pytest.approx(0.75, abs=2e-3) and pixel[1] == pytest.approx(0.5, abs=2e-3)
-    # looking up (+Z) sees the top row
+    world = World(image=image, strength=1.0)
+    for target, expected_u in (((1, 0, 0), 0.5), ((0, -1, 0), 0.75), ((0, 1, 0), 0.25), ((1, 1, 0), 0.375)):
+        camera = look_at((0, 0, 0), target, width=1, height=1, lens=5000)
+        pixel = render(Scene(mesh, Materials.make([material_row()]), camera, world=world), settings()).combined[0, 0]
+        assert pixel[0] == pytest.approx(expected_u, abs=2e-3), target
+        assert pixel[1] == pytest.approx(0.5, abs=2e-3)
     up = look_at((0, 0, 0), (0, 0, 1), up=(0, 1, 0), width=1, height=1, lens=5000)
-    pixel = render(Scene(mesh, scene.materials, up, world=scene.world), settings()).combined[0, 0]
+    pixel = render(Scene(mesh, Materials.make([material_row()]), up, world=world), settings()).combined[0, 0]
     assert pixel[1] == pytest.approx(v[-1], abs=1e-3)
 
 
