@@ -41,17 +41,44 @@ def _replace_mesh(name, make_mesh):
 
 
 def _uv_sphere_mesh(triangles):
-    """A unit UV sphere with about `triangles` triangles: 2 * segments * (rings - 1) of them, segments = 2 * rings."""
+    """A unit UV sphere with about `triangles` triangles: 2 * segments * (rings - 1), segments = 2 * rings.
+
+    Built with numpy and foreach_set: bmesh.ops.create_uvsphere and the primitive operator take minutes
+    at a million triangles.
+    """
     import bpy
-    import bmesh
+    import numpy as np
 
     rings = max(3, round(math.sqrt(triangles / 4.0)))
     segments = max(3, round(triangles / (2.0 * (rings - 1))))
-    mesh = bpy.data.meshes.new(f"Sphere {triangles}")
-    sphere = bmesh.new()
-    bmesh.ops.create_uvsphere(sphere, u_segments=segments, v_segments=rings, radius=1.0)
-    sphere.to_mesh(mesh)
-    sphere.free()
+    polar = np.pi * np.arange(1, rings) / rings                     # the rings - 1 vertex rings, top to bottom
+    azimuth = 2.0 * np.pi * np.arange(segments) / segments
+    ring_points = np.stack([np.outer(np.sin(polar), np.cos(azimuth)), np.outer(np.sin(polar), np.sin(azimuth)),
+                            np.repeat(np.cos(polar)[:, None], segments, axis=1)], axis=-1).reshape(-1, 3)
+    vertices = np.vstack([[0.0, 0.0, 1.0], ring_points, [0.0, 0.0, -1.0]]).astype(np.float32)
+    bottom = len(vertices) - 1
+    segment = np.arange(segments)
+    after = (segment + 1) % segments
+    ring = np.arange(rings - 2)[:, None]
+    upper, upper_next = 1 + ring * segments + segment, 1 + ring * segments + after
+    lower, lower_next = upper + segments, upper_next + segments
+    # Counter-clockwise seen from outside, so the normals point out.
+    triangles = np.concatenate([
+        np.stack([np.zeros(segments, int), 1 + segment, 1 + after], axis=1),
+        np.stack([upper, lower, lower_next], axis=-1).reshape(-1, 3),
+        np.stack([upper, lower_next, upper_next], axis=-1).reshape(-1, 3),
+        np.stack([1 + (rings - 2) * segments + segment, np.full(segments, bottom), 1 + (rings - 2) * segments + after],
+                 axis=1),
+    ]).astype(np.int32)
+
+    mesh = bpy.data.meshes.new(f"Sphere {len(triangles)}")
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", vertices.ravel())
+    mesh.loops.add(triangles.size)
+    mesh.loops.foreach_set("vertex_index", triangles.ravel())
+    mesh.polygons.add(len(triangles))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, triangles.size, 3, dtype=np.int32))
+    mesh.update(calc_edges=True)
     return mesh
 
 
