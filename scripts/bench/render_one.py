@@ -122,7 +122,8 @@ def main():
 
     record["reference_image"] = compare_reference(bpy, bench_scenes, engines, arguments.scene)
     if arguments.cycles:
-        engines.use_cycles(scene, arguments.cycles_samples)
+        # Seed 1: the references are seed 0, and shared noise would flatter the 64-sample FLIP (as make compare does).
+        engines.use_cycles(scene, arguments.cycles_samples, seed=1)
         cycles_image = None if arguments.no_images else out / f"{arguments.scene}_cycles{arguments.cycles_samples}.exr"
         record["cycles_seconds"] = render(bpy, engines, scene, cycles_image)
         record["cycles_samples"] = arguments.cycles_samples

@@ -110,9 +110,15 @@ def targets(records):
         per_triangle = ((full["peak_rss_mb"] - empty["peak_rss_mb"]) * 2**20
                         / (full["triangles"] - empty["triangles"]))
         beyond = per_triangle - EMBREE_BVH_BYTES_PER_TRIANGLE
+        # The same difference of what the render itself added (peak minus RSS before it): Blender's own mesh,
+        # which exists before the render starts, drops out.
+        grown = ((full["peak_rss_mb"] - full["rss_before_render_mb"]) - (empty["peak_rss_mb"] - empty["rss_before_render_mb"]))
+        render_beyond = grown * 2**20 / (full["triangles"] - empty["triangles"]) - EMBREE_BVH_BYTES_PER_TRIANGLE
         lines.append(f"bytes/triangle beyond Embree's BVH: {beyond:.0f} (peak RSS {per_triangle:.0f} B/tri between "
                      f"glass_sphere_1m and glass_sphere_0, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}; includes Blender's "
-                     f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}")
+                     f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}; "
+                     f"counting only what the render adds to RSS: {render_beyond:.0f}: "
+                     f"{verdict(render_beyond <= TARGET_BYTES_PER_TRIANGLE)}")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]
