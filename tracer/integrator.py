@@ -231,6 +231,57 @@ class _Hits:
         self.offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(self.position))
         self.lifted = self.position + self.geometric * self.offset[:, None]
         self._below = None
+        self._smooth_offset = None
+        self._mesh = mesh
+
+    @property
+    def smooth_offset(self):
+        """(n, 3): from the hit point to the smooth surface the corner normals describe.
+
+        A flat facet of a smooth-shaded mesh lies inside the surface it stands for, so shadow rays just
+        above the shading horizon would hit the facet itself (the shadow terminator). The height of a
+        quadratic patch with the corners' normals is sum over edges w_i w_j (V_j - V_i).(N_j - N_i) / 2
+        (exact for a circle's chord to second order); as in Cycles it is kept no lower than half of that
+        and no higher than the corners' tangent planes allow, along the interpolated normal.
+        """
+        if self._smooth_offset is None:
+            corners = self._mesh.vertices[self._mesh.triangles[self.triangle]]
+            side = np.where(self.front, np.float32(1), np.float32(-1))[:, None, None]
+            normals = self._mesh.normals[self.triangle] * side
+            w = self.weights
+            height = np.zeros(len(w), np.float32)
+            for i, j in ((0, 1), (1, 2), (2, 0)):
+                height += w[:, i] * w[:, j] * 0.5 * optics.dot(corners[:, j] - corners[:, i], normals[:, j] - normals[:, i])
+            # the tangent plane of each corner bounds how far above the facet the surface can be
+            envelope = np.full(len(w), np.inf, np.float32)
+            for i in range(3):
+                others = [j for j in range(3) if j != i]
+                reach = np.maximum(np.maximum(optics.dot(corners[:, others[0]] - corners[:, i], normals[:, i]),
+                                              optics.dot(corners[:, others[1]] - corners[:, i], normals[:, i])), 0)
+                envelope = np.minimum(envelope, np.maximum(optics.dot(corners[:, i] - self.position, normals[:, i])
+                                                           + reach, 0))
+            height = np.maximum(envelope, 0.5 * height)
+            normal = np.einsum("nc,ncd->nd", w, normals)
+            consistent = (optics.dot(normal, self.geometric) > 0) & np.isfinite(height)
+            self._smooth_offset = normal * np.where(consistent, height, 0)[:, None]
+        return self._smooth_offset
+
+    def shadow_origins(self, rows, directions, cutoff=0.1):
+        """Origins of shadow / world rays from hits `rows` towards unit directions (m, 3).
+
+        Near the terminator (the facet or the shading normal barely facing the light) the origin moves
+        onto the smooth surface, fully once both cosines are below the cutoff (Cycles' shadow terminator
+        geometry offset, 0.1 by default); elsewhere it is the usual lifted point.
+        """
+        cos_geometric = optics.dot(self.geometric[rows], directions)
+        cos_shading = optics.dot(self.shading[rows], directions)
+        amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
+                          np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
+        near = np.flatnonzero(amount > 0)
+        origins = self.lifted[rows]
+        if len(near):
+            origins[near] += self.smooth_offset[rows[near]] * amount[near, None]
+        return origins
 
     @property
     def below(self):
@@ -471,7 +522,9 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         share = np.float32(1.0 / repeat)
         to_light, distance, irradiance = illuminate(lights, light, hits.position[responsive], samples, repeat)
         cos_s = optics.dot(hits.shading[rows], to_light)
-        lit = np.flatnonzero((cos_s > 0) & (optics.dot(hits.geometric[rows], to_light) > 0) & (_max3(irradiance) > 0))
+        # Like Cycles, only the shading normal decides what faces the light; the shadow ray (from the smooth
+        # surface) decides what reaches it.
+        lit = np.flatnonzero((cos_s > 0) & (_max3(irradiance) > 0))
         if not len(lit):
             continue
         rows, to_light, cos_s = rows[lit], to_light[lit], cos_s[lit]
@@ -483,7 +536,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         if not ctx.settings.shadows:
             _accumulate(color, rays.pixel[rows], contribution)
             continue
-        origins.append(hits.lifted[rows])
+        origins.append(hits.shadow_origins(rows, to_light))
         directions.append(to_light)
         finite = np.isfinite(distance[lit])
         distances.append(np.where(finite, distance[lit] * (1 - 1e-4) - hits.offset[rows], 1e30).astype(np.float32))
@@ -541,7 +594,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.shading[rows])
-    above = np.flatnonzero((cos > 0) & (optics.dot(directions, hits.geometric[rows]) > 0))
+    above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):
         return
@@ -553,7 +606,8 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     keep = np.flatnonzero(_max3(light) > 0)
     rows, directions, light = rows[keep], directions[keep], light[keep]
     ctx.check_cancel()
-    visible = _transmittance(ctx, hits.lifted[rows], directions, np.full(len(rows), 1e30, np.float32))
+    visible = _transmittance(ctx, hits.shadow_origins(rows, directions), directions,
+                             np.full(len(rows), 1e30, np.float32))
     counts["shadow_rays"] += len(rows)
     _accumulate(color, rays.pixel[rows], light * visible)
 
