@@ -7,7 +7,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
         description="Anti-aliasing: N gives N x N stratified camera rays per pixel",
-        default=2, min=1, soft_max=8, max=64)
+        default=3, min=1, soft_max=8, max=64)
     max_depth: IntProperty(
         name="Max Depth",
         description="How many mirror reflections and glass refractions a ray may follow "
@@ -57,7 +57,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     adaptive_samples: IntProperty(
         name="Adaptive Samples",
         description="M: M x M extra camera rays in each pixel that adaptive supersampling refines",
-        default=4, min=0, soft_max=8, max=32)
+        default=6, min=0, soft_max=8, max=32)
     threads: IntProperty(
         name="Threads",
         description="Ray-casting threads (0 = one per CPU core)",

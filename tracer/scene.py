@@ -428,7 +428,7 @@ class World:
 @dataclass
 class Settings:
     """Render settings; the add-on fills them from scene.whitted, the command line from flags."""
-    samples: int = 2                # N: N x N stratified samples per pixel
+    samples: int = 3                # N: N x N stratified samples per pixel
     max_depth: int = 8              # reflection/refraction recursion limit (0 = no secondary rays)
     min_contribution: float = 0.001  # stop a ray once its throughput falls below this
     fresnel: str = "EXACT"          # EXACT (Cycles) or SCHLICK
@@ -445,7 +445,7 @@ class Settings:
     #                                 unoccluded ambient term
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
     adaptive_threshold: float = 0.02  # refine pixels whose samples differ more than this; 0 = off
-    adaptive_samples: int = 4       # M: M x M extra samples in refined pixels
+    adaptive_samples: int = 6       # M: M x M extra samples in refined pixels
 
     def __post_init__(self):
         self.samples, self.max_depth, self.threads, self.tile_size = (
