@@ -97,13 +97,12 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             self.update_progress(fraction)
 
         try:
+            # Tiles go straight into Blender's result: the tracer keeps no second full frame (8K stays lean).
             result = tracer.render(tracer_scene, progress=progress, cancel=self.cancel_requested,
-                                   on_tile=writer.write, region=region)
+                                   on_tile=writer.write, region=region, keep_image=False)
         except tracer.SceneError as error:
             self._error(f"Whitted: {error}")
             return
-        if writer.written == 0 and not result.cancelled:
-            writer.write(0, 0, result)
 
         stats = result.stats
         seconds = time.perf_counter() - started

@@ -43,7 +43,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="World Samples",
         description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles. "
                     "0 = the classic Whitted ambient term: the world's mean colour, never occluded",
-        default=4, min=0, soft_max=64, max=1024)
+        default=16, min=0, soft_max=64, max=1024)
     glossy_samples: IntProperty(
         name="Glossy Samples",
         description="Rays spread over the lobe of rough reflections and refractions at the first hit "
@@ -57,7 +57,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     adaptive_samples: IntProperty(
         name="Adaptive Samples",
         description="M: M x M extra camera rays in each pixel that adaptive supersampling refines",
-        default=6, min=0, soft_max=8, max=32)
+        default=8, min=0, soft_max=8, max=32)
     threads: IntProperty(
         name="Threads",
         description="Ray-casting threads (0 = one per CPU core)",

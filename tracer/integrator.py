@@ -738,13 +738,16 @@ def tiles_of(region, tile_size):
             for y in range(y0, y1, tile_size) for x in range(x0, x1, tile_size)]
 
 
-def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile=None, region=None):
+def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile=None, region=None,
+           keep_image=True):
     """Render scene; see the module docstring.
 
     settings: overrides scene.settings. progress(fraction): called after each tile. cancel() -> bool:
     polled between tiles and while tiles run; True stops promptly and returns what was rendered with
     cancelled=True. on_tile(x, y, tile): each finished tile (offset inside the region), in the calling
     thread. region: (x0, y0, x1, y1) pixels of the full frame, bottom-up, exclusive ends; default whole.
+    keep_image: False hands the pixels to on_tile only (the result's images are None), so that memory
+    stays bounded by the tiles in flight: a caller that stores tiles itself (Blender) needs no second frame.
     """
     settings = settings or scene.settings
     started = time.perf_counter()
@@ -757,9 +760,11 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
         raise SceneError(f"render region {region} lies outside the {camera.width} x {camera.height} frame")
     ctx = _Context(scene, settings)
     width, height = x1 - x0, y1 - y0
-    combined = np.zeros((height, width, 4), np.float32)
-    depth = np.full((height, width), BACKGROUND_DEPTH, np.float32) if settings.depth_pass else None
-    normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass else None
+    if not keep_image and on_tile is None:
+        raise ValueError("render(keep_image=False) needs an on_tile callback to hand the pixels to")
+    combined = np.zeros((height, width, 4), np.float32) if keep_image else None
+    depth = np.full((height, width), BACKGROUND_DEPTH, np.float32) if settings.depth_pass and keep_image else None
+    normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass and keep_image else None
     tiles = tiles_of(region, settings.tile_size)
     counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
     threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
@@ -769,7 +774,8 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     def finish(tile):
         nonlocal done
         h, w = tile.combined.shape[:2]
-        combined[tile.y:tile.y + h, tile.x:tile.x + w] = tile.combined
+        if combined is not None:
+            combined[tile.y:tile.y + h, tile.x:tile.x + w] = tile.combined
         if depth is not None:
             depth[tile.y:tile.y + h, tile.x:tile.x + w] = tile.depth
         if normal is not None:

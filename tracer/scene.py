@@ -441,11 +441,11 @@ class Settings:
     film_transparent: bool = False
     border: tuple = (0.0, 0.0, 1.0, 1.0)  # (min_x, min_y, max_x, max_y) fractions, as Blender's border
     light_samples: int = 2          # N: N x N shadow rays per camera sample to each light with a size (soft)
-    env_samples: int = 4            # occluded world-light rays per diffuse hit and camera sample; 0 = classic
+    env_samples: int = 16           # occluded world-light rays per diffuse hit and camera sample; 0 = classic
     #                                 unoccluded ambient term
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
     adaptive_threshold: float = 0.02  # refine pixels whose samples differ more than this; 0 = off
-    adaptive_samples: int = 6       # M: M x M extra samples in refined pixels
+    adaptive_samples: int = 8       # M: M x M extra samples in refined pixels
 
     def __post_init__(self):
         self.samples, self.max_depth, self.threads, self.tile_size = (

@@ -20,12 +20,12 @@ REFERENCE_SAMPLES, LOW_SAMPLES = 1024, 64
 
 # scene: (largest FLIP(Whitted, Cycles 1024), smallest PSNR in dB), measured with margin (see the numbers in
 # the failure message when they move).
-# Measured at commit 53d7fc9 (FLIP / PSNR): 0.0187 / 34.8 dB, 0.0152 / 39.3 dB, 0.0842 / 27.9 dB.
-# The textured floor was 0.0587 / 29.5 dB at 60cc695: noisier area-light sheen on the glossy floor since.
+# Measured with the defaults of 3 x 3 camera samples, 16 world samples, 8 x 8 adaptive (FLIP / PSNR):
+# 0.0107 / 40.1 dB, 0.0070 / 46.6 dB, 0.0456 / 35.0 dB; the limits leave about 40 % of FLIP as margin.
 THRESHOLDS = {
-    "glass_sphere_checker": (0.025, 33.0),
-    "metal_glass_sun_point": (0.02, 37.0),
-    "textured_floor_spot_area": (0.10, 26.5),
+    "glass_sphere_checker": (0.015, 37.0),
+    "metal_glass_sun_point": (0.011, 42.0),
+    "textured_floor_spot_area": (0.065, 32.0),
 }
 
 
@@ -97,11 +97,10 @@ def test_whitted_matches_cycles(renders, name):
 # Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples: strict
 # xfail, with the numbers measured when this was written, so the test starts failing (XPASS) once it holds.
 TARGET_NOT_MET = {
-    "glass_sphere_checker": "measured FLIP Whitted 0.0187 vs Cycles 64 0.0075 (PSNR 34.8 vs 45.2 dB): speckle on "
-                            "the floor, aliased far checker squares",
-    "metal_glass_sun_point": "measured FLIP Whitted 0.0152 vs Cycles 64 0.0081 (PSNR 39.3 vs 44.8 dB)",
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0842 vs Cycles 64 0.0208 (PSNR 27.9 vs 39.5 dB): noisy "
-                                "area-light penumbrae and glossy floor, area-light highlight on the cylinder differs",
+    "glass_sphere_checker": "measured FLIP Whitted 0.0107 vs Cycles 64 0.0075 (PSNR 40.1 vs 45.2 dB): grain in the "
+                            "world-lit floor at this small size",
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0456 vs Cycles 64 0.0208 (PSNR 35.0 vs 39.5 dB): grainy "
+                                "area-light highlights on the glossy floor",
 }
 
 

@@ -174,3 +174,17 @@ def test_pickled_arrays_are_refused(tmp_path):
 def _root():
     import os
     return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_tiles_only_render_keeps_no_frame_and_delivers_every_pixel():
+    scene = classic_scene(width=70, height=40)
+    full = render(scene, Settings(samples=1, tile_size=16)).combined
+    assembled = np.zeros_like(full)
+
+    def store(x, y, tile):
+        h, w = tile.combined.shape[:2]
+        assembled[y:y + h, x:x + w] = tile.combined
+
+    result = render(scene, Settings(samples=1, tile_size=16), on_tile=store, keep_image=False)
+    assert result.combined is None and result.stats["tiles"] == 15
+    assert assembled.tobytes() == full.tobytes()
