@@ -137,8 +137,9 @@ class _Context:
 
 def _accumulate(target, pixel, values):
     """target[pixel] += values with repeated pixels summed; target (P, k), values (n, k)."""
-    for k in range(target.shape[1]):
-        target[:, k] += np.bincount(pixel, weights=values[:, k], minlength=len(target))
+    k = target.shape[1]
+    index = (np.asarray(pixel, np.int64)[:, None] * k + np.arange(k)).ravel()
+    target += np.bincount(index, weights=np.asarray(values).ravel(), minlength=target.size).reshape(target.shape)
 
 
 def _dielectric_fresnel(ctx, cos_theta, eta):
@@ -191,14 +192,15 @@ def _sample_ggx_normal(normal, alpha, samples):
             + normal * cos_theta[:, None]).astype(np.float32)
 
 
-def _cosine_directions(normal, samples):
-    """Cosine-distributed unit directions (n, 3) about unit normals (n, 3)."""
+def _cosine_directions(normal, samples, repeat=1):
+    """Cosine-distributed unit directions (n * repeat, 3) about unit normals (n, 3); `repeat`
+    consecutive samples (n * repeat, 2) per normal."""
     radius = np.sqrt(samples[:, 0])
-    phi = 2.0 * np.pi * samples[:, 1]
-    tangent, bitangent = orthonormal_basis(normal)
+    phi = np.float32(2.0 * np.pi) * samples[:, 1]
+    tangent, bitangent = (np.repeat(axis, repeat, axis=0) for axis in orthonormal_basis(normal))
     z = np.sqrt(np.maximum(1.0 - samples[:, 0], 0.0))
     return (tangent * (radius * np.cos(phi))[:, None] + bitangent * (radius * np.sin(phi))[:, None]
-            + normal * z[:, None]).astype(np.float32)
+            + np.repeat(normal, repeat, axis=0) * z[:, None]).astype(np.float32)
 
 
 class _Hits:
@@ -232,6 +234,7 @@ class _Hits:
         self.lifted = self.position + self.geometric * self.offset[:, None]
         self._below = None
         self._smooth_offset = None
+        self._curved = None
         self._mesh = mesh
 
     @property
@@ -273,15 +276,26 @@ class _Hits:
         onto the smooth surface, fully once both cosines are below the cutoff (Cycles' shadow terminator
         geometry offset, 0.1 by default); elsewhere it is the usual lifted point.
         """
-        cos_geometric = optics.dot(self.geometric[rows], directions)
-        cos_shading = optics.dot(self.shading[rows], directions)
+        origins = self.lifted[rows]
+        # flat faces (all corners share one normal) have nothing to offset: most rays stop here
+        curved = np.flatnonzero(self.curved[rows])
+        if not len(curved):
+            return origins
+        cos_geometric = optics.dot(self.geometric[rows[curved]], directions[curved])
+        cos_shading = optics.dot(self.shading[rows[curved]], directions[curved])
         amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
                           np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
         near = np.flatnonzero(amount > 0)
-        origins = self.lifted[rows]
         if len(near):
-            origins[near] += self.smooth_offset[rows[near]] * amount[near, None]
+            origins[curved[near]] += self.smooth_offset[rows[curved[near]]] * amount[near, None]
         return origins
+
+    @property
+    def curved(self):
+        """(n,) bool: hits whose smooth surface lies off the facet (smooth_offset not zero)."""
+        if self._curved is None:
+            self._curved = _max3(np.abs(self.smooth_offset)) > 0
+        return self._curved
 
     @property
     def below(self):
@@ -584,23 +598,32 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     by_cosine = samples - by_image
     rows = np.repeat(receiving, samples)
     keys, groups, strata = rays.key[receiving], rays.group[receiving], rays.stratum[receiving]
-    directions = np.empty((len(receiving), samples, 3), np.float32)
     # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
     uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
-    directions[:, :by_cosine] = _cosine_directions(np.repeat(hits.shading[receiving], by_cosine, axis=0),
-                                                   uv).reshape(-1, by_cosine, 3)
-    if by_image:
-        uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
-        directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
+    cosine = _cosine_directions(hits.shading[receiving], uv, by_cosine)
+    if not by_image:
+        # A uniform world with cosine sampling: every ray carries albedo x L / samples, so only the
+        # fraction of rays that get through is needed per hit.
+        cosine_rows = np.repeat(receiving, by_cosine)
+        ctx.check_cancel()
+        visible = _transmittance(ctx, hits.shadow_origins(cosine_rows, cosine), cosine,
+                                 np.full(len(cosine_rows), 1e30, np.float32))
+        counts["shadow_rays"] += len(cosine_rows)
+        through = visible.reshape(len(receiving), by_cosine, -1).mean(axis=1)
+        light = (rays.throughput[receiving] * diffuse[receiving]) * (ctx.ambient * through)
+        _accumulate(color, rays.pixel[receiving], light)
+        return
+    directions = np.empty((len(receiving), samples, 3), np.float32)
+    directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
+    uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
+    directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.shading[rows])
     above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):
         return
-    density = by_cosine * cos / np.pi
-    if by_image:
-        density = density + by_image * sampler.pdf(directions)
+    density = by_cosine * cos / np.pi + by_image * sampler.pdf(directions)
     weight = (cos / np.pi / density).astype(np.float32)
     light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * weight[:, None]
     keep = np.flatnonzero(_max3(light) > 0)
