@@ -135,10 +135,15 @@ class _Batch:
         determinant = np.linalg.det(linear)
         if not np.isfinite(determinant) or abs(determinant) < 1e-30:
             return  # zero scale: the instance has no area and nothing to render
-        vertices = data.positions.astype(np.float64) @ linear.T + translation
-        # Normals transform by the inverse transpose: n' = n @ inverse(linear), then renormalise.
-        normals = data.normals.astype(np.float64) @ np.linalg.inv(linear)
-        normals /= np.maximum(np.linalg.norm(normals, axis=2, keepdims=True), 1e-30)
+        # float32 throughout (Embree traces in float32 anyway); the identity needs no arithmetic at all.
+        if np.array_equal(matrix, np.eye(4)):
+            vertices, normals = data.positions, data.normals
+        else:
+            vertices = data.positions @ linear.T.astype(np.float32) + translation.astype(np.float32)
+            # Normals transform by the inverse transpose: n' = n @ inverse(linear), then renormalise.
+            normals = data.normals @ np.linalg.inv(linear).astype(np.float32)
+            length = np.sqrt(np.einsum("tcd,tcd->tc", normals, normals))
+            normals /= np.maximum(length, np.float32(1e-30))[:, :, None]
         triangles, uvs, generated = data.triangles, data.uvs, data.generated
         if determinant < 0:
             # A mirroring transform turns faces inside out; swap two corners so winding still agrees

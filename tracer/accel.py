@@ -15,9 +15,10 @@ def valid_triangles(vertices, triangles):
     if len(triangles) == 0:
         return np.zeros(0, bool)
     finite = np.all(np.isfinite(vertices), axis=1)
-    corners = vertices[triangles].astype(np.float64)
+    corners = vertices[triangles]
     with np.errstate(invalid="ignore", over="ignore"):
-        area2 = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        area2 = np.einsum("ij,ij->i", cross, cross)
     return np.all(finite[triangles], axis=1) & (area2 > 0) & np.isfinite(area2)
 
 
