@@ -1,10 +1,11 @@
 """The wavefront Whitted integrator: tiles of camera rays, traced bounce by bounce as numpy batches.
 
 For each tile: generate camera rays -> intersect -> escaped rays take the world -> shade the hits
-(emission, ambient, one shadow ray per light) -> spawn reflection / refraction / pass-through rays
--> repeat until max_depth or the throughput is below min_contribution. Tiles run on a thread pool
-(embreex and most numpy kernels release the GIL); each tile's random numbers come from its position,
-so the image is the same bits whatever the thread count or order.
+(emission, world light, shadow rays to every light) -> spawn reflection / refraction / pass-through
+rays -> repeat until max_depth or the throughput is below min_contribution; then refine the pixels
+whose samples disagree (adaptive supersampling). Tiles run on a thread pool (embreex and most numpy
+kernels release the GIL); random numbers are hashes of per-sample keys (sampling.py), so the image is
+the same bits whatever the thread count, tile size or render region.
 """
 from __future__ import annotations
 
@@ -16,9 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import optics
+from . import optics, sampling
 from .accel import Accelerator
-from . import sampling
 from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
 from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION, SceneError,
@@ -31,6 +31,31 @@ TRANSPARENT_LAYERS = 16
 # Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
 SHARP_ALPHA2 = 5e-7
 BACKGROUND_DEPTH = 1e10
+
+
+# The Materials fields the shading reads, in the order of the packed material table.
+_MATERIAL_COLUMNS = ("diffuse_color", "specular_color", "roughness", "metal_color", "metal_weight", "mirror_color",
+                     "coat_weight", "coat_ior", "transmission_weight", "transmission_color", "ior", "emission",
+                     "alpha", "transparent_color", "glass_reflection")
+_VECTOR_COLUMNS = {"diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
+                   "emission", "transparent_color"}
+
+
+def _column_slices():
+    slices, start = {}, 0
+    for name in _MATERIAL_COLUMNS:
+        width = 3 if name in _VECTOR_COLUMNS else 1
+        slices[name] = slice(start, start + width) if width == 3 else start
+        start += width
+    return slices
+
+
+_COLUMN = _column_slices()
+
+
+def _material_fields(row):
+    """Views of a gathered (n, columns) material table: {field: (n, 3) or (n,) array}."""
+    return {name: row[:, column] for name, column in _COLUMN.items()}
 
 
 class RenderCancelled(Exception):
@@ -124,11 +149,8 @@ class _Context:
             else None
         # All material columns in one float32 table: one gather per bounce instead of one per field.
         m = scene.materials
-        self.table = np.ascontiguousarray(np.concatenate([
-            m.diffuse_color, m.specular_color, m.roughness[:, None], m.metal_color, m.metal_weight[:, None],
-            m.mirror_color, m.coat_weight[:, None], m.coat_ior[:, None], m.transmission_weight[:, None],
-            m.transmission_color, m.ior, m.emission, m.alpha[:, None], m.transparent_color,
-            m.glass_reflection[:, None]], axis=1), np.float32)
+        self.table = np.ascontiguousarray(np.concatenate(
+            [getattr(m, name).reshape(m.count, -1) for name in _MATERIAL_COLUMNS], axis=1), np.float32)
 
     def check_cancel(self):
         if self.cancel_event.is_set():
@@ -319,10 +341,12 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     material = hits.material
     row = ctx.table[material]
-    diffuse, specular_tint, metal, mirror = row[:, 0:3], row[:, 3:6], row[:, 7:10], row[:, 11:14]
-    tint, ior, emission = row[:, 17:20], row[:, 20:23], row[:, 23:26]
-    roughness, metal_weight, coat_weight, coat_ior = row[:, 6], row[:, 10], row[:, 14], row[:, 15]
-    transmission, alpha, transparent, glass_reflection = row[:, 16], row[:, 26], row[:, 27:30], row[:, 30]
+    f = _material_fields(row)
+    diffuse, specular_tint, metal, mirror = f["diffuse_color"], f["specular_color"], f["metal_color"], f["mirror_color"]
+    tint, ior, emission = f["transmission_color"], f["ior"], f["emission"]
+    roughness, metal_weight, coat_weight, coat_ior = f["roughness"], f["metal_weight"], f["coat_weight"], f["coat_ior"]
+    transmission, alpha = f["transmission_weight"], f["alpha"]
+    transparent, glass_reflection = f["transparent_color"], f["glass_reflection"]
     if ctx.has_textures:
         texture = ctx.materials.texture[material]
         rows = np.flatnonzero(texture >= 0)
@@ -572,14 +596,16 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     half = optics.normalize(direction + wo)
     cos_h = np.clip(optics.dot(normal, half), 0.0, 1.0)
     cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
-    r = row[rows]
-    eta = np.where(hits.front[rows], r[:, 20], 1.0 / r[:, 20])
-    fresnel = (r[:, 14] * _dielectric_fresnel(ctx, cos_lh, r[:, 15]))[:, None] * r[:, 3:6] \
-        + optics.fresnel_schlick(cos_lh, r[:, 7:10]) * r[:, 10, None] + r[:, 11:14] \
-        + (r[:, 16, None] * r[:, 30, None] * r[:, 17:20]) * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
+    f = _material_fields(row[rows])
+    ior = f["ior"][:, 0]
+    eta = np.where(hits.front[rows], ior, 1.0 / ior)
+    glass = (f["transmission_weight"] * f["glass_reflection"])[:, None] * f["transmission_color"]
+    fresnel = (f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))[:, None] * f["specular_color"] \
+        + optics.fresnel_schlick(cos_lh, f["metal_color"]) * f["metal_weight"][:, None] + f["mirror_color"] \
+        + glass * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
     lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(hits.cos_o[rows], 1e-6),
                 np.maximum(glossy_alpha[rows], 1e-4))
-    return (r[:, 26, None] * fresnel) * lobe[:, None]
+    return (f["alpha"][:, None] * fresnel) * lobe[:, None]
 
 
 def _world_light(ctx, hits, diffuse, color, counts, budget):
