@@ -627,7 +627,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
     uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
     cosine = _cosine_directions(hits.shading[receiving], uv, by_cosine)
-    if not by_image:
+    if sampler is None:
         # A uniform world with cosine sampling: every ray carries albedo x L / samples, so only the
         # fraction of rays that get through is needed per hit.
         cosine_rows = np.repeat(receiving, by_cosine)
@@ -641,15 +641,18 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         return
     directions = np.empty((len(receiving), samples, 3), np.float32)
     directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
-    uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
-    directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
+    if by_image:
+        uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
+        directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.shading[rows])
     above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):
         return
-    density = by_cosine * cos / np.pi + by_image * sampler.pdf(directions)
+    density = by_cosine * cos / np.pi
+    if by_image:
+        density = density + by_image * sampler.pdf(directions)
     weight = (cos / np.pi / density).astype(np.float32)
     light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * weight[:, None]
     keep = np.flatnonzero(_max3(light) > 0)
@@ -763,7 +766,9 @@ def _render_tile(ctx, x0, y0, width, height, region):
                                                    sampling.ADAPTIVE)
             # The extra camera rays already spread light, world and glossy sampling over the pixel: each
             # carries one sample of each, keeping the rays per pixel in proportion.
-            refined = _Budget(1, min(settings.env_samples, 1), min(settings.glossy_samples, 1), extra)
+            # (an HDRI keeps two world rays, one per sampling technique, so the sun is still found)
+            world = min(settings.env_samples, 1 if ctx.environment_sampler is None else 2)
+            refined = _Budget(1, world, min(settings.glossy_samples, 1), extra)
             color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, groups, counts, False, refined)
             total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
             total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)

@@ -363,6 +363,11 @@ def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature():
     value = render(scene, settings(samples=4, env_samples=16, adaptive_threshold=0)).combined[..., :3].mean(axis=(0, 1))
     # 16k world rays in all: Monte Carlo noise well under 2 %
     np.testing.assert_allclose(value, expected, rtol=0.02)
+    # adaptive refinement traces its extra camera rays with fewer world rays each: the image is still lit by
+    # the HDRI itself, not by its mean colour (refined pixels once turned grey)
+    refined = render(scene, settings(samples=4, env_samples=16, adaptive_threshold=0.001))
+    assert refined.stats["refined_pixels"] > 0
+    np.testing.assert_allclose(refined.combined[..., :3].mean(axis=(0, 1)), expected, rtol=0.03)
 
 
 def test_transparent_colour_tints_what_passes_and_the_shadow():
