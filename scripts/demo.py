@@ -20,7 +20,7 @@ def main():
     parser.add_argument("--out", default="out", help="output folder")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
-    parser.add_argument("--samples", type=int, default=2, help="N: N x N samples per pixel")
+    parser.add_argument("--samples", type=int, default=3, help="N: N x N samples per pixel (the default, 3)")
     arguments = parser.parse_args()
     out = pathlib.Path(arguments.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -66,21 +66,10 @@ def render_still(bpy, scene, path):
 
 def write_strip(paths, labels, target):
     """The images side by side, each with its label in a band above it."""
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image
 
-    images = [Image.open(path).convert("RGB") for path in paths]
-    width, height = images[0].size
-    band = max(24, height // 10)
-    strip = Image.new("RGB", (width * len(images), height + band), (20, 20, 20))
-    draw = ImageDraw.Draw(strip)
-    try:
-        font = ImageFont.load_default(size=int(band * 0.6))
-    except TypeError:       # Pillow < 10.1 has one fixed-size default font
-        font = ImageFont.load_default()
-    for index, (image, label) in enumerate(zip(images, labels)):
-        strip.paste(image, (index * width, band))
-        draw.text((index * width + width // 2, band // 2), label, fill=(235, 235, 235), font=font, anchor="mm")
-    strip.save(target)
+    from strip import labelled_strip
+    labelled_strip([Image.open(path) for path in paths], labels, target)
     print(f"demo: {target}")
 
 

@@ -1,34 +1,28 @@
 """The comparison's outputs: a labelled PNG strip per scene, report.md and index.html (no bpy)."""
 import html
 import math
+import pathlib
+import sys
 
 import numpy as np
 
 from metrics import srgb
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from strip import labelled_strip  # noqa: E402  (scripts/strip.py, shared with the demo)
+
 
 def write_strip(panels, labels, path):
     """(h, w, 3) images side by side, each under a band with its label; scene-linear panels are sRGB-encoded,
     heatmaps (already display values in [0, 1]) are passed with is_display=True as (image, True)."""
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image
 
     images = []
     for panel in panels:
         image, is_display = panel if isinstance(panel, tuple) else (panel, False)
         encoded = np.clip(image, 0, 1) if is_display else srgb(image)
         images.append(Image.fromarray((encoded * 255 + 0.5).astype(np.uint8)))
-    width, height = images[0].size
-    band = max(22, height // 12)
-    strip = Image.new("RGB", (width * len(images), height + band), (20, 20, 20))
-    draw = ImageDraw.Draw(strip)
-    try:
-        font = ImageFont.load_default(size=int(band * 0.6))
-    except TypeError:       # Pillow < 10.1 has one fixed-size default font
-        font = ImageFont.load_default()
-    for index, (image, label) in enumerate(zip(images, labels)):
-        strip.paste(image, (index * width, band))
-        draw.text((index * width + width // 2, band // 2), label, fill=(235, 235, 235), font=font, anchor="mm")
-    strip.save(path)
+    labelled_strip(images, labels, path, band_fraction=12)
 
 
 def _number(value, digits=4):
