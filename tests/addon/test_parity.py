@@ -8,7 +8,6 @@ On failure the three images and the FLIP heatmap are written to out/test-artifac
 import pathlib
 import sys
 
-import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from tracer import Camera, Lights, Materials, Scene, Settings, World, light_row, material_row, render
+from tracer import Lights, Materials, Scene, Settings, World, light_row, material_row, render
 from tracer.scene import ORTHOGRAPHIC
 from tracer.shapes import box, look_at, merge, quad
 

@@ -1,6 +1,5 @@
 """Texture lookups: image interpolation and extension modes, Blender's checker, the Mapping transform."""
 import numpy as np
-import pytest
 
 from tracer.scene import (COORDS_UV, EXTEND_CLIP, EXTEND_EXTEND, EXTEND_REPEAT, INTERP_CLOSEST, INTERP_LINEAR,
                           Textures, checker_texture, image_texture)
