@@ -42,7 +42,8 @@ class MeshData:
     """One evaluated mesh read into numpy, in the object's local space.
 
     positions (V, 3) float32, triangles (T, 3) int32, normals (T, 3, 3) float32, uvs (T, 3, 2) float32
-    or None, generated (T, 3, 3) float32, material_slot (T,) int32 (index into the object's slots).
+    or None, generated (V, 3) float32 per vertex (Generated coordinates; expanded per corner only when a
+    texture uses them), material_slot (T,) int32 (index into the object's slots).
     """
     __slots__ = ("positions", "triangles", "normals", "uvs", "generated", "material_slot")
 
@@ -91,7 +92,7 @@ def read_mesh(mesh, texspace_mesh=None):
     else:
         data.uvs = None
 
-    data.generated = generated_coordinates(data.positions, texspace_mesh or mesh)[data.triangles]
+    data.generated = generated_coordinates(data.positions, texspace_mesh or mesh)
     return data
 
 
@@ -144,33 +145,36 @@ class _Batch:
             normals = data.normals @ np.linalg.inv(linear).astype(np.float32)
             length = np.sqrt(np.einsum("tcd,tcd->tc", normals, normals))
             normals /= np.maximum(length, np.float32(1e-30))[:, :, None]
-        triangles, uvs, generated = data.triangles, data.uvs, data.generated
+        triangles, uvs = data.triangles, data.uvs
         if determinant < 0:
             # A mirroring transform turns faces inside out; swap two corners so winding still agrees
             # with the shading normals (inside/outside of glass comes from the winding).
             swap = [0, 2, 1]
-            triangles, normals, generated = triangles[:, swap], normals[:, swap], generated[:, swap]
+            triangles, normals = triangles[:, swap], normals[:, swap]
             uvs = uvs[:, swap] if uvs is not None else None
         self.vertices.append(vertices.astype(np.float32))
         self.triangles.append(triangles + self.vertex_count)
         self.vertex_count += len(vertices)
         self.normals.append(normals.astype(np.float32))
-        self.generated.append(generated)
+        self.generated.append(data.generated)
         self.uvs.append(uvs)
         self.any_uvs |= uvs is not None
         slots = np.clip(data.material_slot, 0, len(slot_rows) - 1)
         self.material_index.append(slot_rows[slots])
 
-    def mesh(self):
+    def mesh(self, generated=True):
+        """The merged tracer.Mesh; generated=False leaves out Generated coordinates (36 bytes a triangle)
+        when no texture reads them."""
         if not self.triangles:
             return tracer.Mesh.empty()
         uvs = None
         if self.any_uvs:
             uvs = np.concatenate([u if u is not None else np.zeros((len(t), 3, 2), np.float32)
                                   for u, t in zip(self.uvs, self.triangles)])
-        return tracer.Mesh(vertices=np.concatenate(self.vertices), triangles=np.concatenate(self.triangles),
+        triangles = np.concatenate(self.triangles)
+        return tracer.Mesh(vertices=np.concatenate(self.vertices), triangles=triangles,
                            normals=np.concatenate(self.normals), material_index=np.concatenate(self.material_index),
-                           uvs=uvs, generated=np.concatenate(self.generated))
+                           uvs=uvs, generated=np.concatenate(self.generated)[triangles] if generated else None)
 
 
 def _matrix(matrix_world):
@@ -222,7 +226,9 @@ def export_meshes(depsgraph, table, report, cache=None):
     for pointer, (obj, matrix) in mesh_like.items():
         if pointer not in has_mesh_instance:
             _add_to_mesh(obj, matrix, depsgraph, batch, cache, table, report, key=("to_mesh", pointer))
-    return batch.mesh()
+    uses_generated = any(entry.get("coordinates") == tracer.scene.COORDS_GENERATED
+                         for entry in table.texture_table.entries)
+    return batch.mesh(generated=uses_generated)
 
 
 def _texspace_owner(obj, data):

@@ -295,6 +295,15 @@ def test_generated_coordinates_span_the_texture_space(export, fresh_file):
     cube = add_cube(size=4.0)
     cube.location = (10, 0, 0)
     mesh, _, _ = meshes(export)
+    # no texture reads Generated coordinates: they are left out (36 bytes a triangle)
+    assert len(mesh.generated) == 0
+    material = bpy.data.materials.new("Checker")
+    use_nodes(material)
+    checker = material.node_tree.nodes.new("ShaderNodeTexChecker")       # Generated is its default vector
+    material.node_tree.links.new(checker.outputs["Color"],
+                                 material.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    cube.data.materials.append(material)
+    mesh, _, _ = meshes(export)
     local = mesh.vertices[mesh.triangles] - np.array([10, 0, 0])
     assert np.abs(mesh.generated - (local + 2) / 4).max() < 1e-6
 
