@@ -330,7 +330,7 @@ class _Hits:
 def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     """Shade a batch of hits; add their light to color (n_samples, 3) and return the rays they spawn.
 
-    Returns (spawned rays or None, hits).
+    Returns (spawned rays or None, the _Hits, alpha (n,): the coverage each hit gives its camera sample).
     """
     settings = ctx.settings
     mesh = ctx.scene.mesh
