@@ -30,15 +30,20 @@ class WhittedPanel:
     def poll(cls, context):
         return context.engine in cls.COMPAT_ENGINES
 
+    def split_layout(self):
+        """The panel's layout with labels beside the values, as Blender's own render panels draw them."""
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        return layout
+
 
 class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
     bl_label = "Whitted"
     bl_context = "render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         settings = context.scene.whitted
         column = layout.column()
         column.prop(settings, "samples")
@@ -54,9 +59,7 @@ class WHITTED_RENDER_PT_sampling(WhittedPanel, bpy.types.Panel):
     bl_parent_id = "WHITTED_RENDER_PT_settings"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         settings = context.scene.whitted
         column = layout.column()
         column.prop(settings, "light_samples")
@@ -73,9 +76,7 @@ class WHITTED_RENDER_PT_film(WhittedPanel, bpy.types.Panel):
     bl_parent_id = "WHITTED_RENDER_PT_settings"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         layout.prop(context.scene.whitted, "filter_width")
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
 
@@ -87,9 +88,7 @@ class WHITTED_RENDER_PT_performance(WhittedPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         layout.prop(context.scene.whitted, "threads")
         layout.prop(context.scene.whitted, "tile_size")
 
@@ -99,9 +98,7 @@ class WHITTED_VIEW_LAYER_PT_passes(WhittedPanel, bpy.types.Panel):
     bl_context = "view_layer"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         column = layout.column(heading="Include")
         column.prop(context.view_layer, "use_pass_combined")
         column.prop(context.view_layer, "use_pass_z")
@@ -117,9 +114,7 @@ class WHITTED_MATERIAL_PT_settings(WhittedPanel, bpy.types.Panel):
         return super().poll(context) and context.material is not None
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         layout.prop(context.material.whitted, "abbe_number")
 
 
