@@ -21,8 +21,8 @@ from . import optics, sampling
 from .accel import Accelerator
 from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
-from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION, SceneError,
-                    Settings)
+from .scene import (MATERIAL_COLOR_FIELDS, TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
+                    SceneError, Settings)
 from .textures import EnvironmentSampler, sample_textures, world_average, world_radiance
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
@@ -37,14 +37,12 @@ BACKGROUND_DEPTH = 1e10
 _MATERIAL_COLUMNS = ("diffuse_color", "specular_color", "roughness", "metal_color", "metal_weight", "mirror_color",
                      "coat_weight", "coat_ior", "transmission_weight", "transmission_color", "ior", "emission",
                      "alpha", "transparent_color", "glass_reflection")
-_VECTOR_COLUMNS = {"diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
-                   "emission", "transparent_color"}
 
 
 def _column_slices():
     slices, start = {}, 0
     for name in _MATERIAL_COLUMNS:
-        width = 3 if name in _VECTOR_COLUMNS else 1
+        width = 3 if name in MATERIAL_COLOR_FIELDS else 1
         slices[name] = slice(start, start + width) if width == 3 else start
         start += width
     return slices

@@ -23,11 +23,6 @@ def spot_attenuation(lights, index, to_point):
     return smoothstep((cos_theta - cos_half) / ((1.0 - cos_half) * blend)).astype(np.float32)
 
 
-def area_of(lights, index):
-    area = lights.size_u[index] * lights.size_v[index]
-    return area * (np.pi / 4 if lights.shape[index] == ELLIPSE else 1.0)
-
-
 def is_soft(lights, index):
     """Whether the light has an extent to sample (soft shadows) or is a point / a parallel beam."""
     kind = lights.kind[index]
@@ -97,9 +92,8 @@ def illuminate(lights, index, points, samples=None, repeat=1):
         center_distance = np.maximum(_length(center_offset), np.float32(1e-30))
         axis = center_offset / center_distance[:, None]
         # Radiant intensity S / (4 pi); a spot does not focus its power into the cone.
-        irradiance = strength[None] * (np.float32(1 / (4 * np.pi)) / center_distance**2)[:, None]
-        if kind == SPOT:
-            irradiance = irradiance * spot_attenuation(lights, index, -axis)[:, None]
+        falloff = spot_attenuation(lights, index, -axis)[:, None] if kind == SPOT else np.float32(1)
+        irradiance = strength[None] * (np.float32(1 / (4 * np.pi)) / center_distance**2)[:, None] * falloff
         soft = samples is not None and radius > 0
         if not soft:
             direction, distance = axis, center_distance
@@ -113,9 +107,7 @@ def illuminate(lights, index, points, samples=None, repeat=1):
         sin_max = np.where(outside, radius / center_distance, np.float32(0))
         cos_max = np.sqrt(np.maximum(1.0 - sin_max**2, 0.0))
         solid_angle = np.float32(2 * np.pi) * (1.0 - cos_max)
-        sphere = strength[None] * (solid_angle / np.float32(4 * np.pi**2 * radius**2))[:, None]
-        if kind == SPOT:
-            sphere = sphere * spot_attenuation(lights, index, -axis)[:, None]
+        sphere = strength[None] * (solid_angle / np.float32(4 * np.pi**2 * radius**2))[:, None] * falloff
         irradiance = np.where(outside[:, None], sphere, irradiance)
         tangent, bitangent = orthonormal_basis(axis)
         # per-point quantities, then one row per sample

@@ -191,18 +191,22 @@ def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=
     if transparent_color is None:
         transparent_color = np.full(3, 1.0 - float(alpha), np.float32)
     return dict(names=name, diffuse_color=diffuse_color, specular_color=specular_color, roughness=roughness,
-                metal_color=metal_color, metal_weight=metal_weight, mirror_color=mirror_color, coat_weight=coat_weight, coat_ior=coat_ior,
+                metal_color=metal_color, metal_weight=metal_weight, mirror_color=mirror_color,
+                coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
                 emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask,
                 transparent_color=transparent_color, glass_reflection=glass_reflection)
 
 
+# Materials fields with one value per colour channel, (M, 3); the others are (M,).
+MATERIAL_COLOR_FIELDS = frozenset({"diffuse_color", "specular_color", "metal_color", "mirror_color",
+                                   "transmission_color", "ior", "emission", "transparent_color"})
+
+
 def _empty_material_field(name):
-    vector = {"diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
-              "emission", "transparent_color"}
     if name == "names":
         return np.zeros(0, dtype=str)
-    return np.zeros((0, 3) if name in vector else (0,))
+    return np.zeros((0, 3) if name in MATERIAL_COLOR_FIELDS else (0,))
 
 
 def dispersive_ior(ior, abbe):
