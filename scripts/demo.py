@@ -4,11 +4,8 @@ render out/demo.png through Blender with WHITTED, and out/demo_depth_strip.png (
     .venv/bin/python scripts/demo.py --zip dist/whitted-0.1.0-linux_x64.zip --out out
 """
 import argparse
-import os
 import pathlib
-import shutil
 import sys
-import tempfile
 import time
 
 STRIP_DEPTHS = (0, 1, 2, 8)
@@ -26,18 +23,14 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     package = pathlib.Path(arguments.zip).resolve()
 
-    # Blender reads its user folder when bpy is imported: point it at a throwaway one first, so the demo
-    # never touches the user's own Blender setup.
-    user_folder = tempfile.mkdtemp(prefix="whitted-demo-user-")
-    os.environ["BLENDER_USER_RESOURCES"] = user_folder
-    try:
-        import bpy
-        result = bpy.ops.extensions.package_install_files(repo="user_default", filepath=str(package),
-                                                          enable_on_install=True)
-        if result != {"FINISHED"}:
-            sys.exit(f"demo: installing {package} failed: {result}")
-        sys.path.insert(0, str(pathlib.Path(__file__).parent))
-        import demo_scene
+    # The extension goes into a throwaway Blender user folder (removed afterwards), so the demo never
+    # touches the user's own Blender setup; scripts/compare/blender_env.py does that for every script.
+    scripts = pathlib.Path(__file__).resolve().parent
+    sys.path[:0] = [str(scripts), str(scripts / "compare")]
+    import blender_env
+
+    with blender_env.installed(package) as bpy:
+        import demo_scene  # imports bpy: only once blender_env has pointed Blender at the throwaway folder
 
         scene = demo_scene.build(arguments.width, arguments.height, arguments.samples)
         bpy.ops.wm.save_as_mainfile(filepath=str(out / "demo.blend"))
@@ -50,8 +43,6 @@ def main():
         write_strip(frames, [f"max depth {depth}" for depth in STRIP_DEPTHS], out / "demo_depth_strip.png")
         for frame in frames:
             frame.unlink()
-    finally:
-        shutil.rmtree(user_folder, ignore_errors=True)
 
 
 def render_still(bpy, scene, path):
