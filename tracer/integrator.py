@@ -107,7 +107,8 @@ class _Rays:
         return len(self.pixel)
 
     def take(self, index):
-        return _Rays(*(getattr(self, name)[index] for name in self.__slots__))
+        # np.take gathers rows of (n, 3) arrays several times faster than fancy indexing (numpy 1.26)
+        return _Rays(*(np.take(getattr(self, name), index, axis=0) for name in self.__slots__))
 
     @staticmethod
     def concatenate(batches):
@@ -133,6 +134,7 @@ class _Context:
         # the scene, so the same scene at 1e-3 or 1e3 renders alike.
         self.offset_scene = np.float32(max(diagonal, 1e-30) * 2e-5)
         self.offset_relative = np.float32(4e-6)
+        self.curved_triangles = _curved_triangles(mesh, 0.05 * self.offset_scene)
         self.ambient = world_average(scene.world)
         self.materials = scene.materials
         self.has_textures = bool(np.any(scene.materials.texture >= 0))
@@ -155,11 +157,52 @@ class _Context:
             raise RenderCancelled()
 
 
-def _accumulate(target, pixel, values):
-    """target[pixel] += values with repeated pixels summed; target (P, k), values (n, k)."""
-    k = target.shape[1]
-    index = (np.asarray(pixel, np.int64)[:, None] * k + np.arange(k)).ravel()
-    target += np.bincount(index, weights=np.asarray(values).ravel(), minlength=target.size).reshape(target.shape)
+def _curved_triangles(mesh, tolerance, chunk=1 << 18):
+    """(T,) bool: triangles whose smooth surface may lie more than `tolerance` off the facet.
+
+    With b = max over corners i != j of |(V_j - V_i).N_i|, the patch of _Hits.smooth_offset is at most
+    2 b off the facet (the tangent-plane envelope bounds it by 2 b, the quadratic term by b / 6), so
+    where 2 b <= tolerance the offset cannot matter: flat faces (b = 0) and the facets of dense meshes,
+    whose shadow rays then skip the patch entirely. Non-finite bounds count as curved.
+    """
+    curved = np.empty(len(mesh.triangles), bool)
+    for start in range(0, len(mesh.triangles), chunk):
+        corners = mesh.vertices[mesh.triangles[start:start + chunk]]
+        normals = mesh.normals[start:start + chunk]
+        bound = np.zeros(len(corners), np.float32)
+        for i in range(3):
+            for j in range(3):
+                if i != j:
+                    bound = np.maximum(bound, np.abs(optics.dot(corners[:, j] - corners[:, i], normals[:, i])))
+        curved[start:start + chunk] = ~(2 * bound <= tolerance)
+    return curved
+
+
+class _Film:
+    """The light reaching a batch of camera samples: color (n, 3) float64.
+
+    Contributions (sample index, rgb) are collected while a bounce is shaded and summed into color in one
+    pass per channel (flush), repeated samples adding up; one np.bincount over the whole film per
+    contribution would cost more than the contributions themselves on the deep, small bounces.
+    """
+
+    def __init__(self, count):
+        self.color = np.zeros((count, 3), np.float64)
+        self._samples, self._values = [], []
+
+    def add(self, sample, values):
+        if len(sample):
+            self._samples.append(sample)
+            self._values.append(values)
+
+    def flush(self):
+        if not self._samples:
+            return
+        sample = np.concatenate(self._samples)
+        values = np.concatenate(self._values)
+        self._samples, self._values = [], []
+        for channel in range(3):
+            self.color[:, channel] += np.bincount(sample, weights=values[:, channel], minlength=len(self.color))
 
 
 def _dielectric_fresnel(ctx, cos_theta, eta):
@@ -207,9 +250,7 @@ def _sample_ggx_normal(normal, alpha, samples):
     cos_theta = 1.0 / np.sqrt(1.0 + tan2)
     sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
     phi = 2.0 * np.pi * samples[:, 1]
-    tangent, bitangent = orthonormal_basis(normal)
-    return (tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None]
-            + normal * cos_theta[:, None]).astype(np.float32)
+    return _to_world(normal, sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta)
 
 
 def _cosine_directions(normal, samples, repeat=1):
@@ -217,10 +258,28 @@ def _cosine_directions(normal, samples, repeat=1):
     consecutive samples (n * repeat, 2) per normal."""
     radius = np.sqrt(samples[:, 0])
     phi = np.float32(2.0 * np.pi) * samples[:, 1]
-    tangent, bitangent = (np.repeat(axis, repeat, axis=0) for axis in orthonormal_basis(normal))
     z = np.sqrt(np.maximum(1.0 - samples[:, 0], 0.0))
-    return (tangent * (radius * np.cos(phi))[:, None] + bitangent * (radius * np.sin(phi))[:, None]
-            + np.repeat(normal, repeat, axis=0) * z[:, None]).astype(np.float32)
+    return _to_world(normal, radius * np.cos(phi), radius * np.sin(phi), z, repeat)
+
+
+def _to_world(normal, x, y, z, repeat=1):
+    """Directions (n * repeat, 3) float32 with coordinates x, y, z (n * repeat,) in the frame of unit
+    normals (n, 3) (lights.orthonormal_basis's tangent, bitangent, normal), `repeat` per normal.
+
+    Computed one output coordinate at a time on (n, repeat) arrays: numpy's (n, 1) x (n, 3) broadcasts
+    are several times slower than that.
+    """
+    nx, ny, nz = (normal[:, d].astype(np.float32) for d in range(3))
+    sign = np.where(nz >= 0, np.float32(1), np.float32(-1))
+    a = np.float32(-1) / (sign + nz)
+    b = nx * ny * a
+    tangent = (1 + sign * nx * nx * a, sign * b, -sign * nx)
+    bitangent = (b, sign + ny * ny * a, -ny)
+    x, y, z = (np.asarray(c, np.float32).reshape(-1, repeat) for c in (x, y, z))
+    out = np.empty((len(normal), repeat, 3), np.float32)
+    for d, (t, bt, n) in enumerate(zip(tangent, bitangent, (nx, ny, nz))):
+        out[:, :, d] = x * t[:, None] + y * bt[:, None] + z * n[:, None]
+    return out.reshape(-1, 3)
 
 
 class _Hits:
@@ -256,10 +315,12 @@ class _Hits:
         self._smooth_offset = None
         self._curved = None
         self._mesh = mesh
+        self._curved_triangles = ctx.curved_triangles
 
     @property
     def smooth_offset(self):
-        """(n, 3): from the hit point to the smooth surface the corner normals describe.
+        """(n, 3): from the hit point to the smooth surface the corner normals describe (zero on hits
+        whose triangle is not curved, see _curved_triangles).
 
         A flat facet of a smooth-shaded mesh lies inside the surface it stands for, so shadow rays just
         above the shading horizon would hit the facet itself (the shadow terminator). The height of a
@@ -268,26 +329,35 @@ class _Hits:
         and no higher than the corners' tangent planes allow, along the interpolated normal.
         """
         if self._smooth_offset is None:
-            corners = self._mesh.vertices[self._mesh.triangles[self.triangle]]
-            side = np.where(self.front, np.float32(1), np.float32(-1))[:, None, None]
-            normals = self._mesh.normals[self.triangle] * side
-            w = self.weights
-            height = np.zeros(len(w), np.float32)
-            for i, j in ((0, 1), (1, 2), (2, 0)):
-                height += w[:, i] * w[:, j] * 0.5 * optics.dot(corners[:, j] - corners[:, i], normals[:, j] - normals[:, i])
-            # the tangent plane of each corner bounds how far above the facet the surface can be
-            envelope = np.full(len(w), np.inf, np.float32)
-            for i in range(3):
-                others = [j for j in range(3) if j != i]
-                reach = np.maximum(np.maximum(optics.dot(corners[:, others[0]] - corners[:, i], normals[:, i]),
-                                              optics.dot(corners[:, others[1]] - corners[:, i], normals[:, i])), 0)
-                envelope = np.minimum(envelope, np.maximum(optics.dot(corners[:, i] - self.position, normals[:, i])
-                                                           + reach, 0))
-            height = np.maximum(envelope, 0.5 * height)
-            normal = np.einsum("nc,ncd->nd", w, normals)
-            consistent = (optics.dot(normal, self.geometric) > 0) & np.isfinite(height)
-            self._smooth_offset = normal * np.where(consistent, height, 0)[:, None]
+            self._smooth_offset = np.zeros((len(self.triangle), 3), np.float32)
+            rows = np.flatnonzero(self.curved)
+            if len(rows):
+                self._smooth_offset[rows] = self._patch_offset(rows)
         return self._smooth_offset
+
+    def _patch_offset(self, rows):
+        """smooth_offset of hits `rows`."""
+        triangle = self.triangle[rows]
+        corners = self._mesh.vertices[self._mesh.triangles[triangle]]
+        side = np.where(self.front[rows], np.float32(1), np.float32(-1))[:, None, None]
+        normals = self._mesh.normals[triangle] * side
+        w = self.weights[rows]
+        position = self.position[rows]
+        height = np.zeros(len(w), np.float32)
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            height += w[:, i] * w[:, j] * 0.5 * optics.dot(corners[:, j] - corners[:, i], normals[:, j] - normals[:, i])
+        # the tangent plane of each corner bounds how far above the facet the surface can be
+        envelope = np.full(len(w), np.inf, np.float32)
+        for i in range(3):
+            others = [j for j in range(3) if j != i]
+            reach = np.maximum(np.maximum(optics.dot(corners[:, others[0]] - corners[:, i], normals[:, i]),
+                                          optics.dot(corners[:, others[1]] - corners[:, i], normals[:, i])), 0)
+            envelope = np.minimum(envelope, np.maximum(optics.dot(corners[:, i] - position, normals[:, i])
+                                                       + reach, 0))
+        height = np.maximum(envelope, 0.5 * height)
+        normal = np.einsum("nc,ncd->nd", w, normals)
+        consistent = (optics.dot(normal, self.geometric[rows]) > 0) & np.isfinite(height)
+        return normal * np.where(consistent, height, 0)[:, None]
 
     def shadow_origins(self, rows, directions, cutoff=0.1):
         """Origins of shadow / world rays from hits `rows` towards unit directions (m, 3).
@@ -297,7 +367,8 @@ class _Hits:
         geometry offset, 0.1 by default); elsewhere it is the usual lifted point.
         """
         origins = self.lifted[rows]
-        # flat faces (all corners share one normal) have nothing to offset: most rays stop here
+        # flat faces, and facets of dense meshes whose smooth surface is within the offset anyway, have
+        # nothing to offset: most rays stop here
         curved = np.flatnonzero(self.curved[rows])
         if not len(curved):
             return origins
@@ -312,9 +383,9 @@ class _Hits:
 
     @property
     def curved(self):
-        """(n,) bool: hits whose smooth surface lies off the facet (smooth_offset not zero)."""
+        """(n,) bool: hits on triangles whose smooth surface may lie off the facet (see _curved_triangles)."""
         if self._curved is None:
-            self._curved = _max3(np.abs(self.smooth_offset)) > 0
+            self._curved = self._curved_triangles[self.triangle]
         return self._curved
 
     @property
@@ -338,7 +409,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     cos_o, front = hits.cos_o, hits.front
 
     material = hits.material
-    row = ctx.table[material]
+    row = np.take(ctx.table, material, axis=0)
     f = _material_fields(row)
     diffuse, specular_tint, metal, mirror = f["diffuse_color"], f["specular_color"], f["metal_color"], f["mirror_color"]
     tint, ior, emission = f["transmission_color"], f["ior"], f["emission"]
@@ -394,8 +465,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     radiance = np.zeros((n, 3), np.float32) if ctx.env_sampling else diffuse * ctx.ambient
     if ctx.has_emission:
         radiance += alpha[:, None] * emission
-    radiance *= throughput
-    _accumulate(color, rays.pixel, radiance)
+    if ctx.has_emission or not ctx.env_sampling:
+        color.add(rays.pixel, radiance * throughput)
 
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
@@ -570,7 +641,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
             response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, row)
         contribution = rays.throughput[rows] * response * (irradiance[lit] * (cos_s * share)[:, None])
         if not ctx.settings.shadows:
-            _accumulate(color, rays.pixel[rows], contribution)
+            color.add(rays.pixel[rows], contribution)
             continue
         origins.append(hits.shadow_origins(rows, to_light))
         directions.append(to_light)
@@ -584,7 +655,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         visible = _transmittance(ctx, origins, np.concatenate(directions), np.concatenate(distances))
         counts["shadow_rays"] += len(origins)
         lit = np.flatnonzero(_max3(visible) > 0 if visible.shape[1] == 3 else visible[:, 0] > 0)
-        _accumulate(color, np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit])
+        color.add(np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit])
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
@@ -594,7 +665,7 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     half = optics.normalize(direction + wo)
     cos_h = np.clip(optics.dot(normal, half), 0.0, 1.0)
     cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
-    f = _material_fields(row[rows])
+    f = _material_fields(np.take(row, rows, axis=0))
     ior = f["ior"][:, 0]
     eta = np.where(hits.front[rows], ior, 1.0 / ior)
     glass = (f["transmission_weight"] * f["glass_reflection"])[:, None] * f["transmission_color"]
@@ -635,7 +706,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         counts["shadow_rays"] += len(cosine_rows)
         through = visible.reshape(len(receiving), by_cosine, -1).mean(axis=1)
         light = (rays.throughput[receiving] * diffuse[receiving]) * (ctx.ambient * through)
-        _accumulate(color, rays.pixel[receiving], light)
+        color.add(rays.pixel[receiving], light)
         return
     directions = np.empty((len(receiving), samples, 3), np.float32)
     directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
@@ -659,7 +730,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     visible = _transmittance(ctx, hits.shadow_origins(rows, directions), directions,
                              np.full(len(rows), 1e30, np.float32))
     counts["shadow_rays"] += len(rows)
-    _accumulate(color, rays.pixel[rows], light * visible)
+    color.add(rays.pixel[rows], light * visible)
 
 
 class _Budget:
@@ -688,7 +759,7 @@ def _trace(ctx, px, py, keys, groups, counts, passes, budget):
                  np.ones((count, 3), np.float32), np.arange(count, dtype=np.int32), np.zeros(count, np.int32),
                  np.ones(count, bool), np.ones(count, np.float32), keys, groups,
                  np.arange(count, dtype=np.int32) % budget.strata)
-    color = np.zeros((count, 3), np.float64)
+    color = _Film(count)
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else None
     normal = np.zeros((count, 3), np.float32) if passes else None
@@ -710,7 +781,7 @@ def _trace(ctx, px, py, keys, groups, counts, passes, budget):
                 light[camera] = 0
             else:
                 coverage[rays.pixel[escaped[camera]]] += rays.cover[escaped[camera]]
-            _accumulate(color, rays.pixel[escaped], light)
+            color.add(rays.pixel[escaped], light)
         hit = np.flatnonzero(~missed)
         if not len(hit):
             break
@@ -723,7 +794,9 @@ def _trace(ctx, px, py, keys, groups, counts, passes, budget):
         if iteration == 0 and passes:
             depth[hit_rays.pixel] = (hits.position - ctx.camera_position) @ forward
             normal[hit_rays.pixel] = hits.shading
-    return color, coverage, depth, normal
+        color.flush()
+    color.flush()
+    return color.color, coverage, depth, normal
 
 
 def _luminance(rgb):

@@ -79,7 +79,9 @@ def joint(groups, strata, count, per_sample, purpose, keys):
     k = np.tile(np.arange(per_sample, dtype=np.int64), len(keys))
     cell = k * count + np.repeat(np.asarray(strata, np.int64), per_sample)
     repeated_keys = np.repeat(keys, per_sample)
-    repeated_groups = np.repeat(groups, per_sample)
-    u = (cell % columns + uniform(repeated_keys, purpose, k, 0)) / columns + uniform(repeated_groups, purpose, 0, 2)
-    v = (cell // columns + uniform(repeated_keys, purpose, k, 1)) / rows + uniform(repeated_groups, purpose, 0, 3)
+    # the shift is the pixel's (one per group): drawn once per row, then repeated
+    shift_u = np.repeat(uniform(groups, purpose, 0, 2), per_sample)
+    shift_v = np.repeat(uniform(groups, purpose, 0, 3), per_sample)
+    u = (cell % columns + uniform(repeated_keys, purpose, k, 0)) / columns + shift_u
+    v = (cell // columns + uniform(repeated_keys, purpose, k, 1)) / rows + shift_v
     return np.stack([u % 1.0, v % 1.0], axis=1).astype(np.float32)
