@@ -37,15 +37,20 @@ class Accelerator:
         self.empty = len(self.triangle_ids) == 0
         self._lock = threading.Lock()
         self.seconds = 0.0
+        self.build_seconds = 0.0
         self.rays = 0
         if self.empty:
             return
-        self._scene = rtcore_scene.EmbreeScene(robust=robust)
         triangles = np.ascontiguousarray(mesh.triangles[self.triangle_ids])
         vertices = np.where(np.isfinite(mesh.vertices), mesh.vertices, 0).astype(np.float32)
+        # Building the BVH (Embree's own threads) is time inside embreex too: build_seconds, apart from
+        # `seconds`, the thread-seconds of the queries.
+        start = time.perf_counter()
+        self._scene = rtcore_scene.EmbreeScene(robust=robust)
         self._mesh = mesh_construction.TriangleMesh(self._scene, vertices, triangles)
         # embreex commits the scene on its first query: do it here, once, before threads share it.
         self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), dists=np.ones(1, np.float32))
+        self.build_seconds = time.perf_counter() - start
 
     def _account(self, start, count):
         with self._lock:

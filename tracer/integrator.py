@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import optics, sampling
+from .optics import scale_rows
 from .accel import Accelerator
 from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
@@ -234,6 +235,19 @@ def _lift_above(direction, normal, minimum=0.01):
     return direction
 
 
+def _shadowed(light, visible):
+    """light (n, 3) times what gets through, visible (n, 1) or (n, 3) (see _transmittance)."""
+    return scale_rows(light, visible[:, 0]) if visible.shape[1] == 1 else light * visible
+
+
+def _times3(values, rgb):
+    """values (n, 3) times one colour (3,): per column, faster than numpy 1.26's broadcast."""
+    out = np.empty(values.shape, np.result_type(values, rgb))
+    for d in range(3):
+        np.multiply(values[:, d], rgb[d], out=out[:, d])
+    return out
+
+
 def _max3(values):
     """Row-wise maximum of an (n, 3) array; much faster than values.max(axis=1) for three columns."""
     return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
@@ -288,17 +302,21 @@ class _Hits:
     def __init__(self, ctx, rays, triangle, t, u, v, raw_normal):
         mesh = ctx.scene.mesh
         self.rays = rays
-        self.position = rays.origin + rays.direction * t[:, None]
+        self.position = rays.origin + scale_rows(rays.direction, t)
         self.wo = -rays.direction
         # Face the geometric normal towards the incoming ray; its side says entering or leaving.
         geometric = optics.normalize(raw_normal)
         self.front = optics.dot(rays.direction, geometric) < 0
-        side = np.where(self.front, np.float32(1), np.float32(-1))[:, None]
-        self.geometric = geometric * side
-        # Smooth shading: corner normals blended with Embree's barycentrics.
-        self.weights = np.stack([1.0 - u - v, u, v], axis=1)
-        shading = np.einsum("nc,ncd->nd", self.weights, mesh.normals[triangle])
-        shading = optics.normalize(np.nan_to_num(shading, copy=False)) * side
+        side = np.where(self.front, np.float32(1), np.float32(-1))
+        self.geometric = scale_rows(geometric, side)
+        # Smooth shading: corner normals blended with Embree's barycentrics (coordinate by coordinate).
+        w = 1.0 - u - v
+        self.weights = np.stack([w, u, v], axis=1)
+        corner_normals = np.take(mesh.normals, triangle, axis=0)
+        shading = np.empty((len(triangle), 3), np.float32)
+        for d in range(3):
+            shading[:, d] = w * corner_normals[:, 0, d] + u * corner_normals[:, 1, d] + v * corner_normals[:, 2, d]
+        shading = scale_rows(optics.normalize(np.nan_to_num(shading, copy=False)), side)
         cos_o = optics.dot(self.wo, shading)
         # A shading normal turned away from the viewer (or missing) would shade the hidden side.
         unusable = np.flatnonzero(cos_o <= 1e-6)
@@ -310,7 +328,7 @@ class _Hits:
         self.triangle = triangle
         self.material = mesh.material_index[triangle]
         self.offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(self.position))
-        self.lifted = self.position + self.geometric * self.offset[:, None]
+        self.lifted = self.position + scale_rows(self.geometric, self.offset)
         self._below = None
         self._smooth_offset = None
         self._curved = None
@@ -392,7 +410,7 @@ class _Hits:
     def below(self):
         """Hit points pushed through the surface, for rays that continue on the far side."""
         if self._below is None:
-            self._below = self.position - self.geometric * self.offset[:, None]
+            self._below = self.position - scale_rows(self.geometric, self.offset)
         return self._below
 
 
@@ -458,9 +476,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         glass_fresnel *= glass_reflection[glass, None]
         reflectance[glass] += glass_tint * glass_fresnel
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light.
-    reflectance *= alpha[:, None]
+    reflectance = scale_rows(reflectance, alpha)
     # The dielectric layer reflects what the diffuse base then does not get.
-    diffuse *= (alpha * (1.0 - coat))[:, None]
+    diffuse = scale_rows(diffuse, alpha * (1.0 - coat))
 
     radiance = np.zeros((n, 3), np.float32) if ctx.env_sampling else diffuse * ctx.ambient
     if ctx.has_emission:
@@ -639,7 +657,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         glossy = np.flatnonzero(rough[rows])
         if len(glossy):
             response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, row)
-        contribution = rays.throughput[rows] * response * (irradiance[lit] * (cos_s * share)[:, None])
+        contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * irradiance[lit], cos_s * share)
         if not ctx.settings.shadows:
             color.add(rays.pixel[rows], contribution)
             continue
@@ -655,7 +673,8 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         visible = _transmittance(ctx, origins, np.concatenate(directions), np.concatenate(distances))
         counts["shadow_rays"] += len(origins)
         lit = np.flatnonzero(_max3(visible) > 0 if visible.shape[1] == 3 else visible[:, 0] > 0)
-        color.add(np.concatenate(pixels)[lit], np.concatenate(contributions)[lit] * visible[lit])
+        color.add(np.concatenate(pixels)[lit], _shadowed(np.take(np.concatenate(contributions), lit, axis=0),
+                                                         np.take(visible, lit, axis=0)))
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
@@ -668,13 +687,14 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
     f = _material_fields(np.take(row, rows, axis=0))
     ior = f["ior"][:, 0]
     eta = np.where(hits.front[rows], ior, 1.0 / ior)
-    glass = (f["transmission_weight"] * f["glass_reflection"])[:, None] * f["transmission_color"]
-    fresnel = (f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))[:, None] * f["specular_color"] \
-        + optics.fresnel_schlick(cos_lh, f["metal_color"]) * f["metal_weight"][:, None] + f["mirror_color"] \
-        + glass * _dielectric_fresnel(ctx, cos_lh, eta)[:, None]
+    fresnel = scale_rows(f["specular_color"], f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))
+    fresnel += scale_rows(optics.fresnel_schlick(cos_lh, f["metal_color"]), f["metal_weight"])
+    fresnel += f["mirror_color"]
+    fresnel += scale_rows(f["transmission_color"], f["transmission_weight"] * f["glass_reflection"]
+                          * _dielectric_fresnel(ctx, cos_lh, eta))
     lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(hits.cos_o[rows], 1e-6),
                 np.maximum(glossy_alpha[rows], 1e-4))
-    return (f["alpha"][:, None] * fresnel) * lobe[:, None]
+    return scale_rows(fresnel, f["alpha"] * lobe)
 
 
 def _world_light(ctx, hits, diffuse, color, counts, budget):
@@ -705,7 +725,8 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
                                  np.full(len(cosine_rows), 1e30, np.float32))
         counts["shadow_rays"] += len(cosine_rows)
         through = visible.reshape(len(receiving), by_cosine, -1).mean(axis=1)
-        light = (rays.throughput[receiving] * diffuse[receiving]) * (ctx.ambient * through)
+        light = _shadowed(_times3(np.take(rays.throughput, receiving, axis=0) * np.take(diffuse, receiving, axis=0),
+                                  ctx.ambient), through)
         color.add(rays.pixel[receiving], light)
         return
     directions = np.empty((len(receiving), samples, 3), np.float32)
@@ -723,14 +744,15 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     if by_image:
         density = density + by_image * sampler.pdf(directions)
     weight = (cos / np.pi / density).astype(np.float32)
-    light = world_radiance(ctx.scene.world, directions) * (rays.throughput[rows] * diffuse[rows]) * weight[:, None]
+    light = scale_rows(world_radiance(ctx.scene.world, directions)
+                       * (np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0)), weight)
     keep = np.flatnonzero(_max3(light) > 0)
     rows, directions, light = rows[keep], directions[keep], light[keep]
     ctx.check_cancel()
     visible = _transmittance(ctx, hits.shadow_origins(rows, directions), directions,
                              np.full(len(rows), 1e30, np.float32))
     counts["shadow_rays"] += len(rows)
-    color.add(rays.pixel[rows], light * visible)
+    color.add(rays.pixel[rows], _shadowed(light, visible))
 
 
 class _Budget:
@@ -936,9 +958,11 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     stats = dict(counts)
     stats["rays"] = counts["primary_rays"] + counts["shadow_rays"] + counts["secondary_rays"]
     stats["render_seconds"] = time.perf_counter() - started
-    # Thread-seconds inside Embree spread over the threads that ran them: comparable with wall time.
-    stats["embree_seconds"] = ctx.accel.seconds / min(threads, max(len(tiles), 1))
+    # Wall time inside embreex: building the BVH, plus the queries' thread-seconds spread over the
+    # threads that ran them.
+    stats["embree_seconds"] = ctx.accel.build_seconds + ctx.accel.seconds / min(threads, max(len(tiles), 1))
     stats["embree_thread_seconds"] = ctx.accel.seconds
+    stats["embree_build_seconds"] = ctx.accel.build_seconds
     stats["dropped_triangles"] = ctx.accel.dropped
     stats["tiles"] = done
     stats["threads"] = threads

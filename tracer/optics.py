@@ -15,10 +15,23 @@ def dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+def scale_rows(v, s):
+    """v (n, 3) times s (n,) row by row, i.e. v * s[:, None].
+
+    numpy 1.26 (Blender's) runs that broadcast three numbers at a time per row; three strided column
+    products are two to three times faster, and this is on every bounce of every ray batch.
+    """
+    out = np.empty(v.shape, np.result_type(v, s))
+    for d in range(3):
+        np.multiply(v[:, d], s, out=out[:, d])
+    return out
+
+
 def normalize(v):
     """(n, 3) -> (n, 3) unit rows; zero rows stay zero."""
     length = np.sqrt(dot(v, v))
-    return v / np.where(length > 0, length, 1)[:, None]
+    one = np.ones((), length.dtype)
+    return scale_rows(v, one / np.where(length > 0, length, one))
 
 
 def reflect(wo, n):
@@ -26,7 +39,9 @@ def reflect(wo, n):
 
     wo, n: (n, 3) float unit vectors. Returns (n, 3).
     """
-    return 2.0 * dot(wo, n)[:, None] * n - wo
+    reflected = scale_rows(n, 2 * dot(wo, n))
+    reflected -= wo
+    return reflected
 
 
 def refract(wo, n, eta):
@@ -42,7 +57,8 @@ def refract(wo, n, eta):
     sin2_theta_t = eta_r**2 * (1.0 - cos_theta_i**2)
     total_internal = sin2_theta_t >= 1.0
     cos_theta_t = np.sqrt(np.maximum(1.0 - sin2_theta_t, 0.0))
-    wt = (eta_r * cos_theta_i - cos_theta_t)[:, None] * n - eta_r[:, None] * wo
+    wt = scale_rows(n, eta_r * cos_theta_i - cos_theta_t)
+    wt -= scale_rows(wo, eta_r)
     return normalize(wt), cos_theta_t, total_internal
 
 

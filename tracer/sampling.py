@@ -76,12 +76,19 @@ def joint(groups, strata, count, per_sample, purpose, keys):
     of one row adjacent.
     """
     columns, rows = grid_shape(count * per_sample)
-    k = np.tile(np.arange(per_sample, dtype=np.int64), len(keys))
-    cell = k * count + np.repeat(np.asarray(strata, np.int64), per_sample)
-    repeated_keys = np.repeat(keys, per_sample)
-    # the shift is the pixel's (one per group): drawn once per row, then repeated
-    shift_u = np.repeat(uniform(groups, purpose, 0, 2), per_sample)
-    shift_v = np.repeat(uniform(groups, purpose, 0, 3), per_sample)
-    u = (cell % columns + uniform(repeated_keys, purpose, k, 0)) / columns + shift_u
-    v = (cell // columns + uniform(repeated_keys, purpose, k, 1)) / rows + shift_v
-    return np.stack([u % 1.0, v % 1.0], axis=1).astype(np.float32)
+    # the grid cell of sample s's k-th point, as (column, row) tables of (count, per_sample)
+    cell = np.arange(per_sample)[None, :] * count + np.arange(count)[:, None]
+    strata = np.asarray(strata, np.intp)
+    column = np.take((cell % columns).astype(np.float32), strata, axis=0)
+    row = np.take((cell // columns).astype(np.float32), strata, axis=0)
+    # one hash per point jitters it inside its cell: its high and low 16 bits are the two coordinates
+    jitter = _draw(np.asarray(keys, np.uint32)[:, None], purpose, np.arange(per_sample, dtype=np.uint32), 0)
+    scale = np.float32(1.0 / (1 << 16))
+    # the shift is the pixel's (one per group), the same for all its points
+    shift_u = uniform(groups, purpose, 0, 2).astype(np.float32)[:, None]
+    shift_v = uniform(groups, purpose, 0, 3).astype(np.float32)[:, None]
+    points = np.empty((len(strata), per_sample, 2), np.float32)
+    points[:, :, 0] = (column + (jitter >> np.uint32(16)).astype(np.float32) * scale) * np.float32(1 / columns) + shift_u
+    points[:, :, 1] = (row + (jitter & np.uint32(0xFFFF)).astype(np.float32) * scale) * np.float32(1 / rows) + shift_v
+    points %= np.float32(1)
+    return points.reshape(-1, 2)
