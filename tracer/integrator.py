@@ -22,7 +22,7 @@ from .optics import scale_rows
 from .accel import Accelerator
 from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
-from .scene import (MATERIAL_COLOR_FIELDS, TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
+from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
                     SceneError, Settings)
 from .textures import EnvironmentSampler, sample_textures, world_average, world_radiance
 
@@ -34,27 +34,13 @@ SHARP_ALPHA2 = 5e-7
 BACKGROUND_DEPTH = 1e10
 
 
-# The Materials fields the shading reads, in the order of the packed material table.
+# The Materials fields the shading reads.
 _MATERIAL_COLUMNS = ("diffuse_color", "specular_color", "roughness", "metal_color", "metal_weight", "mirror_color",
                      "coat_weight", "coat_ior", "transmission_weight", "transmission_color", "ior", "emission",
                      "alpha", "transparent_color", "glass_reflection")
-
-
-def _column_slices():
-    slices, start = {}, 0
-    for name in _MATERIAL_COLUMNS:
-        width = 3 if name in MATERIAL_COLOR_FIELDS else 1
-        slices[name] = slice(start, start + width) if width == 3 else start
-        start += width
-    return slices
-
-
-_COLUMN = _column_slices()
-
-
-def _material_fields(row):
-    """Views of a gathered (n, columns) material table: {field: (n, 3) or (n,) array}."""
-    return {name: row[:, column] for name, column in _COLUMN.items()}
+# ... and those the GGX highlight needs again per light sample.
+_HIGHLIGHT_FIELDS = ("ior", "transmission_weight", "glass_reflection", "transmission_color", "coat_weight", "coat_ior",
+                     "specular_color", "metal_color", "metal_weight", "mirror_color", "alpha")
 
 
 class RenderCancelled(Exception):
@@ -148,10 +134,10 @@ class _Context:
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
         self.environment_sampler = EnvironmentSampler(scene.world) if self.env_sampling and scene.world.has_image \
             else None
-        # All material columns in one float32 table: one gather per bounce instead of one per field.
+        # The fields the shading reads, float32 and contiguous, each gathered per hit into its own
+        # contiguous array (one (n, columns) gather left every field a strided view, slow to work on).
         m = scene.materials
-        self.table = np.ascontiguousarray(np.concatenate(
-            [getattr(m, name).reshape(m.count, -1) for name in _MATERIAL_COLUMNS], axis=1), np.float32)
+        self.material_columns = {name: np.ascontiguousarray(getattr(m, name), np.float32) for name in _MATERIAL_COLUMNS}
 
     def check_cancel(self):
         if self.cancel_event.is_set():
@@ -427,8 +413,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     cos_o, front = hits.cos_o, hits.front
 
     material = hits.material
-    row = np.take(ctx.table, material, axis=0)
-    f = _material_fields(row)
+    f = {name: np.take(column, material, axis=0) for name, column in ctx.material_columns.items()}
     diffuse, specular_tint, metal, mirror = f["diffuse_color"], f["specular_color"], f["metal_color"], f["mirror_color"]
     tint, ior, emission = f["transmission_color"], f["ior"], f["emission"]
     roughness, metal_weight, coat_weight, coat_ior = f["roughness"], f["metal_weight"], f["coat_weight"], f["coat_ior"]
@@ -488,7 +473,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
-    _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, row, color,
+    _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, f, color,
                   counts, budget)
     if ctx.env_sampling:
         _world_light(ctx, hits, diffuse, color, counts, budget)
@@ -625,7 +610,7 @@ def _transmittance(ctx, origins, directions, distances):
     return transmittance
 
 
-def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, color, counts, budget):
+def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, color, counts, budget):
     """Lambert and GGX highlight from every light, behind shadow rays (N x N of them for soft lights)."""
     lights = ctx.lights
     if not lights.count:
@@ -656,7 +641,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
         response = diffuse[rows] * np.float32(1 / np.pi)
         glossy = np.flatnonzero(rough[rows])
         if len(glossy):
-            response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, row)
+            response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, fields)
         contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * irradiance[lit], cos_s * share)
         if not ctx.settings.shadows:
             color.add(rays.pixel[rows], contribution)
@@ -677,14 +662,14 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
                                                          np.take(visible, lit, axis=0)))
 
 
-def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, row):
+def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
     """GGX highlight (m, 3) of the rough specular lobes at hits `rows` towards light directions (m, 3)."""
     wo = hits.wo[rows]
     normal = hits.shading[rows]
     half = optics.normalize(direction + wo)
     cos_h = np.clip(optics.dot(normal, half), 0.0, 1.0)
     cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
-    f = _material_fields(np.take(row, rows, axis=0))
+    f = {name: np.take(fields[name], rows, axis=0) for name in _HIGHLIGHT_FIELDS}
     ior = f["ior"][:, 0]
     eta = np.where(hits.front[rows], ior, 1.0 / ior)
     fresnel = scale_rows(f["specular_color"], f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))
