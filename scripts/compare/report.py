@@ -85,7 +85,9 @@ def write_markdown(path, parity, limits, settings, total_seconds):
         f"(seed 0) set to Whitted's light paths: caustics off, 0 diffuse bounces, 8 glossy / transmission "
         "bounces, no clamping, no denoising, no adaptive sampling, Blackman-Harris 1.5 px. "
         f"Cycles {settings['low_samples']} samples uses seed 1, so its noise is independent of the reference's. "
-        "Whitted renders at its default settings.",
+        + ("Whitted renders at its default settings." if not settings.get("whitted") else
+         "Whitted renders at its defaults except " + ", ".join(f"{k} = {v}" for k, v in settings["whitted"].items())
+         + " (--set)."),
         "",
         "Both engines write scene-linear float EXR; each image is clipped to [0, 1] and sRGB-encoded the same way "
         "before FLIP (flip-evaluator, LDR, 67 pixels per degree) and PSNR (peak 1), so Blender's view transform "
@@ -130,6 +132,7 @@ def write_html(path, parity, limits, settings, total_seconds):
     limit_figures = "".join(
         f"<h3>{html.escape(r['name'])}</h3><p>{html.escape(r['description'])}</p><img src='{html.escape(r['strip'])}'>"
         for r in limits)
+    overridden = "".join(f", {html.escape(k)} = {html.escape(str(v))}" for k, v in settings.get("whitted", {}).items())
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>Whitted vs Cycles</title>
 <style>body{{font-family:sans-serif;background:#1b1b1b;color:#ddd;max-width:1500px;margin:auto}}
@@ -137,7 +140,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #555;padding:3px 8px}}t
 img{{max-width:100%}}</style></head><body>
 <h1>Whitted vs Cycles</h1>
 <p>{settings['width']} x {settings['height']} pixels; reference Cycles {settings['samples']} samples set to Whitted's
-light paths; Cycles {settings['low_samples']} samples with another seed; Whitted at its defaults. FLIP (LDR) and PSNR
+light paths; Cycles {settings['low_samples']} samples with another seed; Whitted at its defaults{overridden}. FLIP (LDR) and PSNR
 on both images clipped and sRGB-encoded the same way. Target: FLIP(Whitted) &lt;= FLIP(Cycles {settings['low_samples']}).
 <b>Met on {passed} of {len(parity)} scenes.</b> This run took {total_seconds:.0f} s (about
 {uncached_seconds(parity + limits):.0f} s of rendering without the cache). Details: <a href="report.md">report.md</a>.</p>

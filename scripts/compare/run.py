@@ -29,10 +29,17 @@ def main():
     parser.add_argument("--samples", type=int, default=2048, help="Cycles reference samples per pixel")
     parser.add_argument("--low-samples", type=int, default=64, help="the Cycles render Whitted must beat")
     parser.add_argument("--scenes", nargs="*", help="only these scenes (default: all)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a Whitted setting (scene.whitted.NAME) other than its default, e.g. --set env_samples=4; "
+                             "repeatable. The report then no longer shows the defaults.")
     arguments = parser.parse_args()
+    overrides = {}
+    for item in arguments.set:
+        name, _, value = item.partition("=")
+        overrides[name] = value
     out = pathlib.Path(arguments.out).resolve()
     settings = {"width": arguments.width, "height": arguments.height, "samples": arguments.samples,
-                "low_samples": arguments.low_samples}
+                "low_samples": arguments.low_samples, "whitted": overrides}
     started = time.perf_counter()
     with blender_env.installed(arguments.zip) as bpy:
         import scenes
@@ -112,6 +119,9 @@ def compare_scene(bpy, name, out, settings):
                       flip_low=metrics.flip(reference, low)[0], psnr_low=metrics.psnr(reference, low))
 
     engines.use_whitted(scene)
+    for key, value in settings["whitted"].items():
+        current = getattr(scene.whitted, key)  # AttributeError names an unknown setting
+        setattr(scene.whitted, key, type(current)(float(value)) if isinstance(current, (int, float)) else value)
     print(f"compare: {name}: Whitted ...", flush=True)
     result["seconds_whitted"] = engines.render_exr(bpy, scene, folder / "whitted.exr")
     whitted = engines.read_exr(folder / "whitted.exr")
