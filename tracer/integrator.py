@@ -241,9 +241,16 @@ class _Hits:
         shading = np.einsum("nc,ncd->nd", self.weights, mesh.normals[triangle])
         shading = optics.normalize(np.nan_to_num(shading, copy=False)) * side
         cos_o = optics.dot(self.wo, shading)
-        # A shading normal turned away from the viewer (or missing) would shade the hidden side.
+        # Diffuse light, world light and shadow offsets take the interpolated normal as it is, as Cycles'
+        # diffuse closures do, also where it turns away from the viewer (silhouettes of smooth low-poly
+        # meshes); only a missing one is replaced.
+        self.smooth_normal = shading
+        # A shading normal turned away from the viewer (or missing) would send specular rays into the surface.
         unusable = np.flatnonzero(cos_o <= 1e-6)
         if len(unusable):
+            self.smooth_normal = shading.copy()
+            missing = unusable[optics.dot(shading[unusable], shading[unusable]) == 0]
+            self.smooth_normal[missing] = self.geometric[missing]
             shading[unusable] = self.geometric[unusable]
             cos_o[unusable] = optics.dot(self.wo[unusable], self.geometric[unusable])
         self.shading = shading
@@ -302,7 +309,7 @@ class _Hits:
         if not len(curved):
             return origins
         cos_geometric = optics.dot(self.geometric[rows[curved]], directions[curved])
-        cos_shading = optics.dot(self.shading[rows[curved]], directions[curved])
+        cos_shading = optics.dot(self.smooth_normal[rows[curved]], directions[curved])
         amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
                           np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
         near = np.flatnonzero(amount > 0)
@@ -557,7 +564,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, row, col
             repeat, samples, rows = 1, None, responsive
         share = np.float32(1.0 / repeat)
         to_light, distance, irradiance = illuminate(lights, light, hits.position[responsive], samples, repeat)
-        cos_s = optics.dot(hits.shading[rows], to_light)
+        cos_s = optics.dot(hits.smooth_normal[rows], to_light)
         # Like Cycles, only the shading normal decides what faces the light; the shadow ray (from the smooth
         # surface) decides what reaches it.
         lit = np.flatnonzero((cos_s > 0) & (_max3(irradiance) > 0))
@@ -624,7 +631,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     keys, groups, strata = rays.key[receiving], rays.group[receiving], rays.stratum[receiving]
     # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
     uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
-    cosine = _cosine_directions(hits.shading[receiving], uv, by_cosine)
+    cosine = _cosine_directions(hits.smooth_normal[receiving], uv, by_cosine)
     if sampler is None:
         # A uniform world with cosine sampling: every ray carries albedo x L / samples, so only the
         # fraction of rays that get through is needed per hit.
@@ -643,7 +650,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
         directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
-    cos = optics.dot(directions, hits.shading[rows])
+    cos = optics.dot(directions, hits.smooth_normal[rows])
     above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):

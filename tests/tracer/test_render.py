@@ -391,3 +391,23 @@ def test_refraction_bsdf_has_no_reflection():
     scene.materials.glass_reflection[0] = 0.0
     image = render(Scene(scene.mesh, scene.materials, scene.camera, world=scene.world), settings(max_depth=8)).combined
     close(image[..., :3], 1.0, rtol=1e-6)
+
+
+@pytest.mark.parametrize("light_direction, cos_shading", [((0, 0, 1), np.cos(np.radians(80))),
+                                                          ((-0.6, 0, 0.8), 0.0)])
+def test_diffuse_light_takes_a_shading_normal_turned_from_the_viewer_as_it_is(light_direction, cos_shading):
+    # Cycles' diffuse closure lights by the interpolated normal N even where N faces away from the viewer
+    # (the lower silhouette of a smooth low-poly cylinder, whose rim normals tilt down): here N leans 80
+    # degrees towards +x and the camera looks from -x, so N.wo < 0. Lambert uses N.L, never the facet's.
+    albedo, power, distance = 0.8, 1000.0, 2.0
+    tilt = np.radians(80)
+    floor = list(quad((0, 0, 0), (5, 0, 0), (0, 5, 0)))
+    floor[2] = np.broadcast_to([np.sin(tilt), 0, np.cos(tilt)], (2, 3, 3)).copy()
+    position = distance * np.asarray(light_direction, float) / np.linalg.norm(light_direction)
+    camera = look_at((-3, 0, 1.5), (0, 0, 0), projection=ORTHOGRAPHIC, ortho_scale=1e-4, width=1, height=1)
+    scene = Scene(merge(tuple(floor)), Materials.make([material_row(diffuse_color=(albedo,) * 3)]), camera,
+                  Lights.make([light_row(position=position, strength=power)]), World(color=(0, 0, 0)))
+    value = render(scene, settings()).combined[0, 0, 0]
+    # the facet's own cosine (what the geometric-normal fallback gave) would be 1.0 and 0.8
+    expected = albedo / np.pi * power / (4 * np.pi * distance**2) * cos_shading
+    assert value == pytest.approx(expected, rel=1e-4, abs=1e-7)
