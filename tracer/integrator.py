@@ -169,15 +169,11 @@ def _dielectric_fresnel(ctx, cos_theta, eta):
 
 
 def _ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
-    """GGX (Trowbridge-Reitz) D * G / (4 cos_i cos_o) with the separable Smith G; all (n,)."""
+    """GGX (Trowbridge-Reitz) D * G2 / (4 cos_i cos_o) with the height-correlated Smith G2 (Cycles'); all (n,)."""
     a2 = alpha * alpha
     denominator = cos_n_h * cos_n_h * (a2 - 1.0) + 1.0
     distribution = a2 / (np.pi * denominator * denominator)
-
-    def g1(cos):
-        return 2.0 * cos / (cos + np.sqrt(a2 + (1.0 - a2) * cos * cos))
-
-    return distribution * g1(cos_n_i) * g1(cos_n_o) / (4.0 * cos_n_i * cos_n_o)
+    return distribution * optics.ggx_masking_shadowing(cos_n_i, cos_n_o, a2) / (4.0 * cos_n_i * cos_n_o)
 
 
 def _lift_above(direction, normal, minimum=0.01):
@@ -194,11 +190,6 @@ def _lift_above(direction, normal, minimum=0.01):
 def _max3(values):
     """Row-wise maximum of an (n, 3) array; much faster than values.max(axis=1) for three columns."""
     return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
-
-
-def _smith_g1(cos, a2):
-    """Smith masking for GGX with alpha^2 = a2; cos (n,) > 0."""
-    return 2.0 * cos / (cos + np.sqrt(a2 + (1.0 - a2) * cos * cos))
 
 
 def _sample_ggx_normal(normal, alpha, samples):
@@ -371,10 +362,15 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     # Reflectance of every specular lobe together: they all share the one mirror direction.
     reflectance = mirror.copy()
+    glossy_alpha = roughness * roughness
+    rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     coat = np.zeros(n, np.float32)
     coated = np.flatnonzero(coat_weight > 0)
     if len(coated):
         coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
+        # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
+        # base below gets the rest (Cycles' Principled layering).
+        _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, glossy_alpha, coat_weight, coat_ior)
         reflectance[coated] += coat[coated, None] * specular_tint[coated]
     metallic = np.flatnonzero(metal_weight > 0)
     if len(metallic):
@@ -404,8 +400,6 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     radiance *= throughput
     _accumulate(color, rays.pixel, radiance)
 
-    glossy_alpha = roughness * roughness
-    rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, row, color,
                   counts, budget)
     if ctx.env_sampling:
@@ -424,8 +418,11 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
                               rays.children(keep, sampling.BRANCH_REFLECT)))
     if np.any(glossy):
-        spawned.append(_glossy_rays(hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
-                                    budget.glossy_samples))
+        # the layer's part apart: its Fresnel is taken per microfacet normal, the other lobes' at cos_o
+        coat_color = throughput * (alpha * coat_weight)[:, None] * specular_tint
+        spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
+                                    budget.glossy_samples, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
+                                    coat_color, coat_ior))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
@@ -484,8 +481,22 @@ def _spawn(rays, index, origin, direction, throughput, depth, children):
                  np.zeros(count, np.float32), *children)
 
 
-def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
-    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down."""
+def _rough_layer_albedo(ctx, coat, rows, cos_o, glossy_alpha, coat_weight, coat_ior):
+    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer, per (roughness, IOR) pair."""
+    if not len(rows):
+        return
+    pairs, which = np.unique(np.stack([glossy_alpha[rows], coat_ior[rows]], axis=1), axis=0, return_inverse=True)
+    for k, (alpha, eta) in enumerate(pairs):
+        chosen = rows[which.ravel() == k]
+        coat[chosen] = coat_weight[chosen] * optics.ggx_dielectric_albedo(cos_o[chosen], alpha, eta, ctx.schlick)
+
+
+def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, samples, coat_part, coat_color, coat_ior):
+    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down.
+
+    reflect_throughput (n, 3) holds every lobe at its reflectance towards the viewer; of it, coat_part is
+    the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h).
+    """
     rays = hits.rays
     count = np.where(rays.depth[index] == 0, samples, 1)
     rows = np.repeat(index, count)
@@ -506,10 +517,11 @@ def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
     a2 = a * a
     valid = (cos_i > 0) & (optics.dot(direction, hits.geometric[rows]) > 0)
     # Sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h).
-    weight = _smith_g1(cos_o, a2) * _smith_g1(np.maximum(cos_i, 1e-6), a2) * cos_oh / (cos_o * cos_h) * share
+    weight = optics.ggx_masking_shadowing(np.maximum(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
     keep = np.flatnonzero(valid)
-    rows = rows[keep]
-    throughput = reflect_throughput[rows] * weight[keep, None]
+    rows, weight, cos_oh = rows[keep], weight[keep], cos_oh[keep]
+    fresnel = _dielectric_fresnel(ctx, cos_oh, coat_ior[rows])[:, None]
+    throughput = (reflect_throughput[rows] - coat_part[rows] + coat_color[rows] * fresnel) * weight[:, None]
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
                   tuple(child[keep] for child in children))
 

@@ -4,6 +4,8 @@ Conventions (pbrt's): wo points away from the surface, n is the unit normal on w
 (dot(wo, n) >= 0). eta is the relative index of refraction eta_t / eta_i across the boundary,
 seen from the side wo lies on: entering glass of IOR 1.5 from air, eta = 1.5; leaving it, 1 / 1.5.
 """
+import functools
+
 import numpy as np
 
 
@@ -93,3 +95,66 @@ def fresnel_dielectric_schlick(cos_theta_i, eta):
     cos_theta_t = np.sqrt(np.maximum(1.0 - sin2_theta_t, 0.0))
     cos_air = np.where(eta >= 1.0, cos_theta_i, cos_theta_t)
     return np.where(total_internal, 1.0, fresnel_schlick(cos_air, schlick_r0(eta)))
+
+
+# -- GGX microfacets (Cycles' glossy lobes) ------------------------------------------------------------
+
+def ggx_lambda(cos_theta, alpha2):
+    """Smith's Lambda of GGX for directions at cos_theta (n,) > 0 to the normal; alpha2 = alpha^2."""
+    cos2 = np.maximum(np.square(cos_theta), 1e-12)
+    return 0.5 * (np.sqrt(1.0 + alpha2 * np.maximum(1.0 / cos2 - 1.0, 0.0)) - 1.0)
+
+
+def ggx_masking_shadowing(cos_i, cos_o, alpha2):
+    """The height-correlated Smith term G2 = 1 / (1 + Lambda_i + Lambda_o) (Heitz 2014), as Cycles uses."""
+    return 1.0 / (1.0 + ggx_lambda(cos_i, alpha2) + ggx_lambda(cos_o, alpha2))
+
+
+def ggx_visible_normals(cos_o, alpha, u, v):
+    """Microfacet normals (n, 3) in the local frame (normal +z, wo in the xz plane with wo.x >= 0) drawn from
+    the distribution of normals visible from wo (Heitz 2018), for uniform numbers u, v (n,)."""
+    sin_o = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
+    # stretch wo to the hemisphere configuration; T1 = z x V is +y whenever wo is tilted
+    stretched = np.stack([alpha * sin_o, np.zeros_like(cos_o), cos_o], axis=-1)
+    stretched /= np.linalg.norm(stretched, axis=-1, keepdims=True)
+    t1_axis = np.array([0.0, 1.0, 0.0])
+    t2_axis = np.cross(stretched, t1_axis)
+    radius = np.sqrt(u)
+    phi = 2.0 * np.pi * v
+    t1 = radius * np.cos(phi)
+    t2 = radius * np.sin(phi)
+    s = 0.5 * (1.0 + stretched[:, 2])
+    t2 = (1.0 - s) * np.sqrt(np.maximum(1.0 - t1 * t1, 0.0)) + s * t2
+    up = np.sqrt(np.maximum(1.0 - t1 * t1 - t2 * t2, 0.0))
+    hemisphere = t1[:, None] * t1_axis + t2[:, None] * t2_axis + up[:, None] * stretched
+    normal = np.stack([alpha * hemisphere[:, 0], alpha * hemisphere[:, 1], np.maximum(hemisphere[:, 2], 0.0)], axis=-1)
+    return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+
+
+@functools.lru_cache(maxsize=128)
+def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=64, strata=48):
+    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel, by stratified
+    visible-normal quadrature: the mean of F(wo.h) G2 / G1(wo) over the visible normals."""
+    cos_o = np.linspace(0.0, 1.0, count)
+    cos_o[0] = 1e-4
+    grid = (np.arange(strata) + 0.5) / strata
+    u, v = (a.ravel() for a in np.meshgrid(grid, grid))
+    mu = np.repeat(cos_o, len(u))
+    half = ggx_visible_normals(mu, alpha, np.tile(u, count), np.tile(v, count))
+    wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=-1)
+    cos_oh = np.maximum(dot(wo, half), 0.0)
+    cos_i = 2.0 * cos_oh * half[:, 2] - mu
+    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(cos_oh, np.float64(eta))
+    alpha2 = alpha * alpha
+    weight = np.where(cos_i > 0, fresnel * ggx_masking_shadowing(np.maximum(cos_i, 1e-6), mu, alpha2)
+                      * (1.0 + ggx_lambda(mu, alpha2)), 0.0)
+    return cos_o, weight.reshape(count, -1).mean(axis=1)
+
+
+def ggx_dielectric_albedo(cos_o, alpha, eta, schlick=False):
+    """Directional albedo of a GGX reflection lobe (alpha, one value) with the dielectric Fresnel of eta
+    (one value): the share of light from wo (cos_o (n,)) it reflects, what a layer of it takes away from
+    the diffuse base below (Cycles' Principled layering). Tends to F(cos_o) as alpha -> 0.
+    """
+    grid, albedo = _ggx_dielectric_albedo_table(float(alpha), float(eta), bool(schlick))
+    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)

@@ -143,3 +143,49 @@ def test_joint_stratification_puts_one_point_of_a_pixel_in_every_cell():
     cells = np.floor(((points - shift) % 1.0) * 4).astype(int)
     assert sorted(cells[:, 0] + 4 * cells[:, 1]) == list(range(16))
     assert sampling.grid_shape(8) == (4, 2) and sampling.grid_shape(7) == (7, 1)
+
+
+def ggx_albedo_by_quadrature(cos_o, alpha, eta, steps=800):
+    """The directional albedo of a GGX reflection lobe with dielectric Fresnel, integrated over wi on a
+    midpoint grid in (cos_i, phi): sum of D G2 F / (4 cos_o) dw. Independent of the visible-normal sampling."""
+    cos_i = (np.arange(steps) + 0.5) / steps
+    phi = (np.arange(2 * steps) + 0.5) / (2 * steps) * 2 * np.pi
+    cos_i, phi = (a.ravel() for a in np.meshgrid(cos_i, phi))
+    sin_i = np.sqrt(1 - cos_i**2)
+    wi = np.stack([sin_i * np.cos(phi), sin_i * np.sin(phi), cos_i], axis=1)
+    wo = np.array([np.sqrt(1 - cos_o**2), 0.0, cos_o])
+    half = optics.normalize(wi + wo)
+    a2 = alpha * alpha
+    cos_h = half[:, 2]
+    distribution = a2 / (np.pi * (cos_h**2 * (a2 - 1) + 1) ** 2)
+    fresnel = optics.fresnel_dielectric(half @ wo, eta)
+    integrand = distribution * optics.ggx_masking_shadowing(cos_i, np.full_like(cos_i, cos_o), a2) * fresnel / (4 * cos_o)
+    return integrand.sum() * (1.0 / steps) * (2 * np.pi / (2 * steps))
+
+
+@pytest.mark.parametrize("cos_o", [0.26, 0.5, 0.9])
+def test_rough_dielectric_layer_albedo_matches_quadrature(cos_o):
+    # Roughness 0.5 (alpha 0.25), IOR 1.5: the Principled floor of textured_floor_spot_area. At 15 degrees
+    # above the floor (cos_o 0.26) the lobe reflects 0.116, not F(cos_o) = 0.252: the diffuse base below
+    # keeps 88 %, as Cycles renders it (Cycles 0.819 vs Whitted 0.830 for base 0.8 under a white world).
+    # Tolerance: the 48 x 48 visible-normal table and the 800 x 1600 grid agree to 1e-3 absolute.
+    expected = ggx_albedo_by_quadrature(cos_o, 0.25, 1.5)
+    assert optics.ggx_dielectric_albedo(np.array([cos_o]), 0.25, 1.5)[0] == pytest.approx(expected, abs=1e-3)
+
+
+def test_rough_dielectric_layer_albedo_tends_to_fresnel_when_smooth():
+    cos_o = np.array([0.2, 0.5, 1.0])
+    albedo = optics.ggx_dielectric_albedo(cos_o, 0.0025, 1.5)
+    np.testing.assert_allclose(albedo, optics.fresnel_dielectric(cos_o, 1.5), rtol=1e-2)
+    # rougher lobes lose more at grazing angles (masking), never gain
+    assert optics.ggx_dielectric_albedo(np.array([0.2]), 0.5, 1.5)[0] < optics.ggx_dielectric_albedo(
+        np.array([0.2]), 0.1, 1.5)[0] < optics.fresnel_dielectric(np.array([0.2]), 1.5)[0]
+
+
+def test_height_correlated_masking_shadowing():
+    # G2 = 1 / (1 + Lambda_i + Lambda_o); Lambda = (sqrt(1 + alpha^2 tan^2) - 1) / 2; 1 at normal incidence
+    assert optics.ggx_masking_shadowing(np.array([1.0]), np.array([1.0]), 0.3)[0] == pytest.approx(1.0)
+    cos = 0.5
+    tan2 = (1 - cos**2) / cos**2
+    lam = 0.5 * (np.sqrt(1 + 0.09 * tan2) - 1)
+    assert optics.ggx_masking_shadowing(np.array([cos]), np.array([1.0]), 0.09)[0] == pytest.approx(1 / (1 + lam))

@@ -411,3 +411,26 @@ def test_diffuse_light_takes_a_shading_normal_turned_from_the_viewer_as_it_is(li
     # the facet's own cosine (what the geometric-normal fallback gave) would be 1.0 and 0.8
     expected = albedo / np.pi * power / (4 * np.pi * distance**2) * cos_shading
     assert value == pytest.approx(expected, rel=1e-4, abs=1e-7)
+
+
+def test_rough_dielectric_layer_passes_what_it_does_not_reflect_to_the_diffuse_base():
+    # A Principled-like floor (base 0.8, specular layer IOR 1.5, roughness 0.5) under a uniform white world,
+    # seen 15 degrees above the horizon. The layer reflects its lobe's albedo A (0.116 here, not F = 0.252)
+    # and the diffuse base gets 1 - A: 0.8 (1 - A) + A. Cycles 1024 spp renders 0.819 (bpy 5.0.1), this 0.830.
+    from tracer import optics
+    cos_o = np.sin(np.radians(15))
+    floor = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)))
+    layered = material_row(diffuse_color=(0.8,) * 3, coat_weight=1.0, coat_ior=1.5, specular_color=(1, 1, 1),
+                           roughness=0.5)
+    camera = look_at((-10 * np.cos(np.radians(15)), 0, 10 * cos_o), (0, 0, 0), projection=ORTHOGRAPHIC,
+                     ortho_scale=1e-3, width=1, height=1)
+    scene = Scene(floor, Materials.make([layered]), camera, world=World(color=(1, 1, 1)))
+    albedo = optics.ggx_dielectric_albedo(np.array([cos_o]), 0.25, 1.5)[0]
+    assert albedo == pytest.approx(0.116, abs=2e-3)
+    expected = 0.8 * (1 - albedo) + albedo
+    # Glossy Samples 0: the layer's reflection is one mirror ray carrying A, so the value is exact.
+    sharp = render(scene, settings(glossy_samples=0)).combined[0, 0, 0]
+    assert sharp == pytest.approx(expected, rel=1e-4)
+    # Rays over the lobe, Fresnel per microfacet: their mean is A again (16 x 4 stratified rays, 1 %).
+    rough = render(scene, settings(samples=4, glossy_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
+    assert rough == pytest.approx(expected, rel=1e-2)
