@@ -199,15 +199,11 @@ def _dielectric_fresnel(ctx, cos_theta, eta):
 
 
 def _ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
-    """GGX (Trowbridge-Reitz) D * G / (4 cos_i cos_o) with the separable Smith G; all (n,)."""
+    """GGX (Trowbridge-Reitz) D * G2 / (4 cos_i cos_o) with the height-correlated Smith G2 (Cycles'); all (n,)."""
     a2 = alpha * alpha
     denominator = cos_n_h * cos_n_h * (a2 - 1.0) + 1.0
     distribution = a2 / (np.pi * denominator * denominator)
-
-    def g1(cos):
-        return 2.0 * cos / (cos + np.sqrt(a2 + (1.0 - a2) * cos * cos))
-
-    return distribution * g1(cos_n_i) * g1(cos_n_o) / (4.0 * cos_n_i * cos_n_o)
+    return distribution * optics.ggx_masking_shadowing(cos_n_i, cos_n_o, a2) / (4.0 * cos_n_i * cos_n_o)
 
 
 def _lift_above(direction, normal, minimum=0.01):
@@ -237,11 +233,6 @@ def _times3(values, rgb):
 def _max3(values):
     """Row-wise maximum of an (n, 3) array; much faster than values.max(axis=1) for three columns."""
     return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
-
-
-def _smith_g1(cos, a2):
-    """Smith masking for GGX with alpha^2 = a2; cos (n,) > 0."""
-    return 2.0 * cos / (cos + np.sqrt(a2 + (1.0 - a2) * cos * cos))
 
 
 def _sample_ggx_normal(normal, alpha, samples):
@@ -304,9 +295,16 @@ class _Hits:
             shading[:, d] = w * corner_normals[:, 0, d] + u * corner_normals[:, 1, d] + v * corner_normals[:, 2, d]
         shading = scale_rows(optics.normalize(np.nan_to_num(shading, copy=False)), side)
         cos_o = optics.dot(self.wo, shading)
-        # A shading normal turned away from the viewer (or missing) would shade the hidden side.
+        # Diffuse light, world light and shadow offsets take the interpolated normal as it is, as Cycles'
+        # diffuse closures do, also where it turns away from the viewer (silhouettes of smooth low-poly
+        # meshes); only a missing one is replaced.
+        self.smooth_normal = shading
+        # A shading normal turned away from the viewer (or missing) would send specular rays into the surface.
         unusable = np.flatnonzero(cos_o <= 1e-6)
         if len(unusable):
+            self.smooth_normal = shading.copy()
+            missing = unusable[optics.dot(shading[unusable], shading[unusable]) == 0]
+            self.smooth_normal[missing] = self.geometric[missing]
             shading[unusable] = self.geometric[unusable]
             cos_o[unusable] = optics.dot(self.wo[unusable], self.geometric[unusable])
         self.shading = shading
@@ -377,7 +375,7 @@ class _Hits:
         if not len(curved):
             return origins
         cos_geometric = optics.dot(self.geometric[rows[curved]], directions[curved])
-        cos_shading = optics.dot(self.shading[rows[curved]], directions[curved])
+        cos_shading = optics.dot(self.smooth_normal[rows[curved]], directions[curved])
         amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
                           np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
         near = np.flatnonzero(amount > 0)
@@ -438,10 +436,15 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     # Reflectance of every specular lobe together: they all share the one mirror direction.
     reflectance = mirror.copy()
+    glossy_alpha = roughness * roughness
+    rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     coat = np.zeros(n, np.float32)
     coated = np.flatnonzero(coat_weight > 0)
     if len(coated):
         coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
+        # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
+        # base below gets the rest (Cycles' Principled layering).
+        _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, glossy_alpha, coat_weight, coat_ior)
         reflectance[coated] += coat[coated, None] * specular_tint[coated]
     metallic = np.flatnonzero(metal_weight > 0)
     if len(metallic):
@@ -471,8 +474,6 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     if ctx.has_emission or not ctx.env_sampling:
         color.add(rays.pixel, radiance * throughput)
 
-    glossy_alpha = roughness * roughness
-    rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, f, color,
                   counts, budget)
     if ctx.env_sampling:
@@ -491,8 +492,11 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
                               rays.children(keep, sampling.BRANCH_REFLECT)))
     if np.any(glossy):
-        spawned.append(_glossy_rays(hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
-                                    budget.glossy_samples))
+        # the layer's part apart: its Fresnel is taken per microfacet normal, the other lobes' at cos_o
+        coat_color = throughput * (alpha * coat_weight)[:, None] * specular_tint
+        spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
+                                    budget.glossy_samples, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
+                                    coat_color, coat_ior))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
@@ -551,8 +555,22 @@ def _spawn(rays, index, origin, direction, throughput, depth, children):
                  np.zeros(count, np.float32), *children)
 
 
-def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
-    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down."""
+def _rough_layer_albedo(ctx, coat, rows, cos_o, glossy_alpha, coat_weight, coat_ior):
+    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer, per (roughness, IOR) pair."""
+    if not len(rows):
+        return
+    pairs, which = np.unique(np.stack([glossy_alpha[rows], coat_ior[rows]], axis=1), axis=0, return_inverse=True)
+    for k, (alpha, eta) in enumerate(pairs):
+        chosen = rows[which.ravel() == k]
+        coat[chosen] = coat_weight[chosen] * optics.ggx_dielectric_albedo(cos_o[chosen], alpha, eta, ctx.schlick)
+
+
+def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, samples, coat_part, coat_color, coat_ior):
+    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down.
+
+    reflect_throughput (n, 3) holds every lobe at its reflectance towards the viewer; of it, coat_part is
+    the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h).
+    """
     rays = hits.rays
     count = np.where(rays.depth[index] == 0, samples, 1)
     rows = np.repeat(index, count)
@@ -573,10 +591,11 @@ def _glossy_rays(hits, index, reflect_throughput, glossy_alpha, samples):
     a2 = a * a
     valid = (cos_i > 0) & (optics.dot(direction, hits.geometric[rows]) > 0)
     # Sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h).
-    weight = _smith_g1(cos_o, a2) * _smith_g1(np.maximum(cos_i, 1e-6), a2) * cos_oh / (cos_o * cos_h) * share
+    weight = optics.ggx_masking_shadowing(np.maximum(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
     keep = np.flatnonzero(valid)
-    rows = rows[keep]
-    throughput = reflect_throughput[rows] * weight[keep, None]
+    rows, weight, cos_oh = rows[keep], weight[keep], cos_oh[keep]
+    fresnel = _dielectric_fresnel(ctx, cos_oh, coat_ior[rows])[:, None]
+    throughput = (reflect_throughput[rows] - coat_part[rows] + coat_color[rows] * fresnel) * weight[:, None]
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
                   tuple(child[keep] for child in children))
 
@@ -631,7 +650,7 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, 
             repeat, samples, rows = 1, None, responsive
         share = np.float32(1.0 / repeat)
         to_light, distance, irradiance = illuminate(lights, light, hits.position[responsive], samples, repeat)
-        cos_s = optics.dot(hits.shading[rows], to_light)
+        cos_s = optics.dot(hits.smooth_normal[rows], to_light)
         # Like Cycles, only the shading normal decides what faces the light; the shadow ray (from the smooth
         # surface) decides what reaches it.
         lit = np.flatnonzero((cos_s > 0) & (_max3(irradiance) > 0))
@@ -700,7 +719,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     keys, groups, strata = rays.key[receiving], rays.group[receiving], rays.stratum[receiving]
     # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
     uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
-    cosine = _cosine_directions(hits.shading[receiving], uv, by_cosine)
+    cosine = _cosine_directions(hits.smooth_normal[receiving], uv, by_cosine)
     if sampler is None:
         # A uniform world with cosine sampling: every ray carries albedo x L / samples, so only the
         # fraction of rays that get through is needed per hit.
@@ -720,7 +739,7 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
         directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
-    cos = optics.dot(directions, hits.shading[rows])
+    cos = optics.dot(directions, hits.smooth_normal[rows])
     above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], directions[above], cos[above]
     if not len(rows):
