@@ -86,7 +86,8 @@ def main():
     stats = result.stats
     print(f"{arguments.scene}: {scene.mesh.triangle_count:,} triangles, {scene.camera.width}x{scene.camera.height}, "
           f"{stats['rays']:,} rays; render {stats['render_seconds']:.2f} s (wall {wall:.2f} s under cProfile), "
-          f"embree {stats['embree_seconds']:.2f} s ({stats['embree_thread_seconds']:.2f} thread-s, "
+          f"embree {stats['embree_seconds']:.2f} s (BVH build {stats['embree_build_seconds']:.2f} s, queries "
+          f"{stats['embree_thread_seconds']:.2f} thread-s, "
           f"{stats['threads']} threads)")
     merged = pstats.Stats(profiles[0])
     for profile in profiles[1:]:

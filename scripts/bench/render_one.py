@@ -105,7 +105,8 @@ def main():
         "secondary_rays": stats["secondary_rays"],
         "render_seconds": stats["render_seconds"],
         "embree_seconds": stats["embree_seconds"],
-        "embree_thread_seconds": stats["embree_thread_seconds"],
+        "embree_thread_seconds": stats["embree_thread_seconds"],   # the queries, summed over threads
+        "embree_build_seconds": stats["embree_build_seconds"],     # building the BVH (in embree_seconds)
         "export_seconds": stats["export_seconds"],
         "whitted_wall_seconds": wall_seconds,       # bpy.ops.render.render, all of it
         "threads": stats.get("threads"),

@@ -34,7 +34,9 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     assert record["rays"] == record["primary_rays"] + record["shadow_rays"] + record["secondary_rays"]
     for field in ("render_seconds", "embree_seconds", "export_seconds", "whitted_wall_seconds", "cycles_seconds"):
         assert math.isfinite(record[field]) and record[field] > 0, (field, record[field])
-    assert record["embree_seconds"] <= record["embree_thread_seconds"] + 1e-9
+    # wall time in embreex: the BVH build plus the queries' thread-seconds shared among the threads
+    assert 0 < record["embree_build_seconds"] < record["embree_seconds"]
+    assert record["embree_seconds"] <= record["embree_build_seconds"] + record["embree_thread_seconds"] + 1e-9
     assert record["peak_rss_mb"] >= record["rss_before_render_mb"] > 50
     assert record["cycles_samples"] == 1
     for image in (record["whitted_image"], record["cycles_image"]):
