@@ -138,6 +138,18 @@ class _Context:
         # contiguous array (one (n, columns) gather left every field a strided view, slow to work on).
         m = scene.materials
         self.material_columns = {name: np.ascontiguousarray(getattr(m, name), np.float32) for name in _MATERIAL_COLUMNS}
+        self.layer_albedo_grid, self.layer_albedo = self._layer_albedo_tables(m)
+
+    def _layer_albedo_tables(self, materials):
+        """(M, K) albedo of each material's rough dielectric layer on one cos_o grid (K,); rows of sharp or
+        uncoated materials are unused. Roughness and IOR are per material, so this is exact per row."""
+        alpha = materials.roughness.astype(np.float32) ** 2
+        rows = np.flatnonzero((materials.coat_weight > 0) & (alpha * alpha > SHARP_ALPHA2))
+        grid = optics.ggx_dielectric_albedo_grid()
+        tables = np.zeros((materials.count, len(grid)), np.float32)
+        for row in rows:    # one per material, not per ray; the tables are cached by (alpha, ior)
+            tables[row] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row], self.schlick)
+        return grid, tables
 
     def check_cancel(self):
         if self.cancel_event.is_set():
@@ -444,7 +456,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
         # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
         # base below gets the rest (Cycles' Principled layering).
-        _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, glossy_alpha, coat_weight, coat_ior)
+        _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, material, coat_weight)
         reflectance[coated] += coat[coated, None] * specular_tint[coated]
     metallic = np.flatnonzero(metal_weight > 0)
     if len(metallic):
@@ -555,14 +567,19 @@ def _spawn(rays, index, origin, direction, throughput, depth, children):
                  np.zeros(count, np.float32), *children)
 
 
-def _rough_layer_albedo(ctx, coat, rows, cos_o, glossy_alpha, coat_weight, coat_ior):
-    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer, per (roughness, IOR) pair."""
+def _rough_layer_albedo(ctx, coat, rows, cos_o, material, coat_weight):
+    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer at cos_o, interpolated in
+    the material's table (_Context.layer_albedo; as np.interp on optics' grid)."""
     if not len(rows):
         return
-    pairs, which = np.unique(np.stack([glossy_alpha[rows], coat_ior[rows]], axis=1), axis=0, return_inverse=True)
-    for k, (alpha, eta) in enumerate(pairs):
-        chosen = rows[which.ravel() == k]
-        coat[chosen] = coat_weight[chosen] * optics.ggx_dielectric_albedo(cos_o[chosen], alpha, eta, ctx.schlick)
+    grid = ctx.layer_albedo_grid
+    cos = np.clip(cos_o[rows], grid[0], 1.0)
+    cell = np.minimum(np.searchsorted(grid, cos, side="right") - 1, len(grid) - 2)
+    fraction = ((cos - grid[cell]) / (grid[cell + 1] - grid[cell])).astype(np.float32)
+    table = ctx.layer_albedo.reshape(-1)
+    first = np.take(material, rows) * len(grid) + cell
+    albedo = np.take(table, first) * (1 - fraction) + np.take(table, first + 1) * fraction
+    coat[rows] = coat_weight[rows] * albedo
 
 
 def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, samples, coat_part, coat_color, coat_ior):

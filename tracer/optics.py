@@ -150,12 +150,21 @@ def ggx_visible_normals(cos_o, alpha, u, v):
     return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
 
 
-@functools.lru_cache(maxsize=128)
-def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=64, strata=48):
-    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel, by stratified
-    visible-normal quadrature: the mean of F(wo.h) G2 / G1(wo) over the visible normals."""
+ALBEDO_GRID_SIZE = 64
+
+
+def ggx_dielectric_albedo_grid(count=ALBEDO_GRID_SIZE):
+    """The cos_o points (count,) the albedo tables are computed at: uniform on [0, 1], the first at 1e-4."""
     cos_o = np.linspace(0.0, 1.0, count)
     cos_o[0] = 1e-4
+    return cos_o
+
+
+@functools.lru_cache(maxsize=128)
+def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
+    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel, by stratified
+    visible-normal quadrature: the mean of F(wo.h) G2 / G1(wo) over the visible normals."""
+    cos_o = ggx_dielectric_albedo_grid(count)
     grid = (np.arange(strata) + 0.5) / strata
     u, v = (a.ravel() for a in np.meshgrid(grid, grid))
     mu = np.repeat(cos_o, len(u))
