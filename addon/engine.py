@@ -17,12 +17,17 @@ last_render_stats = {}
 def render_region(width, height, render_settings):
     """The pixel rect (x0, y0, x1, y1) of a width x height frame that Blender renders, bottom-up rows.
 
-    Blender truncates border fractions times the frame size to whole pixels (render_init_from_main).
+    Blender truncates border fractions times the frame size to whole pixels (render_init_from_main), the
+    product taken in float32: 0.7 x 40 is 28 there but 27.99999952 in Python's doubles.
     """
     if not render_settings.use_border:
         return 0, 0, width, height
-    x0, x1 = int(render_settings.border_min_x * width), int(render_settings.border_max_x * width)
-    y0, y1 = int(render_settings.border_min_y * height), int(render_settings.border_max_y * height)
+
+    def edge(fraction, size):
+        return int(np.float32(fraction) * np.float32(size))
+
+    x0, x1 = edge(render_settings.border_min_x, width), edge(render_settings.border_max_x, width)
+    y0, y1 = edge(render_settings.border_min_y, height), edge(render_settings.border_max_y, height)
     x0, y0 = min(max(x0, 0), width - 1), min(max(y0, 0), height - 1)
     x1, y1 = min(max(x1, x0 + 1), width), min(max(y1, y0 + 1), height)
     return x0, y0, x1, y1

@@ -115,6 +115,20 @@ def test_border_render_gives_the_right_region(default_file, tmp_path):
     assert np.all(uncropped[outside] == 0), "pixels outside the border are left empty"
 
 
+def test_border_fractions_round_as_blender_does(default_file, tmp_path):
+    # Blender multiplies the float32 fractions in float32: 0.7 x 40 is exactly 28 there, 27.99999952 in
+    # doubles. Truncating the double left an empty column and row at the crop's edge.
+    scene = tiny(default_file, tile_size=8)
+    scene.render.resolution_x, scene.render.resolution_y = 40, 30
+    render = scene.render
+    render.use_border, render.use_crop_to_border = True, True
+    render.border_min_x, render.border_max_x = 0.1, 0.7
+    render.border_min_y, render.border_max_y = 0.1, 0.7
+    cropped = render_passes(scene, tmp_path, "cropped")["Combined"]
+    assert cropped.shape == (21 - 3, 28 - 4, 4)
+    assert cropped[..., 3].min() > 0.99, "every pixel of the crop is rendered"
+
+
 def test_depth_and_normal_passes_when_enabled(default_file, tmp_path):
     scene = tiny(default_file)
     view_layer = scene.view_layers[0]
