@@ -229,6 +229,15 @@ def _lift_above(direction, normal, minimum=0.01):
     return direction
 
 
+def _interpolate(corner_values, triangle, weights):
+    """Per-corner attributes (T, 3, k) blended at hits on `triangle` (n,) with barycentric weights (n, 3)."""
+    corners = np.take(corner_values, triangle, axis=0)
+    out = np.empty((len(triangle), corners.shape[2]), np.float32)
+    for d in range(corners.shape[2]):
+        out[:, d] = weights[:, 0] * corners[:, 0, d] + weights[:, 1] * corners[:, 1, d] + weights[:, 2] * corners[:, 2, d]
+    return out
+
+
 def _shadowed(light, visible):
     """light (n, 3) times what gets through, visible (n, 1) or (n, 3) (see _transmittance)."""
     return scale_rows(light, visible[:, 0]) if visible.shape[1] == 1 else light * visible
@@ -380,7 +389,7 @@ class _Hits:
         onto the smooth surface, fully once both cosines are below the cutoff (Cycles' shadow terminator
         geometry offset, 0.1 by default); elsewhere it is the usual lifted point.
         """
-        origins = self.lifted[rows]
+        origins = np.take(self.lifted, rows, axis=0)
         # flat faces, and facets of dense meshes whose smooth surface is within the offset anyway, have
         # nothing to offset: most rays stop here
         curved = np.flatnonzero(self.curved[rows])
@@ -435,16 +444,18 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         if len(rows):
             uv = np.zeros((len(rows), 2), np.float32)
             generated = np.zeros((len(rows), 3), np.float32)
+            weights = np.take(hits.weights, rows, axis=0)
             if len(mesh.uvs):
-                uv = np.einsum("nc,ncd->nd", hits.weights[rows], mesh.uvs[triangle[rows]])
+                uv = _interpolate(mesh.uvs, np.take(triangle, rows), weights)
             if len(mesh.generated):
-                generated = np.einsum("nc,ncd->nd", hits.weights[rows], mesh.generated[triangle[rows]])
+                generated = _interpolate(mesh.generated, np.take(triangle, rows), weights)
             rgb = sample_textures(ctx.scene.textures, texture[rows], uv, generated)[:, :3]
             mask = ctx.materials.texture_mask[material[rows]]
             for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
                                 (TEX_TRANSMISSION, tint), (TEX_EMISSION, emission)):
-                chosen = (mask & bit) != 0
-                target[rows[chosen]] *= rgb[chosen]
+                chosen = np.flatnonzero(mask & bit)
+                if len(chosen):
+                    target[rows[chosen]] *= np.take(rgb, chosen, axis=0)
 
     # Reflectance of every specular lobe together: they all share the one mirror direction.
     reflectance = mirror.copy()
