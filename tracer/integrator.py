@@ -24,7 +24,7 @@ from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
 from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
                     SceneError, Settings)
-from .textures import EnvironmentSampler, sample_textures, world_average, world_radiance
+from .textures import EnvironmentSampler, linear_world_image, sample_textures, world_average, world_radiance
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
 # this many extra layers are followed at most.
@@ -122,7 +122,9 @@ class _Context:
         self.offset_scene = np.float32(max(diagonal, 1e-30) * 2e-5)
         self.offset_relative = np.float32(4e-6)
         self.curved_triangles = _curved_triangles(mesh, 0.05 * self.offset_scene)
-        self.ambient = world_average(scene.world)
+        # an sRGB-encoded world image is decoded once for its mean and its importance sampling
+        world_image = linear_world_image(scene.world) if scene.world.has_image else None
+        self.ambient = world_average(scene.world, world_image)
         self.materials = scene.materials
         self.has_textures = bool(np.any(scene.materials.texture >= 0))
         self.lights = scene.lights
@@ -132,8 +134,8 @@ class _Context:
         self.has_emission = bool(np.any(scene.materials.emission > 0))
         self.has_alpha = bool(np.any(scene.materials.transparent_color > 0))
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
-        self.environment_sampler = EnvironmentSampler(scene.world) if self.env_sampling and scene.world.has_image \
-            else None
+        self.environment_sampler = EnvironmentSampler(scene.world, world_image) \
+            if self.env_sampling and scene.world.has_image else None
         # The fields the shading reads, float32 and contiguous, each gathered per hit into its own
         # contiguous array (one (n, columns) gather left every field a strided view, slow to work on).
         m = scene.materials

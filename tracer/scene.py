@@ -239,18 +239,26 @@ class Textures:
     color2: np.ndarray              # (X, 3) float32
     scale: np.ndarray               # (X,) float32, checker scale
     mapping: np.ndarray             # (X, 3, 4) float32, affine map applied to coordinates (Mapping node)
-    texels: np.ndarray              # (N, 4) float32, scene-linear RGBA, rows bottom-up within each image
+    texels: np.ndarray              # (N, 4) float32 RGBA, rows bottom-up within each image; RGB scene-linear,
+    #                                 or sRGB-encoded where srgb is 1; alpha always linear
+    srgb: np.ndarray = None         # (X,) int32, 1 = the image's texels are sRGB-encoded and decoded after
+    #                                 interpolation (as Cycles does for sRGB images); None = all 0
 
     def __post_init__(self):
+        if self.srgb is None:
+            self.srgb = np.zeros(len(np.atleast_1d(self.kind)), np.int32)
         _check_fields(self, {
             "kind": (np.int32, (None,)), "coordinates": (np.int32, (None,)), "offset": (np.int64, (None,)),
             "width": (np.int32, (None,)), "height": (np.int32, (None,)), "interpolation": (np.int32, (None,)),
             "extension": (np.int32, (None,)), "color1": (np.float32, (None, 3)), "color2": (np.float32, (None, 3)),
             "scale": (np.float32, (None,)), "mapping": (np.float32, (None, 3, 4)), "texels": (np.float32, (None, 4)),
+            "srgb": (np.int32, (None,)),
         })
         count = len(self.kind)
         _same_length(self, ["coordinates", "offset", "width", "height", "interpolation", "extension",
-                            "color1", "color2", "scale", "mapping"], count, "texture")
+                            "color1", "color2", "scale", "mapping", "srgb"], count, "texture")
+        if np.any((self.srgb != 0) & (self.srgb != 1)):
+            raise SceneError("Textures.srgb: values must be 0 or 1")
         images = self.kind == TEXTURE_IMAGE
         ends = self.offset[images] + self.width[images].astype(np.int64) * self.height[images]
         if np.any(self.width[images] < 1) or np.any(self.height[images] < 1) or (len(ends) and ends.max() > len(self.texels)):
@@ -286,7 +294,7 @@ class Textures:
             rows.append(entry)
         defaults = dict(coordinates=COORDS_UV, offset=0, width=0, height=0, interpolation=INTERP_LINEAR,
                         extension=EXTEND_REPEAT, color1=(0.8, 0.8, 0.8), color2=(0.2, 0.2, 0.2), scale=5.0,
-                        mapping=np.eye(3, 4))
+                        mapping=np.eye(3, 4), srgb=0)
         columns = {}
         for name, default in defaults.items():
             columns[name] = np.array([row.get(name, default) for row in rows]) if rows else np.zeros(
@@ -297,10 +305,11 @@ class Textures:
 
 
 def image_texture(image, coordinates=COORDS_UV, interpolation=INTERP_LINEAR, extension=EXTEND_REPEAT,
-                  mapping=None):
-    """image: (H, W, C) float, scene-linear, rows bottom-up (Blender's pixel order)."""
+                  mapping=None, srgb=False):
+    """image: (H, W, C) float, rows bottom-up (Blender's pixel order); scene-linear, or with srgb its
+    colour channels sRGB-encoded (tracer.textures.encode_srgb), decoded after interpolation."""
     return dict(kind=TEXTURE_IMAGE, image=image, coordinates=coordinates, interpolation=interpolation,
-                extension=extension, mapping=np.eye(3, 4) if mapping is None else mapping)
+                extension=extension, mapping=np.eye(3, 4) if mapping is None else mapping, srgb=int(bool(srgb)))
 
 
 def checker_texture(color1, color2, scale=5.0, coordinates=COORDS_GENERATED, mapping=None):
@@ -411,8 +420,11 @@ class World:
     """What rays that miss everything see, and the ambient light on diffuse surfaces."""
     color: np.ndarray = field(default_factory=lambda: np.array([0.05, 0.05, 0.05]))  # (3,) float32
     strength: float = 1.0
-    image: np.ndarray = None        # (H, W, 3) float32 equirectangular, rows bottom-up, or (0, 0, 3) = none
+    image: np.ndarray = None        # (H, W, 3) float32 equirectangular, rows bottom-up, or (0, 0, 3) = none;
+    #                                 scene-linear, or sRGB-encoded when image_srgb
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) float32, world-to-map rotation
+    image_srgb: bool = False        # the image is sRGB-encoded and decoded after interpolation (as Cycles
+    #                                 does for images in an sRGB colour space)
 
     def __post_init__(self):
         if self.image is None:
@@ -421,6 +433,7 @@ class World:
         self.image = _array("World.image", self.image, np.float32, (None, None, 3))
         self.rotation = _array("World.rotation", self.rotation, np.float32, (3, 3))
         self.strength = float(self.strength)
+        self.image_srgb = bool(self.image_srgb)
         if not np.all(np.isfinite(self.image)) or not np.isfinite(self.strength) or not np.all(np.isfinite(self.color)):
             raise SceneError("World: colour, strength and image must be finite")
 

@@ -1,7 +1,40 @@
-"""Texture lookups: UV-mapped images (bilinear or closest), Checker, and the equirectangular world."""
+"""Texture lookups: UV-mapped images (bilinear or closest), Checker, and the equirectangular world.
+
+Images in an sRGB colour space are stored sRGB-encoded and decoded after interpolation, as Cycles does
+(measured: a bilinear ramp between texels 1.8 and 0.18 follows decode(lerp(encode)), not the linear lerp).
+"""
 import numpy as np
 
 from .scene import (COORDS_GENERATED, EXTEND_CLIP, EXTEND_EXTEND, INTERP_CLOSEST, TEXTURE_CHECKER)
+
+
+def encode_srgb(linear):
+    """The sRGB transfer function, sign-symmetric and extended above 1 by the same power law.
+
+    Returns float32 of linear's shape (computed in float64: it runs once per image, at export).
+    """
+    x = np.asarray(linear, np.float64)
+    magnitude = np.abs(x)
+    encoded = np.where(magnitude <= 0.0031308, magnitude * 12.92,
+                       1.055 * np.power(magnitude, 1 / 2.4) - 0.055)
+    return np.copysign(encoded, x).astype(np.float32)
+
+
+def decode_srgb(encoded):
+    """Inverse of encode_srgb: sRGB-encoded values (any shape, any sign) to scene-linear float32.
+
+    In float32 (it runs on every lookup of an sRGB image): round trips agree to a few float32 ulps.
+    """
+    y = np.asarray(encoded, np.float32)
+    magnitude = np.abs(y)
+    linear = np.where(magnitude <= np.float32(0.04045), magnitude / np.float32(12.92),
+                      np.power((magnitude + np.float32(0.055)) / np.float32(1.055), np.float32(2.4)))
+    return np.copysign(linear, y).astype(np.float32, copy=False)
+
+
+def linear_world_image(world):
+    """The world image (H, W, 3) float32 in scene-linear values (decoded when stored sRGB-encoded)."""
+    return decode_srgb(world.image) if world.image_srgb else world.image
 
 
 def _wrap(index, size, extension):
@@ -10,11 +43,12 @@ def _wrap(index, size, extension):
     return np.mod(index, size)
 
 
-def sample_image(texels, offset, width, height, s, t, interpolation, extension):
+def sample_image(texels, offset, width, height, s, t, interpolation, extension, srgb=False):
     """Look up one image stored at texels[offset:] at coordinates s, t (n,) (0..1 spans the image).
 
     Rows are bottom-up, texel (i, j) is centred on ((i + 0.5) / width, (j + 0.5) / height).
-    Returns (n, 4) float32 RGBA; with EXTEND_CLIP, points outside [0, 1]^2 are transparent black.
+    srgb: the texels' RGB are sRGB-encoded; they are decoded after interpolation (alpha is linear).
+    Returns (n, 4) float32 scene-linear RGBA; with EXTEND_CLIP, points outside [0, 1]^2 are transparent black.
     """
     x = s * width
     y = t * height
@@ -40,7 +74,10 @@ def sample_image(texels, offset, width, height, s, t, interpolation, extension):
     if extension == EXTEND_CLIP:
         outside = (s < 0) | (s > 1) | (t < 0) | (t > 1)
         color = np.where(outside[:, None], 0.0, color)
-    return color.astype(np.float32)
+    color = color.astype(np.float32)
+    if srgb:
+        color[:, :3] = decode_srgb(color[:, :3])
+    return color
 
 
 def checker(coordinates, scale, color1, color2):
@@ -73,7 +110,8 @@ def sample_textures(textures, texture, uv, generated):
         else:
             result[rows] = sample_image(textures.texels, int(textures.offset[index]), int(textures.width[index]),
                                         int(textures.height[index]), coords[:, 0], coords[:, 1],
-                                        textures.interpolation[index], textures.extension[index])
+                                        textures.interpolation[index], textures.extension[index],
+                                        srgb=bool(textures.srgb[index]))
     return result
 
 
@@ -91,7 +129,10 @@ def equirectangular_uv(directions):
 
 
 def world_radiance(world, directions):
-    """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything."""
+    """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything.
+
+    An sRGB-encoded world image (world.image_srgb) is decoded after the bilinear interpolation.
+    """
     if not world.has_image:
         return np.broadcast_to(world.color * np.float32(world.strength), (len(directions), 3)).astype(np.float32)
     u, v = equirectangular_uv(directions @ world.rotation.T)
@@ -108,17 +149,23 @@ def world_radiance(world, directions):
     image = world.image.reshape(-1, 3)
     color = ((image[j0 * width + i0] * (1 - fx) + image[j0 * width + i1] * fx) * (1 - fy)
              + (image[j1 * width + i0] * (1 - fx) + image[j1 * width + i1] * fx) * fy)
+    if world.image_srgb:
+        color = decode_srgb(color)
     return (color * np.float32(world.strength)).astype(np.float32)
 
 
-def world_average(world):
-    """Mean radiance of the world over the sphere (3,): the classic ambient term's light."""
+def world_average(world, linear_image=None):
+    """Mean radiance of the world over the sphere (3,): the classic ambient term's light.
+
+    linear_image: linear_world_image(world) when the caller has it already (it is decoded otherwise).
+    """
     if not world.has_image:
         return (world.color * np.float32(world.strength)).astype(np.float32)
-    height = world.image.shape[0]
+    image = linear_world_image(world) if linear_image is None else linear_image
+    height = image.shape[0]
     latitude = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
     weights = np.cos(latitude)
-    rows = world.image.astype(np.float64).mean(axis=1)
+    rows = image.astype(np.float64).mean(axis=1)
     return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
 
 
@@ -130,10 +177,14 @@ def equirectangular_direction(u, v):
 
 
 class EnvironmentSampler:
-    """Importance sampling of an equirectangular world by texel luminance times solid angle."""
+    """Importance sampling of an equirectangular world by texel luminance times solid angle.
 
-    def __init__(self, world):
-        image = world.image.astype(np.float64)
+    The luminance is that of the scene-linear texels; linear_image: linear_world_image(world) when the
+    caller has it already (it is decoded otherwise).
+    """
+
+    def __init__(self, world, linear_image=None):
+        image = (linear_world_image(world) if linear_image is None else linear_image).astype(np.float64)
         self.height, self.width = image.shape[:2]
         self.rotation = world.rotation.astype(np.float64)
         luminance = np.maximum(image[..., 0] * 0.2126 + image[..., 1] * 0.7152 + image[..., 2] * 0.0722, 0)

@@ -1,9 +1,17 @@
-"""Texture lookups: image interpolation and extension modes, Blender's checker, the Mapping transform."""
-import numpy as np
+"""Texture lookups: image interpolation and extension modes, Blender's checker, the Mapping transform,
+sRGB images decoded after interpolation."""
+import io
+import json
 
+import numpy as np
+import pytest
+
+from tracer import Materials, Mesh, Scene, World, material_row
 from tracer.scene import (COORDS_UV, EXTEND_CLIP, EXTEND_EXTEND, EXTEND_REPEAT, INTERP_CLOSEST, INTERP_LINEAR,
                           Textures, checker_texture, image_texture)
-from tracer.textures import checker, sample_textures
+from tracer.shapes import look_at
+from tracer.textures import (EnvironmentSampler, checker, decode_srgb, encode_srgb, equirectangular_direction,
+                             sample_textures, world_average, world_radiance)
 
 
 def ramp_image():
@@ -66,3 +74,115 @@ def test_mapping_transforms_coordinates_before_the_lookup():
     mapped = checker_texture((1, 1, 1), (0, 0, 0), scale=1.0, coordinates=COORDS_UV, mapping=mapping)
     plain = checker_texture((1, 1, 1), (0, 0, 0), scale=1.0, coordinates=COORDS_UV)
     assert lookup(mapped, [0.3], [0.2])[0, 0] == 1 and lookup(plain, [0.3], [0.2])[0, 0] == 0
+
+
+# -- sRGB images: interpolated encoded, decoded after (Cycles) ------------------------------------
+
+def test_srgb_curve_is_the_standard_one_extended_and_sign_symmetric():
+    linear = np.array([0.0, 0.002, 0.0031308, 0.18, 0.5, 1.0, 1.8, 40.0, -0.18, -1.8])
+    encoded = encode_srgb(linear)
+    # IEC 61966-2-1 below 1; above it the same power law (1.8 -> 1.2928)
+    np.testing.assert_allclose(encoded[:6], [0, 0.025840, 0.040449, 0.461356, 0.735357, 1.0], atol=2e-6)
+    assert encoded[6] == pytest.approx(1.055 * 1.8 ** (1 / 2.4) - 0.055, rel=1e-6)
+    np.testing.assert_array_equal(encoded[8:], -encoded[[3, 6]])
+    np.testing.assert_allclose(decode_srgb(encoded), linear, rtol=1e-6, atol=1e-9)
+    assert decode_srgb(128 / 255) == pytest.approx(0.21586, abs=1e-5)
+
+
+def two_texel_image(first, second):
+    """1 x 2 image, RGB (first, first / 2, first / 4) and (second, ...) in linear values, alpha 0.25 / 0.75."""
+    image = np.zeros((1, 2, 4), np.float32)
+    for column, value in enumerate((first, second)):
+        image[0, column, :3] = (value, value / 2, value / 4)
+    image[0, :, 3] = (0.25, 0.75)
+    return image
+
+
+def test_srgb_image_is_decoded_after_bilinear_interpolation():
+    linear = two_texel_image(1.8, 0.18)
+    encoded = linear.copy()
+    encoded[..., :3] = encode_srgb(linear[..., :3])
+    s = np.array([0.3, 0.5, 0.6, 0.7])                      # texel centres at s = 0.25 and 0.75
+    weight = ((s - 0.25) * 2)[:, None]                      # the second texel's share
+    srgb = lookup(image_texture(encoded, interpolation=INTERP_LINEAR, extension=EXTEND_EXTEND, srgb=True),
+                  s, np.full(4, 0.5))
+    plain = lookup(image_texture(linear, interpolation=INTERP_LINEAR, extension=EXTEND_EXTEND), s, np.full(4, 0.5))
+    expected = decode_srgb((1 - weight) * encoded[0, 0, :3] + weight * encoded[0, 1, :3])
+    np.testing.assert_allclose(srgb[:, :3], expected, rtol=1e-6)
+    # midway red is 0.7428, not the linear lerp's 0.99 (in make compare's sky Cycles gives 0.915 at a 0.40
+    # share of 0.18, where this gives 0.910 and the linear lerp 1.15)
+    assert srgb[1, 0] == pytest.approx(0.7428, abs=1e-4) and plain[1, 0] == pytest.approx(0.99, abs=1e-6)
+    np.testing.assert_allclose(srgb[:, 3], plain[:, 3], atol=1e-7)   # alpha is linear either way
+    assert np.all(np.abs(srgb[:, :3] - plain[:, :3]) > 0.01)
+
+
+def test_srgb_image_closest_returns_the_decoded_texel():
+    linear = ramp_image() / 3 + 0.01
+    encoded = encode_srgb(linear)
+    s, t = [0.1, 0.3, 0.6, 0.99], [0.2, 0.7, 0.2, 0.9]
+    srgb = lookup(image_texture(encoded, interpolation=INTERP_CLOSEST, srgb=True), s, t)
+    plain = lookup(image_texture(linear, interpolation=INTERP_CLOSEST), s, t)
+    np.testing.assert_allclose(srgb, plain, rtol=1e-6)
+
+
+def test_textures_srgb_defaults_to_linear():
+    textures = Textures.build([image_texture(ramp_image()), checker_texture((1, 1, 1), (0, 0, 0)),
+                               image_texture(ramp_image(), srgb=True)])
+    assert textures.srgb.dtype == np.int32 and textures.srgb.tolist() == [0, 0, 1]
+    assert Textures.empty().srgb.shape == (0,)
+
+
+def srgb_world(image, **kwargs):
+    encoded = encode_srgb(image)
+    return World(image=encoded, image_srgb=True, **kwargs), World(image=image, **kwargs)
+
+
+def test_world_image_srgb_is_decoded_after_interpolation():
+    image = np.zeros((2, 4, 3), np.float32)
+    image[:, 0::2] = (1.8, 0.9, 0.45)
+    image[:, 1::2] = (0.18, 0.09, 0.045)
+    srgb, plain = srgb_world(image, strength=2.0)
+    u = np.array([0.125, 0.25, 0.3125])                     # texel centre, midway, a quarter of the way on
+    directions = equirectangular_direction(u, np.full(3, 0.5))
+    weight = ((u - 0.125) * 4)[:, None]
+    expected = 2.0 * decode_srgb((1 - weight) * srgb.image[0, 0] + weight * srgb.image[0, 1])
+    np.testing.assert_allclose(world_radiance(srgb, directions), expected, rtol=1e-5)
+    np.testing.assert_allclose(world_radiance(srgb, directions[:1]), 2.0 * image[0, 0][None], rtol=1e-5)
+    assert world_radiance(plain, directions[1:2])[0, 0] == pytest.approx(2.0 * 0.99, rel=1e-5)
+    assert world_radiance(srgb, directions[1:2])[0, 0] == pytest.approx(2.0 * 0.7428, abs=2e-4)
+
+
+def test_world_average_and_environment_sampler_see_linear_values():
+    rng = np.random.default_rng(5)
+    image = (rng.random((8, 16, 3)) ** 3 * 4).astype(np.float32)
+    image[5, 3] = 50.0
+    srgb, plain = srgb_world(image)
+    np.testing.assert_allclose(world_average(srgb), world_average(plain), rtol=1e-5)
+    sampled, reference = EnvironmentSampler(srgb), EnvironmentSampler(plain)
+    np.testing.assert_allclose(sampled.texel_probability, reference.texel_probability, rtol=1e-5)
+    samples = rng.random((64, 2))
+    np.testing.assert_allclose(sampled.sample(samples)[1], reference.sample(samples)[1], rtol=1e-5)
+
+
+def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
+    mesh = Mesh(np.zeros((3, 3)), [[0, 1, 2]], np.tile(np.eye(3)[2], (1, 3, 1)), [0],
+                uvs=np.zeros((1, 3, 2)))
+    scene = Scene(mesh, Materials.make([material_row(texture=0, texture_mask=1)]), look_at((0, 0, 5), (0, 0, 0)),
+                  world=World(image=np.full((2, 4, 3), 0.5, np.float32), image_srgb=True),
+                  textures=Textures.build([image_texture(ramp_image(), srgb=True)]))
+    path = tmp_path / "new.npz"
+    scene.save(path)
+    loaded = Scene.load(path)
+    assert loaded.textures.srgb.tolist() == [1] and loaded.world.image_srgb is True
+    # the same file as the format was before: no textures.srgb array, no world.image_srgb in the header
+    with np.load(path) as archive:
+        arrays = {key: archive[key] for key in archive.files if key != "textures.srgb"}
+    header = json.loads(arrays["header"].tobytes().decode())
+    del header["world"]["image_srgb"]
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    old = tmp_path / "old.npz"
+    with io.open(old, "wb") as stream:
+        np.savez_compressed(stream, **arrays)
+    loaded = Scene.load(old)
+    assert loaded.textures.srgb.tolist() == [0] and loaded.world.image_srgb is False
+    np.testing.assert_array_equal(loaded.textures.texels, scene.textures.texels)
