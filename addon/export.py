@@ -438,7 +438,7 @@ def _environment_world(world, node, stack, strength, report):
     if node.projection != "EQUIRECTANGULAR":
         report("WARNING", f"{where}: {node.projection} projection is not supported; treating it as "
                           "equirectangular")
-    pixels = read_image(node.image, report, where)
+    pixels, srgb = read_image(node.image, report, where)
     if pixels is None:
         return tracer.World(color=MISSING_IMAGE, strength=strength)
     rotation = np.eye(3)
@@ -452,4 +452,5 @@ def _environment_world(world, node, stack, strength, report):
             # what feeds the Mapping node is assumed to be the view direction (Generated / nothing)
         elif not (vector_node.type == "TEX_COORD" and vector.output.name == "Generated"):
             report("WARNING", f"{where}: Vector from '{vector_node.name}' is not supported; using the default")
-    return tracer.World(color=(0, 0, 0), strength=strength, image=pixels[:, :, :3], rotation=rotation)
+    return tracer.World(color=(0, 0, 0), strength=strength, image=pixels[:, :, :3], rotation=rotation,
+                        image_srgb=srgb)

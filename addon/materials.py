@@ -10,6 +10,7 @@ from collections import namedtuple
 import numpy as np
 
 from .. import tracer
+from ..tracer.textures import decode_srgb, encode_srgb
 from . import compat
 
 DEFAULT_GREY = (0.8, 0.8, 0.8)       # Blender's default surface when an object has no material
@@ -88,27 +89,23 @@ def _default(socket, size=3):
 
 # -- images ----------------------------------------------------------------------------------------
 
-def srgb_to_linear(values):
-    """The sRGB transfer function inverted (what Blender's 'sRGB' colour space decodes)."""
-    values = np.asarray(values, np.float32)
-    return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
 def read_image(image, report, where):
-    """Pixels of a bpy Image as (H, W, 4) float32 scene-linear RGBA, rows bottom-up; None on failure.
+    """Pixels of a bpy Image as (H, W, 4) float32 RGBA, rows bottom-up, and whether their RGB is sRGB-encoded.
 
-    Float images come out of image.pixels already scene-linear; byte images come out as stored
-    (e.g. sRGB-encoded), so they are decoded here according to their colour space.
+    Returns (pixels, srgb); pixels is None on failure. Cycles interpolates an image in an sRGB colour space
+    in its encoded values and decodes after (measured), so those come back encoded with srgb True: byte
+    images as stored, float images (whose image.pixels Blender hands over scene-linear) encoded here. The
+    tracer decodes them after interpolation. Data and linear images come back as they are, srgb False.
     """
     if image is None:
         report("WARNING", f"{where}: no image selected; using magenta")
-        return None
+        return None, False
     width, height = image.size[:]
     channels = image.channels
     if width == 0 or height == 0 or not image.has_data and len(image.pixels) == 0:
         report("WARNING", f"{where}: image '{image.name}' could not be loaded "
                           f"({image.filepath or 'no file'}); using magenta")
-        return None
+        return None, False
     flat = np.empty(width * height * channels, np.float32)
     image.pixels.foreach_get(flat)
     pixels = flat.reshape(height, width, channels)
@@ -122,14 +119,19 @@ def read_image(image, report, where):
         pixels = pixels[:, :, :4]
     settings = image.colorspace_settings
     space = settings.name
-    if not image.is_float and not settings.is_data:
-        if "sRGB" in space and "Linear" not in space:
-            pixels[:, :, :3] = srgb_to_linear(pixels[:, :, :3])
-        elif "Linear" not in space and space not in ("Non-Color", "Raw"):
-            report("WARNING", f"{where}: image '{image.name}' colour space '{space}' is not supported; "
-                              "decoding it as sRGB")
-            pixels[:, :, :3] = srgb_to_linear(pixels[:, :, :3])
-    return np.ascontiguousarray(pixels)
+    if settings.is_data or "Linear" in space or space in ("Non-Color", "Raw"):
+        srgb = False
+    elif "sRGB" in space:
+        srgb = True
+    elif image.is_float:
+        srgb = False        # Blender converts float pixels to scene-linear whatever the file's space
+    else:
+        report("WARNING", f"{where}: image '{image.name}' colour space '{space}' is not supported; "
+                          "decoding it as sRGB")
+        srgb = True
+    if srgb and image.is_float:
+        pixels[:, :, :3] = encode_srgb(pixels[:, :, :3])
+    return np.ascontiguousarray(pixels), srgb
 
 
 def mapping_matrix(node, report, where):
@@ -189,6 +191,7 @@ class TextureTable:
         self._images = {}
 
     def image_pixels(self, image, where):
+        """read_image's (pixels, srgb), each image read once."""
         key = (image.as_pointer(), image.colorspace_settings.name) if image is not None else None
         if key not in self._images:
             self._images[key] = read_image(image, self.report, where)
@@ -203,7 +206,7 @@ class TextureTable:
 
     def image(self, node, coordinates, mapping, where):
         """Texture index of an Image Texture node, or -1 when its image cannot be read."""
-        pixels = self.image_pixels(node.image, where)
+        pixels, srgb = self.image_pixels(node.image, where)
         if pixels is None:
             return -1
         if node.extension == "MIRROR":
@@ -215,8 +218,10 @@ class TextureTable:
         key = ("image", node.image.as_pointer(), node.image.colorspace_settings.name, coordinates, interpolation,
                extension, mapping.tobytes())
         entry = tracer.image_texture(pixels, coordinates=coordinates, interpolation=interpolation,
-                                     extension=extension, mapping=mapping)
-        return self._add(key, entry, pixels[:, :, :3].reshape(-1, 3).mean(axis=0))
+                                     extension=extension, mapping=mapping, srgb=srgb)
+        # the mean colour baked into other lobes is that of the scene-linear texels
+        linear = decode_srgb(pixels[:, :, :3]) if srgb else pixels[:, :, :3]
+        return self._add(key, entry, linear.reshape(-1, 3).astype(np.float64).mean(axis=0))
 
     def checker(self, color1, color2, scale, coordinates, mapping):
         key = ("checker", tuple(color1), tuple(color2), float(scale), coordinates, mapping.tobytes())

@@ -542,20 +542,31 @@ def test_world_background_colour_and_strength(export, fresh_file):
     assert not result.has_image
 
 
-def test_world_environment_image(export, fresh_file):
+@pytest.mark.parametrize("space", ["Linear Rec.709", "sRGB"])
+def test_world_environment_image(export, whitted, fresh_file, space):
+    """Float images are scene-linear in image.pixels; in an sRGB space they are exported sRGB-encoded and
+    flagged, so that the tracer interpolates them encoded as Cycles does (measured on make compare's sky)."""
     world = bpy.data.worlds.new("World")
     fresh_file.world = world
     use_nodes(world)
     tree = world.node_tree
     image = bpy.data.images.new("Sky", 8, 4, float_buffer=True)
+    image.colorspace_settings.name = space
     pixels = np.random.default_rng(1).random((4, 8, 4), dtype=np.float32) * 4
+    pixels[0, 0, :3] = (1.8, 0.18, 0.0)
     image.pixels.foreach_set(pixels.ravel())
     environment = tree.nodes.new("ShaderNodeTexEnvironment")
     environment.image = image
     tree.links.new(environment.outputs["Color"], tree.nodes["Background"].inputs["Color"])
     result = export.export_world(depsgraph(), Reports())
     assert result.has_image
-    assert np.allclose(result.image, pixels[:, :, :3])      # float images are scene-linear already
+    assert result.image_srgb == (space == "sRGB")
+    if space == "sRGB":
+        assert np.allclose(result.image[0, 0], (1.29277, 0.46136, 0.0), atol=1e-5)  # 1.055 x^(1/2.4) - 0.055
+        textures = importlib.import_module(whitted.__name__ + ".tracer.textures")
+        assert np.allclose(textures.linear_world_image(result), pixels[:, :, :3], rtol=1e-5, atol=1e-6)
+    else:
+        assert np.allclose(result.image, pixels[:, :, :3])
 
 
 def test_world_environment_mapping_and_missing_image(export, fresh_file):

@@ -232,8 +232,10 @@ def byte_image(name, value=128, space="sRGB"):
     return image
 
 
-@pytest.mark.parametrize("space, expected", [("sRGB", 0.21586), ("Non-Color", 128 / 255)])
-def test_image_texture_colour_space(materials, tracer, fresh_file, space, expected):
+@pytest.mark.parametrize("space, srgb", [("sRGB", 1), ("Non-Color", 0)])
+def test_image_texture_colour_space(materials, tracer, fresh_file, space, srgb):
+    """Byte texels are exported as stored (128 -> 128 / 255); an sRGB image is flagged so that the tracer
+    decodes it after interpolation, as Cycles does: the lookup then gives 0.21586, Non-Color 128 / 255."""
     material, _, link = new_material()
     principled = single(material, "ShaderNodeBsdfPrincipled")
     texture = material.node_tree.nodes.new("ShaderNodeTexImage")
@@ -249,9 +251,82 @@ def test_image_texture_colour_space(materials, tracer, fresh_file, space, expect
     assert textures.coordinates[0] == tracer.scene.COORDS_UV
     assert (textures.interpolation[0], textures.extension[0]) == (tracer.scene.INTERP_CLOSEST,
                                                                   tracer.scene.EXTEND_CLIP)
+    assert textures.srgb.tolist() == [srgb]
     texels = textures.texels.reshape(2, 2, 4)
     assert np.allclose(texels[0, 0, :3], (1, 0, 0))               # rows bottom-up, as Blender stores them
-    assert np.allclose(texels[1, 1, :3], expected, atol=1e-4)
+    assert np.allclose(texels[1, 1, :3], 128 / 255, atol=1e-6)
+    looked_up = sample(tracer, textures, [0.75], [0.75])
+    assert np.allclose(looked_up[0, :3], 0.21586 if srgb else 128 / 255, atol=1e-5)
+
+
+def sample(tracer, textures, s, t):
+    """RGBA (n, 4) of texture 0 at UV coordinates (s, t), looked up by the tracer."""
+    textures_module = importlib.import_module(tracer.__name__ + ".textures")
+    uv = np.stack([s, t], axis=1).astype(np.float32)
+    return textures_module.sample_textures(textures, np.zeros(len(uv), np.int32), uv,
+                                           np.zeros((len(uv), 3), np.float32))
+
+
+def test_float_image_in_srgb_space_is_exported_encoded(materials, tracer, fresh_file):
+    """image.pixels of a float image is scene-linear whatever its colour space; in an sRGB space Cycles still
+    interpolates it sRGB-encoded (measured on make compare's sky EXR), so it is exported encoded."""
+    material, _, link = new_material()
+    diffuse = single(material, "ShaderNodeBsdfDiffuse")
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")
+    image = bpy.data.images.new("Hdr", 2, 1, float_buffer=True)
+    image.colorspace_settings.name = "sRGB"
+    image.pixels.foreach_set(np.array([1.8, 0.9, 0.45, 1, 0.18, 0.09, 0.045, 1], np.float32))
+    texture.image = image
+    texture.extension = "EXTEND"
+    link(texture.outputs["Color"], diffuse.inputs["Color"])
+    _, textures, reports = row_of(materials, tracer, material)
+    assert reports.warnings() == []
+    assert textures.srgb.tolist() == [1]
+    # 1.055 x^(1/2.4) - 0.055, extended above 1
+    assert np.allclose(textures.texels[:, 0], [1.29277, 0.46136], atol=1e-5)
+    assert np.allclose(textures.texels[:, 3], 1)
+    looked_up = sample(tracer, textures, [0.25, 0.5, 0.75], [0.5, 0.5, 0.5])
+    assert np.allclose(looked_up[:, 0], [1.8, 0.74279, 0.18], atol=1e-4)     # the linear midpoint is 0.99
+
+
+def test_float_image_in_linear_space_is_exported_as_it_is(materials, tracer, fresh_file):
+    material, _, link = new_material()
+    diffuse = single(material, "ShaderNodeBsdfDiffuse")
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")
+    image = bpy.data.images.new("Hdr", 2, 1, float_buffer=True)
+    assert image.colorspace_settings.name == "Linear Rec.709"
+    pixels = np.array([1.8, 0.9, 0.45, 1, 0.18, 0.09, 0.045, 1], np.float32)
+    image.pixels.foreach_set(pixels)
+    texture.image = image
+    link(texture.outputs["Color"], diffuse.inputs["Color"])
+    _, textures, _ = row_of(materials, tracer, material)
+    assert textures.srgb.tolist() == [0]
+    assert np.allclose(textures.texels, pixels.reshape(2, 4))
+
+
+def test_unsupported_colour_space_warns_and_takes_the_srgb_path(materials, tracer, fresh_file):
+    material, _, link = new_material()
+    diffuse = single(material, "ShaderNodeBsdfDiffuse")
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = byte_image("Texture", space="Rec.1886")
+    link(texture.outputs["Color"], diffuse.inputs["Color"])
+    _, textures, reports = row_of(materials, tracer, material)
+    assert len(reports.warnings()) == 1 and "Rec.1886" in reports.warnings()[0]
+    assert textures.srgb.tolist() == [1]
+    assert np.allclose(textures.texels[3, :3], 128 / 255, atol=1e-6)
+
+
+def test_mean_colour_of_an_srgb_texture_is_linear(materials, tracer, fresh_file):
+    """A texture where only its mean colour can be used (Transparent BSDF) bakes the mean of the decoded
+    texels, not of the stored bytes."""
+    material, _, link = new_material()
+    transparent = single(material, "ShaderNodeBsdfTransparent")
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = byte_image("Texture")
+    link(texture.outputs["Color"], transparent.inputs["Color"])
+    rows, _, _ = row_of(materials, tracer, material)
+    # three texels of byte 128 (0.21586 linear) and one red (1, 0, 0)
+    assert_row(rows, transparent_color=((1 + 3 * 0.21586) / 4, 3 * 0.21586 / 4, 3 * 0.21586 / 4))
 
 
 def test_texture_mask_follows_metallic_and_transmission(materials, tracer, fresh_file):
