@@ -202,15 +202,16 @@ class EnvironmentSampler:
         self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
         self.column_cdf = np.concatenate([np.zeros((self.height, 1)), np.cumsum(weight, axis=1)], axis=1)
         self.column_cdf /= self.column_cdf[:, -1:]
+        self.flat_column_cdf = (self.column_cdf + np.arange(self.height)[:, None]).ravel()
         self.texel_probability = weight / weight.sum()
 
     def sample(self, samples):
         """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""
         row = np.clip(np.searchsorted(self.row_cdf, samples[:, 0], side="right") - 1, 0, self.height - 1)
-        # invert each sample's row CDF with one flat search: sample i's row is shifted into [i, i + 1]
-        shift = np.arange(len(row))
-        flat = (self.column_cdf[row] + shift[:, None]).ravel()
-        column = np.searchsorted(flat, samples[:, 1] + shift, side="right") - 1 - shift * (self.width + 1)
+        # invert the chosen row's CDF with one search in all rows' CDFs laid end to end, row r shifted
+        # into [r, r + 1] (built once): O(n log texels), not an (n, width) copy of the rows
+        column = (np.searchsorted(self.flat_column_cdf, row + samples[:, 1], side="right") - 1
+                  - row * (self.width + 1))
         column = np.clip(column, 0, self.width - 1)
         # a uniform point inside the chosen texel (reuse the leftover precision of the samples)
         low = self.column_cdf[row, column]
