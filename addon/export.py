@@ -39,17 +39,49 @@ def export_scene(depsgraph, report):
 # -- meshes ---------------------------------------------------------------------------------------
 
 class MeshData:
-    """One evaluated mesh read into numpy, in the object's local space.
+    """One evaluated mesh read into numpy, in the object's local space, kept compact: values stay on the
+    domain Blender stores them on (vertex, polygon or corner) and are expanded per triangle corner only
+    when the mesh is placed, so a mesh used by many instances costs its own size once.
 
-    positions (V, 3) float32, triangles (T, 3) int32, normals (T, 3, 3) float32, uvs (T, 3, 2) float32
-    or None, generated (V, 3) float32 per vertex (Generated coordinates; expanded per corner only when a
-    texture uses them), material_slot (T,) int32 (index into the object's slots).
+    positions (V, 3) float32; triangles (T, 3) int32 vertex indices; corners (T, 3) int32 the corners
+    (loops) of each triangle, or None when triangle t is corners 3t, 3t+1, 3t+2 (a mesh of triangles
+    only); triangle_polygons (T,) int32, or None when triangle t is polygon t; normals (N, 3) float32 on
+    normals_domain (POINT / FACE / CORNER, as Mesh.normals_domain); uvs (C, 2) float32 or None;
+    material_slot (T,) int32 or None (all slot 0); texspace_location, texspace_size (3,) float32 for
+    Generated coordinates.
     """
-    __slots__ = ("positions", "triangles", "normals", "uvs", "generated", "material_slot")
+    __slots__ = ("positions", "triangles", "corners", "triangle_polygons", "normals", "normals_domain", "uvs",
+                 "material_slot", "texspace_location", "texspace_size", "_generated")
 
     @property
     def triangle_count(self):
         return len(self.triangles)
+
+    def generated(self):
+        """Generated coordinates per vertex (V, 3) float32, computed on first use."""
+        if self._generated is None:
+            self._generated = generated_coordinates(self.positions, self.texspace_location, self.texspace_size)
+        return self._generated
+
+
+def _attribute(mesh, name, domain, data_type, count, width=1):
+    """The generic attribute `name` as a numpy array ((count,) or (count, width)), or None when the mesh has
+    no such attribute on that domain. Attribute data is one contiguous block that foreach_get copies at
+    once; the older RNA collections (vertices, loops, polygons) go element by element, 10-50x slower."""
+    attribute = mesh.attributes.get(name)
+    if attribute is None or attribute.domain != domain or attribute.data_type != data_type:
+        return None
+    dtype, field = (np.int32, "value") if data_type == "INT" else (np.float32, "vector")
+    values = np.empty(count * width, dtype)
+    attribute.data.foreach_get(field, values)
+    return values.reshape(-1, width) if width > 1 else values
+
+
+def _read(collection, field, count, dtype, width=1):
+    """collection.foreach_get(field) into a new numpy array ((count,) or (count, width))."""
+    values = np.empty(count * width, dtype)
+    collection.foreach_get(field, values)
+    return values.reshape(-1, width) if width > 1 else values
 
 
 def read_mesh(mesh, texspace_mesh=None):
@@ -59,49 +91,68 @@ def read_mesh(mesh, texspace_mesh=None):
     original object's data); defaults to mesh itself.
     """
     data = MeshData()
-    vertex_count, corner_count = len(mesh.vertices), len(mesh.loops)
-    triangle_count = len(mesh.loop_triangles)
+    vertex_count, corner_count, polygon_count = len(mesh.vertices), len(mesh.loops), len(mesh.polygons)
+    data.positions = _attribute(mesh, "position", "POINT", "FLOAT_VECTOR", vertex_count, 3)
+    if data.positions is None:
+        data.positions = _read(mesh.vertices, "co", vertex_count, np.float32, 3)
+    corner_vertices = _attribute(mesh, ".corner_vert", "CORNER", "INT", corner_count)
+    if corner_vertices is None:
+        corner_vertices = _read(mesh.loops, "vertex_index", corner_count, np.int32)
 
-    positions = np.empty(vertex_count * 3, np.float32)
-    mesh.vertices.foreach_get("co", positions)
-    data.positions = positions.reshape(-1, 3)
+    # Polygons are consecutive runs of corners of at least 3; 3 corners each means every polygon is
+    # its own triangle (Blender's loop triangle t is corners 3t..3t+2): no loop_triangles to compute or read.
+    if corner_count == 3 * polygon_count:
+        data.corners = data.triangle_polygons = None
+        data.triangles = corner_vertices.reshape(-1, 3)
+    else:
+        triangle_count = len(mesh.loop_triangles)
+        data.corners = _read(mesh.loop_triangles, "loops", triangle_count, np.int32, 3)
+        data.triangle_polygons = _read(mesh.loop_triangle_polygons, "value", triangle_count, np.int32)
+        data.triangles = np.take(corner_vertices, data.corners)
+    del corner_vertices
 
-    triangles = np.empty(triangle_count * 3, np.int32)
-    mesh.loop_triangles.foreach_get("vertices", triangles)
-    data.triangles = triangles.reshape(-1, 3)
-    corners = np.empty(triangle_count * 3, np.int32)
-    mesh.loop_triangles.foreach_get("loops", corners)
-    corners = corners.reshape(-1, 3)
+    # Blender 4.1+ corner normals follow normals_domain, sharp faces/edges and custom normals; when the
+    # domain is POINT or FACE they are copies of the vertex or polygon normals, read those instead.
+    data.normals_domain = getattr(mesh, "normals_domain", "CORNER")
+    if data.normals_domain == "POINT":
+        data.normals = _read(mesh.vertex_normals, "vector", vertex_count, np.float32, 3)
+    elif data.normals_domain == "FACE":
+        data.normals = _read(mesh.polygon_normals, "vector", polygon_count, np.float32, 3)
+    else:
+        data.normals_domain = "CORNER"
+        data.normals = _read(mesh.corner_normals, "vector", corner_count, np.float32, 3)
 
-    # Blender 4.1+ corner normals already follow normals_domain, sharp faces/edges and custom normals.
-    corner_normals = np.empty(corner_count * 3, np.float32)
-    mesh.corner_normals.foreach_get("vector", corner_normals)
-    data.normals = corner_normals.reshape(-1, 3)[corners]
-
-    polygon_of_triangle = np.empty(triangle_count, np.int32)
-    mesh.loop_triangle_polygons.foreach_get("value", polygon_of_triangle)
-    polygon_material = np.empty(len(mesh.polygons), np.int32)
-    mesh.polygons.foreach_get("material_index", polygon_material)
-    data.material_slot = polygon_material[polygon_of_triangle]
+    # Material indices are the "material_index" attribute; a mesh without it uses slot 0 everywhere.
+    polygon_material = _attribute(mesh, "material_index", "FACE", "INT", polygon_count)
+    if polygon_material is not None and data.triangle_polygons is not None:
+        polygon_material = polygon_material[data.triangle_polygons]
+    data.material_slot = polygon_material
 
     uv_layer = next((layer for layer in mesh.uv_layers if layer.active_render), None)
+    data.uvs = None
     if uv_layer is not None and corner_count:
-        uvs = np.empty(corner_count * 2, np.float32)
-        uv_layer.data.foreach_get("uv", uvs)
-        data.uvs = uvs.reshape(-1, 2)[corners]
-    else:
-        data.uvs = None
+        data.uvs = _attribute(mesh, uv_layer.name, "CORNER", "FLOAT2", corner_count, 2)
+        if data.uvs is None:
+            data.uvs = _read(uv_layer.data, "uv", corner_count, np.float32, 2)
 
-    data.generated = generated_coordinates(data.positions, texspace_mesh or mesh)
+    data.texspace_location, data.texspace_size = texture_space(texspace_mesh or mesh)
+    data._generated = None
     return data
 
 
-def generated_coordinates(positions, texspace_owner):
+def texture_space(owner):
+    """(location, size), each (3,) float32, of a data-block's texture space; size 0 reads as 1."""
+    location = np.array(getattr(owner, "texspace_location", (0, 0, 0)), np.float32)
+    size = np.array(getattr(owner, "texspace_size", (1, 1, 1)), np.float32)
+    return location, np.where(np.abs(size) > 1e-12, size, 1.0)
+
+
+def generated_coordinates(positions, location, size):
     """Cycles' Generated coordinates: local positions (V, 3) mapped so the texture space box is [0, 1]^3."""
-    location = np.array(getattr(texspace_owner, "texspace_location", (0, 0, 0)), np.float32)
-    size = np.array(getattr(texspace_owner, "texspace_size", (1, 1, 1)), np.float32)
-    size = np.where(np.abs(size) > 1e-12, size, 1.0)
-    return ((positions - location) / (2 * size) + 0.5).astype(np.float32)
+    generated = np.subtract(positions, location, dtype=np.float32)
+    generated /= 2 * size
+    generated += np.float32(0.5)
+    return generated
 
 
 class MeshCache:
@@ -119,62 +170,114 @@ class MeshCache:
         return entry
 
 
+# Rows per block where a step needs a temporary: bounds it to a few MB however large the mesh.
+BLOCK = 1 << 18
+
+
 class _Batch:
-    """Transformed copies of meshes waiting to be concatenated into one tracer.Mesh."""
+    """Meshes placed in the world, merged into one tracer.Mesh.
+
+    add() only records each placement; mesh() allocates the merged arrays once and writes every
+    placement straight into its rows, so no per-instance copy waits to be concatenated.
+    """
 
     def __init__(self):
-        self.vertices, self.triangles, self.normals, self.uvs, self.generated, self.material_index = (
-            [], [], [], [], [], [])
-        self.vertex_count = 0
+        self.placements = []
+        self.vertex_count = self.triangle_count = 0
         self.any_uvs = False
 
     def add(self, data, matrix, slot_rows):
-        """Append data transformed by matrix (4, 4); slot_rows (S,) int32 maps slots to material rows."""
+        """Place data transformed by matrix (4, 4); slot_rows (S,) int32 maps slots to material rows."""
         if data.triangle_count == 0:
             return
-        linear, translation = matrix[:3, :3], matrix[:3, 3]
-        determinant = np.linalg.det(linear)
+        determinant = np.linalg.det(matrix[:3, :3])
         if not np.isfinite(determinant) or abs(determinant) < 1e-30:
             return  # zero scale: the instance has no area and nothing to render
-        # float32 throughout (Embree traces in float32 anyway); the identity needs no arithmetic at all.
-        if np.array_equal(matrix, np.eye(4)):
-            vertices, normals = data.positions, data.normals
-        else:
-            vertices = data.positions @ linear.T.astype(np.float32) + translation.astype(np.float32)
-            # Normals transform by the inverse transpose: n' = n @ inverse(linear), then renormalise.
-            normals = data.normals @ np.linalg.inv(linear).astype(np.float32)
-            length = np.sqrt(np.einsum("tcd,tcd->tc", normals, normals))
-            normals /= np.maximum(length, np.float32(1e-30))[:, :, None]
-        triangles, uvs = data.triangles, data.uvs
-        if determinant < 0:
-            # A mirroring transform turns faces inside out; swap two corners so winding still agrees
-            # with the shading normals (inside/outside of glass comes from the winding).
-            swap = [0, 2, 1]
-            triangles, normals = triangles[:, swap], normals[:, swap]
-            uvs = uvs[:, swap] if uvs is not None else None
-        self.vertices.append(vertices.astype(np.float32))
-        self.triangles.append(triangles + self.vertex_count)
-        self.vertex_count += len(vertices)
-        self.normals.append(normals.astype(np.float32))
-        self.generated.append(data.generated)
-        self.uvs.append(uvs)
-        self.any_uvs |= uvs is not None
-        slots = np.clip(data.material_slot, 0, len(slot_rows) - 1)
-        self.material_index.append(slot_rows[slots])
+        self.placements.append((data, matrix, determinant, slot_rows))
+        self.vertex_count += len(data.positions)
+        self.triangle_count += data.triangle_count
+        self.any_uvs |= data.uvs is not None
 
     def mesh(self, generated=True):
         """The merged tracer.Mesh; generated=False leaves out Generated coordinates (36 bytes a triangle)
         when no texture reads them."""
-        if not self.triangles:
+        if not self.placements:
             return tracer.Mesh.empty()
-        uvs = None
-        if self.any_uvs:
-            uvs = np.concatenate([u if u is not None else np.zeros((len(t), 3, 2), np.float32)
-                                  for u, t in zip(self.uvs, self.triangles)])
-        triangles = np.concatenate(self.triangles)
-        return tracer.Mesh(vertices=np.concatenate(self.vertices), triangles=triangles,
-                           normals=np.concatenate(self.normals), material_index=np.concatenate(self.material_index),
-                           uvs=uvs, generated=np.concatenate(self.generated)[triangles] if generated else None)
+        count = self.triangle_count
+        vertices = np.empty((self.vertex_count, 3), np.float32)
+        triangles = np.empty((count, 3), np.int32)
+        normals = np.empty((count, 3, 3), np.float32)
+        material_index = np.empty(count, np.int32)
+        # np.zeros maps untouched pages lazily: rows of meshes without UVs stay zero without costing memory.
+        uvs = np.zeros((count, 3, 2), np.float32) if self.any_uvs else None
+        coordinates = np.empty((count, 3, 3), np.float32) if generated else None
+        first_vertex = first_triangle = 0
+        for data, matrix, determinant, slot_rows in self.placements:
+            rows = slice(first_triangle, first_triangle + data.triangle_count)
+            _place(data, matrix, determinant, slot_rows, first_vertex, vertices[first_vertex:][:len(data.positions)],
+                   triangles[rows], normals[rows], material_index[rows], None if uvs is None else uvs[rows],
+                   None if coordinates is None else coordinates[rows])
+            first_vertex += len(data.positions)
+            first_triangle += data.triangle_count
+        return tracer.Mesh(vertices=vertices, triangles=triangles, normals=normals, material_index=material_index,
+                           uvs=uvs, generated=coordinates)
+
+
+def _place(data, matrix, determinant, slot_rows, first_vertex, vertices, triangles, normals, material_index, uvs,
+           generated):
+    """Write one placement of data into the merged arrays' rows (vertices (V, 3), the others (T, ...))."""
+    # float32 throughout (Embree traces in float32 anyway); the identity needs no arithmetic at all.
+    normal_values = data.normals
+    if np.array_equal(matrix, np.eye(4)):
+        vertices[:] = data.positions
+    else:
+        linear, translation = matrix[:3, :3], matrix[:3, 3]
+        np.matmul(data.positions, linear.T.astype(np.float32), out=vertices)
+        vertices += translation.astype(np.float32)
+        # Normals transform by the inverse transpose: n' = n @ inverse(linear), then renormalise. They are
+        # transformed where Blender stores them (per vertex, say), before being spread over the corners.
+        normal_values = data.normals @ np.linalg.inv(linear).astype(np.float32)
+        length = np.sqrt(np.einsum("nd,nd->n", normal_values, normal_values))
+        normal_values /= np.maximum(length, np.float32(1e-30))[:, None]
+    np.add(data.triangles, first_vertex, out=triangles)
+    _per_corner(data, normal_values, data.normals_domain, normals)
+    if uvs is not None and data.uvs is not None:
+        _per_corner(data, data.uvs, "CORNER", uvs)
+    if generated is not None:
+        _per_corner(data, data.generated(), "POINT", generated)
+    if data.material_slot is None:
+        material_index[:] = slot_rows[0]
+    else:
+        np.take(slot_rows, data.material_slot, out=material_index, mode="clip")   # clip: unknown slots -> last
+    if determinant < 0:
+        # A mirroring transform turns faces inside out; swap two corners so winding still agrees
+        # with the shading normals (inside/outside of glass comes from the winding).
+        for array in (triangles, normals, uvs if data.uvs is not None else None, generated):
+            if array is not None:
+                _swap_last_two_corners(array)
+
+
+def _per_corner(data, values, domain, out):
+    """out (T, 3, k) = values (rows of domain POINT, FACE or CORNER, k wide) at each triangle corner."""
+    if domain == "POINT":
+        np.take(values, data.triangles, axis=0, out=out, mode="clip")  # clip: no buffered copy of out
+    elif domain == "CORNER":
+        if data.corners is None:
+            out[:] = values.reshape(out.shape)
+        else:
+            np.take(values, data.corners, axis=0, out=out, mode="clip")
+    else:
+        for start in range(0, len(out), BLOCK):
+            block = slice(start, start + BLOCK)
+            out[block] = (values[block] if data.triangle_polygons is None
+                          else values[data.triangle_polygons[block]])[:, None, :]
+
+
+def _swap_last_two_corners(array):
+    """Swap corners 1 and 2 of every triangle of array (T, 3, ...) in place, a block at a time."""
+    for start in range(0, len(array), BLOCK):
+        block = array[start:start + BLOCK]
+        block[:, [1, 2]] = block[:, [2, 1]]
 
 
 def _matrix(matrix_world):

@@ -254,6 +254,67 @@ def test_custom_normals_are_honoured(export, fresh_file):
     assert np.abs(mesh.normals - np.array([0, 0, 1.0])).max() < 1e-4
 
 
+def per_triangle_rna(data):
+    """What Blender's loop_triangles say, element by element: (vertices (T, 3), normals (T, 3, 3), uvs (T, 3, 2)
+    of the active render UV map, material slot (T,))."""
+    count, corners = len(data.loop_triangles), len(data.loops)
+    vertices, loops = np.empty(count * 3, np.int32), np.empty(count * 3, np.int32)
+    data.loop_triangles.foreach_get("vertices", vertices)
+    data.loop_triangles.foreach_get("loops", loops)
+    normals, uvs = np.empty(corners * 3, np.float32), np.empty(corners * 2, np.float32)
+    data.corner_normals.foreach_get("vector", normals)
+    next(layer for layer in data.uv_layers if layer.active_render).data.foreach_get("uv", uvs)
+    slots = np.empty(count, np.int32)
+    data.loop_triangles.foreach_get("material_index", slots)
+    return (vertices.reshape(-1, 3), normals.reshape(-1, 3)[loops].reshape(-1, 3, 3),
+            uvs.reshape(-1, 2)[loops].reshape(-1, 3, 2), slots)
+
+
+@pytest.mark.parametrize("shape", ["smooth", "flat", "sharp_edges", "custom_normals", "triangles_only"])
+def test_compact_reads_equal_blenders_per_triangle_data(export, fresh_file, shape):
+    """read_mesh reads vertex / polygon normals, attributes and, for meshes of triangles only, the corners
+    themselves instead of loop_triangles: the exported values must be Blender's own, bit for bit."""
+    bpy.ops.mesh.primitive_cylinder_add(vertices=12)     # quads and two 12-gons
+    obj = bpy.context.object
+    if shape == "smooth":
+        bpy.ops.object.shade_smooth()
+    elif shape == "sharp_edges":
+        bpy.ops.object.shade_smooth_by_angle()
+    elif shape == "custom_normals":
+        obj.data.normals_split_custom_set_from_vertices([(0.0, 0.6, 0.8)] * len(obj.data.vertices))
+    elif shape == "triangles_only":
+        bpy.ops.object.shade_smooth()
+        obj.modifiers.new("Triangulate", "TRIANGULATE")
+    for name in ("First", "Second", "Third"):
+        obj.data.materials.append(bpy.data.materials.new(name))
+    slots = (np.arange(len(obj.data.polygons)) % 3).astype(np.int32)
+    obj.data.polygons.foreach_set("material_index", slots)
+    obj.data.update()
+    evaluated = obj.evaluated_get(depsgraph()).data
+    expected_domain = {"smooth": "POINT", "flat": "FACE", "triangles_only": "POINT"}.get(shape, "CORNER")
+    assert evaluated.normals_domain == expected_domain
+    assert (len(evaluated.loops) == 3 * len(evaluated.polygons)) == (shape == "triangles_only")
+    mesh, _, table = meshes(export)
+    vertices, normals, uvs, triangle_slots = per_triangle_rna(evaluated)
+    # one object at the origin: exported vertices and normals are the mesh's own
+    assert np.array_equal(mesh.triangles, vertices)
+    assert np.array_equal(mesh.normals, normals)
+    assert np.array_equal(mesh.uvs, uvs)
+    names = table.materials().names[mesh.material_index]
+    assert list(names) == list(np.array(["First", "Second", "Third"])[triangle_slots])
+
+
+def test_meshes_without_uvs_get_zero_uvs_beside_one_with_them(export, fresh_file):
+    add_cube("With UVs")
+    without = add_cube("Without UVs", location=(5, 0, 0))
+    without.data.uv_layers.remove(without.data.uv_layers[0])
+    without.data.update()
+    mesh, _, _ = meshes(export)
+    has_uvs = mesh.vertices[mesh.triangles[:, 0], 0] < 2.5
+    assert has_uvs.sum() == 12 and mesh.uvs.shape == (24, 3, 2)
+    assert np.all(mesh.uvs[~has_uvs] == 0) and np.any(mesh.uvs[has_uvs] != 0)
+
+
 def test_transforms_apply_the_inverse_transpose_and_mirrors_keep_winding(export, fresh_file):
     bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
     sphere = bpy.context.object
