@@ -10,16 +10,27 @@ except ImportError as error:  # pragma: no cover - reported to the user by the c
     raise ImportError(f"Whitted needs the embreex package (Embree for Python): {error}") from error
 
 
+# Triangles per block in valid_triangles: its temporaries stay near 20 MB however large the mesh.
+BLOCK = 1 << 18
+
+
 def valid_triangles(vertices, triangles):
-    """Mask (T,) of triangles with finite vertices and non-zero area."""
+    """Mask (T,) of triangles with finite vertices and non-zero area.
+
+    vertices (V, 3) float, triangles (T, 3) int; checked a block of triangles at a time.
+    """
+    keep = np.zeros(len(triangles), bool)
     if len(triangles) == 0:
-        return np.zeros(0, bool)
+        return keep
     finite = np.all(np.isfinite(vertices), axis=1)
-    corners = vertices[triangles]
-    with np.errstate(invalid="ignore", over="ignore"):
-        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        area2 = np.einsum("ij,ij->i", cross, cross)
-    return np.all(finite[triangles], axis=1) & (area2 > 0) & np.isfinite(area2)
+    for start in range(0, len(triangles), BLOCK):
+        block = triangles[start:start + BLOCK]
+        corners = vertices[block]
+        with np.errstate(invalid="ignore", over="ignore"):
+            cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+            area2 = np.einsum("ij,ij->i", cross, cross)
+        keep[start:start + BLOCK] = np.all(finite[block], axis=1) & (area2 > 0) & np.isfinite(area2)
+    return keep
 
 
 class Accelerator:
@@ -33,16 +44,22 @@ class Accelerator:
     def __init__(self, mesh, robust=False):
         keep = valid_triangles(mesh.vertices, mesh.triangles)
         self.dropped = int(len(keep) - np.count_nonzero(keep))
-        self.triangle_ids = np.flatnonzero(keep).astype(np.int32)
-        self.empty = len(self.triangle_ids) == 0
+        # Embree copies what it is given, so a mesh without bad triangles goes in as it is (no
+        # copies of the scene's arrays) and primitive ids are already rows of Mesh.triangles.
+        self.triangle_ids = np.flatnonzero(keep).astype(np.int32) if self.dropped else None
+        self.empty = len(keep) == self.dropped
+        del keep
         self._lock = threading.Lock()
         self.seconds = 0.0
         self.rays = 0
         if self.empty:
             return
         self._scene = rtcore_scene.EmbreeScene(robust=robust)
-        triangles = np.ascontiguousarray(mesh.triangles[self.triangle_ids])
-        vertices = np.where(np.isfinite(mesh.vertices), mesh.vertices, 0).astype(np.float32)
+        triangles = np.ascontiguousarray(mesh.triangles if self.triangle_ids is None
+                                         else mesh.triangles[self.triangle_ids], np.int32)
+        vertices = np.ascontiguousarray(mesh.vertices, np.float32)
+        if not np.all(np.isfinite(vertices)):
+            vertices = np.where(np.isfinite(vertices), vertices, np.float32(0))
         self._mesh = mesh_construction.TriangleMesh(self._scene, vertices, triangles)
         # embreex commits the scene on its first query: do it here, once, before threads share it.
         self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), dists=np.ones(1, np.float32))
@@ -67,7 +84,8 @@ class Accelerator:
                               dists=np.array(tfar, np.float32), output=1)
         self._account(start, n)
         primitive = hit["primID"]
-        triangle = np.where(primitive >= 0, self.triangle_ids[np.maximum(primitive, 0)], -1).astype(np.int32)
+        rows = primitive if self.triangle_ids is None else self.triangle_ids[np.maximum(primitive, 0)]
+        triangle = np.where(primitive >= 0, rows, -1).astype(np.int32)
         return triangle, hit["tfar"], hit["u"], hit["v"], hit["Ng"]
 
     def occluded(self, origins, directions, tfar):

@@ -91,6 +91,36 @@ def test_bad_geometry_is_dropped_and_counted_never_nan():
     assert result.combined[8, 8, 0] > 0.1
 
 
+@pytest.mark.parametrize("bad", [False, True])
+def test_hits_name_rows_of_mesh_triangles_with_and_without_dropped_ones(bad, monkeypatch):
+    """A strip of unit squares along x, checked in blocks of 3 triangles; with bad=True every third square
+    has a NaN corner and is dropped, and the squares behind it keep their own row numbers."""
+    from tracer import accel
+    monkeypatch.setattr(accel, "BLOCK", 3)
+    squares = 10
+    x = np.repeat(np.arange(squares + 1, dtype=np.float32), 2)
+    vertices = np.stack([x, np.tile([0.0, 1.0], squares + 1), np.zeros_like(x)], axis=1).astype(np.float32)
+    first = 2 * np.arange(squares)
+    triangles = np.concatenate([np.stack([first, first + 2, first + 3], 1), np.stack([first, first + 3, first + 1], 1)])
+    dropped = np.zeros(squares, bool)
+    if bad:
+        vertices = np.concatenate([vertices, [[np.nan, 0, 0]]]).astype(np.float32)
+        dropped[::3] = True
+        triangles[:squares][dropped, 2] = triangles[squares:][dropped, 2] = len(vertices) - 1
+    mesh = Mesh(vertices, triangles, np.tile([0, 0, 1], (2 * squares, 3, 1)), np.zeros(2 * squares))
+    keep = accel.valid_triangles(mesh.vertices, mesh.triangles)
+    assert np.array_equal(keep, ~np.concatenate([dropped, dropped]))
+    accelerator = accel.Accelerator(mesh)
+    assert accelerator.dropped == 2 * dropped.sum()
+    # one ray down onto the lower-right half (first triangle) of each square, one beside the strip
+    origins = np.array([[i + 0.75, 0.25, 1] for i in range(squares)] + [[-5, 0.5, 1]], np.float32)
+    directions = np.tile(np.array([0, 0, -1], np.float32), (squares + 1, 1))
+    triangle, t, _, _, _ = accelerator.intersect(origins, directions, np.full(squares + 1, 10, np.float32))
+    assert triangle.dtype == np.int32
+    assert np.array_equal(triangle, np.append(np.where(dropped, -1, np.arange(squares)), -1))
+    assert np.allclose(t[triangle >= 0], 1)
+
+
 def test_malformed_scene_data_is_rejected_with_the_field_named():
     with pytest.raises(SceneError, match="Mesh.normals"):
         Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((2, 3, 3)), np.zeros(1))
