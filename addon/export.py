@@ -48,10 +48,11 @@ class MeshData:
     only); triangle_polygons (T,) int32, or None when triangle t is polygon t; normals (N, 3) float32 on
     normals_domain (POINT / FACE / CORNER, as Mesh.normals_domain); uvs (C, 2) float32 or None;
     material_slot (T,) int32 or None (all slot 0); texspace_location, texspace_size (3,) float32 for
-    Generated coordinates.
+    Generated coordinates. in_rows: positions and triangles are the merged mesh's own rows (read there
+    for the one instance of the mesh), uvs_in_rows: so are the UVs.
     """
     __slots__ = ("positions", "triangles", "corners", "triangle_polygons", "normals", "normals_domain", "uvs",
-                 "material_slot", "texspace_location", "texspace_size", "_generated")
+                 "material_slot", "texspace_location", "texspace_size", "_generated", "in_rows", "uvs_in_rows")
 
     @property
     def triangle_count(self):
@@ -64,51 +65,65 @@ class MeshData:
         return self._generated
 
 
-def _attribute(mesh, name, domain, data_type, count, width=1):
+def _attribute(mesh, name, domain, data_type, count, width=1, out=None):
     """The generic attribute `name` as a numpy array ((count,) or (count, width)), or None when the mesh has
     no such attribute on that domain. Attribute data is one contiguous block that foreach_get copies at
-    once; the older RNA collections (vertices, loops, polygons) go element by element, 10-50x slower."""
+    once; the older RNA collections (vertices, loops, polygons) go element by element, 10-50x slower.
+    out: a C-contiguous array of count * width values to read into instead of a new one."""
     attribute = mesh.attributes.get(name)
     if attribute is None or attribute.domain != domain or attribute.data_type != data_type:
         return None
     dtype, field = (np.int32, "value") if data_type == "INT" else (np.float32, "vector")
-    values = np.empty(count * width, dtype)
+    values = np.empty(count * width, dtype) if out is None else out.reshape(-1)
     attribute.data.foreach_get(field, values)
     return values.reshape(-1, width) if width > 1 else values
 
 
-def _read(collection, field, count, dtype, width=1):
-    """collection.foreach_get(field) into a new numpy array ((count,) or (count, width))."""
-    values = np.empty(count * width, dtype)
+def _read(collection, field, count, dtype, width=1, out=None):
+    """collection.foreach_get(field) into a new numpy array ((count,) or (count, width)), or into out."""
+    values = np.empty(count * width, dtype) if out is None else out.reshape(-1)
     collection.foreach_get(field, values)
     return values.reshape(-1, width) if width > 1 else values
 
 
-def read_mesh(mesh, texspace_mesh=None):
+def mesh_size(mesh):
+    """(vertices, triangles, has UVs) of an evaluated bpy Mesh as read_mesh will read it, without reading it."""
+    corner_count, polygon_count = len(mesh.loops), len(mesh.polygons)
+    triangle_count = polygon_count if corner_count == 3 * polygon_count else len(mesh.loop_triangles)
+    has_uvs = corner_count > 0 and any(layer.active_render for layer in mesh.uv_layers)
+    return len(mesh.vertices), triangle_count, has_uvs
+
+
+def read_mesh(mesh, texspace_mesh=None, rows=None):
     """Read an evaluated bpy Mesh into a MeshData with foreach_get.
 
     texspace_mesh: the data-block whose texture space defines Generated coordinates (Cycles uses the
-    original object's data); defaults to mesh itself.
+    original object's data); defaults to mesh itself. rows: a _Rows of the merged mesh sized by
+    mesh_size(): positions, triangles (local indices) and, for meshes of triangles only, UVs are read
+    straight into them, and the MeshData refers to them.
     """
     data = MeshData()
     vertex_count, corner_count, polygon_count = len(mesh.vertices), len(mesh.loops), len(mesh.polygons)
-    data.positions = _attribute(mesh, "position", "POINT", "FLOAT_VECTOR", vertex_count, 3)
+    only_triangles = corner_count == 3 * polygon_count
+    positions_out = None if rows is None else rows.vertices
+    data.positions = _attribute(mesh, "position", "POINT", "FLOAT_VECTOR", vertex_count, 3, out=positions_out)
     if data.positions is None:
-        data.positions = _read(mesh.vertices, "co", vertex_count, np.float32, 3)
-    corner_vertices = _attribute(mesh, ".corner_vert", "CORNER", "INT", corner_count)
+        data.positions = _read(mesh.vertices, "co", vertex_count, np.float32, 3, out=positions_out)
+    corners_out = rows.triangles if rows is not None and only_triangles else None
+    corner_vertices = _attribute(mesh, ".corner_vert", "CORNER", "INT", corner_count, out=corners_out)
     if corner_vertices is None:
-        corner_vertices = _read(mesh.loops, "vertex_index", corner_count, np.int32)
+        corner_vertices = _read(mesh.loops, "vertex_index", corner_count, np.int32, out=corners_out)
 
     # Polygons are consecutive runs of corners of at least 3; 3 corners each means every polygon is
     # its own triangle (Blender's loop triangle t is corners 3t..3t+2): no loop_triangles to compute or read.
-    if corner_count == 3 * polygon_count:
+    if only_triangles:
         data.corners = data.triangle_polygons = None
         data.triangles = corner_vertices.reshape(-1, 3)
     else:
         triangle_count = len(mesh.loop_triangles)
         data.corners = _read(mesh.loop_triangles, "loops", triangle_count, np.int32, 3)
         data.triangle_polygons = _read(mesh.loop_triangle_polygons, "value", triangle_count, np.int32)
-        data.triangles = np.take(corner_vertices, data.corners)
+        data.triangles = np.take(corner_vertices, data.corners, out=None if rows is None else rows.triangles)
     del corner_vertices
 
     # Blender 4.1+ corner normals follow normals_domain, sharp faces/edges and custom normals; when the
@@ -130,13 +145,16 @@ def read_mesh(mesh, texspace_mesh=None):
 
     uv_layer = next((layer for layer in mesh.uv_layers if layer.active_render), None)
     data.uvs = None
+    data.uvs_in_rows = rows is not None and only_triangles and rows.uvs is not None
     if uv_layer is not None and corner_count:
-        data.uvs = _attribute(mesh, uv_layer.name, "CORNER", "FLOAT2", corner_count, 2)
+        uvs_out = rows.uvs if data.uvs_in_rows else None
+        data.uvs = _attribute(mesh, uv_layer.name, "CORNER", "FLOAT2", corner_count, 2, out=uvs_out)
         if data.uvs is None:
-            data.uvs = _read(uv_layer.data, "uv", corner_count, np.float32, 2)
+            data.uvs = _read(uv_layer.data, "uv", corner_count, np.float32, 2, out=uvs_out)
 
     data.texspace_location, data.texspace_size = texture_space(texspace_mesh or mesh)
     data._generated = None
+    data.in_rows = rows is not None
     return data
 
 
@@ -162,6 +180,9 @@ class MeshCache:
         self._entries = {}
         self.reads = 0
 
+    def __contains__(self, key):
+        return key in self._entries
+
     def get(self, key, read):
         entry = self._entries.get(key)
         if entry is None:
@@ -171,88 +192,193 @@ class MeshCache:
 
 
 # Rows per block where a step needs a temporary: bounds it to a few MB however large the mesh.
-BLOCK = 1 << 18
+BLOCK = 1 << 16
+
+
+class _Rows:
+    """One placement's rows of the merged arrays: vertices (V, 3), the others (T, ...); uvs, generated may be None."""
+    __slots__ = ("vertices", "triangles", "normals", "material_index", "uvs", "generated")
+
+    def __init__(self, **arrays):
+        for name in self.__slots__:
+            setattr(self, name, arrays.get(name))
+
+
+class _Placement:
+    """One instance of a mesh in the world and where it goes in the merged arrays."""
+    __slots__ = ("data", "vertex_count", "triangle_count", "has_uvs", "matrix", "determinant", "slot_rows",
+                 "first_vertex", "first_triangle", "failed")
+
+    def __init__(self, data, size, matrix, determinant, slot_rows):
+        self.data, self.matrix, self.determinant, self.slot_rows = data, matrix, determinant, slot_rows
+        self.vertex_count, self.triangle_count, self.has_uvs = size
+        self.failed = False
 
 
 class _Batch:
-    """Meshes placed in the world, merged into one tracer.Mesh.
+    """Meshes placed in the world, merged into one tracer.Mesh without intermediate copies.
 
-    add() only records each placement; mesh() allocates the merged arrays once and writes every
-    placement straight into its rows, so no per-instance copy waits to be concatenated.
+    First every placement is recorded with its size (add, add_mesh); then allocate() makes the merged
+    arrays once. A mesh with one placement is then read straight into its rows (read_into, while the
+    depsgraph is walked a second time, as its data is only safe to read during that walk); a mesh with
+    several is read once (the cache) and each placement is transformed into its rows (mesh()).
     """
 
-    def __init__(self):
+    def __init__(self, cache):
+        self.cache = cache
         self.placements = []
+        self.waiting = {}           # key -> the placement of a mesh seen once, read in the second walk
         self.vertex_count = self.triangle_count = 0
-        self.any_uvs = False
+        self.arrays = None
 
     def add(self, data, matrix, slot_rows):
-        """Place data transformed by matrix (4, 4); slot_rows (S,) int32 maps slots to material rows."""
-        if data.triangle_count == 0:
-            return
-        determinant = np.linalg.det(matrix[:3, :3])
-        if not np.isfinite(determinant) or abs(determinant) < 1e-30:
-            return  # zero scale: the instance has no area and nothing to render
-        self.placements.append((data, matrix, determinant, slot_rows))
-        self.vertex_count += len(data.positions)
-        self.triangle_count += data.triangle_count
-        self.any_uvs |= data.uvs is not None
+        """Place a read MeshData transformed by matrix (4, 4); slot_rows (S,) int32 maps slots to material rows."""
+        return self._record(data, (len(data.positions), data.triangle_count, data.uvs is not None), matrix, slot_rows)
 
-    def mesh(self, generated=True):
-        """The merged tracer.Mesh; generated=False leaves out Generated coordinates (36 bytes a triangle)
+    def add_mesh(self, key, mesh, read, matrix, slot_rows):
+        """Place the evaluated bpy Mesh under key; read() reads it into a MeshData when it is used again."""
+        first = self.waiting.pop(key, None)
+        if first is None and key not in self.cache:
+            placement = self._record(None, mesh_size(mesh), matrix, slot_rows)
+            if placement is not None:
+                self.waiting[key] = placement
+            return
+        try:
+            data = self.cache.get(key, read)
+        except Exception:
+            if first is not None:
+                self.placements.remove(first)
+                self._count(first, -1)
+            raise
+        if first is not None:
+            first.data = data
+        self.add(data, matrix, slot_rows)
+
+    def _record(self, data, size, matrix, slot_rows):
+        placement = _Placement(data, size, matrix, np.linalg.det(matrix[:3, :3]), slot_rows)
+        if placement.triangle_count == 0:
+            return None
+        if not np.isfinite(placement.determinant) or abs(placement.determinant) < 1e-30:
+            return None  # zero scale: the instance has no area and nothing to render
+        self.placements.append(placement)
+        self._count(placement, 1)
+        return placement
+
+    def _count(self, placement, sign):
+        self.vertex_count += sign * placement.vertex_count
+        self.triangle_count += sign * placement.triangle_count
+
+    def allocate(self, generated=True):
+        """Make the merged arrays; generated=False leaves out Generated coordinates (36 bytes a triangle)
         when no texture reads them."""
+        count = self.triangle_count
+        any_uvs = any(placement.has_uvs for placement in self.placements)
+        self.arrays = _Rows(
+            vertices=np.empty((self.vertex_count, 3), np.float32), triangles=np.empty((count, 3), np.int32),
+            normals=np.empty((count, 3, 3), np.float32), material_index=np.empty(count, np.int32),
+            # np.zeros maps untouched pages lazily: rows of meshes without UVs stay zero without costing memory.
+            uvs=np.zeros((count, 3, 2), np.float32) if any_uvs else None,
+            generated=np.empty((count, 3, 3), np.float32) if generated else None)
+        first_vertex = first_triangle = 0
+        for placement in self.placements:
+            placement.first_vertex, placement.first_triangle = first_vertex, first_triangle
+            first_vertex += placement.vertex_count
+            first_triangle += placement.triangle_count
+
+    def _rows(self, placement):
+        vertices = slice(placement.first_vertex, placement.first_vertex + placement.vertex_count)
+        triangles = slice(placement.first_triangle, placement.first_triangle + placement.triangle_count)
+        arrays = self.arrays
+        return _Rows(vertices=arrays.vertices[vertices], triangles=arrays.triangles[triangles],
+                     normals=arrays.normals[triangles], material_index=arrays.material_index[triangles],
+                     uvs=None if arrays.uvs is None else arrays.uvs[triangles],
+                     generated=None if arrays.generated is None else arrays.generated[triangles])
+
+    def read_into(self, key, mesh, texspace_mesh):
+        """Read the mesh of a waiting placement straight into its rows and place it there."""
+        placement = self.waiting.pop(key)
+        try:
+            if mesh_size(mesh) != (placement.vertex_count, placement.triangle_count, placement.has_uvs):
+                raise RuntimeError(f"mesh {mesh.name!r} changed size between the two walks of the depsgraph")
+            rows = self._rows(placement)
+            _place(read_mesh(mesh, texspace_mesh, rows), placement, rows)
+        except Exception:
+            placement.failed = True
+            raise
+        finally:
+            self.cache.reads += 1
+
+    def mesh(self):
+        """The merged tracer.Mesh (after allocate() and every read_into())."""
+        if self.waiting:
+            raise RuntimeError(f"{len(self.waiting)} meshes were not found again in the depsgraph")
         if not self.placements:
             return tracer.Mesh.empty()
-        count = self.triangle_count
-        vertices = np.empty((self.vertex_count, 3), np.float32)
-        triangles = np.empty((count, 3), np.int32)
-        normals = np.empty((count, 3, 3), np.float32)
-        material_index = np.empty(count, np.int32)
-        # np.zeros maps untouched pages lazily: rows of meshes without UVs stay zero without costing memory.
-        uvs = np.zeros((count, 3, 2), np.float32) if self.any_uvs else None
-        coordinates = np.empty((count, 3, 3), np.float32) if generated else None
-        first_vertex = first_triangle = 0
-        for data, matrix, determinant, slot_rows in self.placements:
-            rows = slice(first_triangle, first_triangle + data.triangle_count)
-            _place(data, matrix, determinant, slot_rows, first_vertex, vertices[first_vertex:][:len(data.positions)],
-                   triangles[rows], normals[rows], material_index[rows], None if uvs is None else uvs[rows],
-                   None if coordinates is None else coordinates[rows])
-            first_vertex += len(data.positions)
-            first_triangle += data.triangle_count
-        return tracer.Mesh(vertices=vertices, triangles=triangles, normals=normals, material_index=material_index,
-                           uvs=uvs, generated=coordinates)
+        for placement in self.placements:
+            if placement.data is not None:
+                _place(placement.data, placement, self._rows(placement))
+        failed = [placement for placement in self.placements if placement.failed]
+        if failed:
+            self._remove(failed)
+        arrays = self.arrays
+        return tracer.Mesh(vertices=arrays.vertices, triangles=arrays.triangles, normals=arrays.normals,
+                           material_index=arrays.material_index, uvs=arrays.uvs, generated=arrays.generated)
+
+    def _remove(self, failed):
+        """Take the rows of placements whose mesh could not be read out of the merged arrays."""
+        keep_vertex = np.ones(self.vertex_count, bool)
+        keep_triangle = np.ones(self.triangle_count, bool)
+        for placement in failed:
+            keep_vertex[placement.first_vertex:placement.first_vertex + placement.vertex_count] = False
+            keep_triangle[placement.first_triangle:placement.first_triangle + placement.triangle_count] = False
+        renumber = (np.cumsum(keep_vertex) - 1).astype(np.int32)
+        arrays = self.arrays
+        arrays.vertices = arrays.vertices[keep_vertex]
+        arrays.triangles = renumber[arrays.triangles[keep_triangle]]
+        for name in ("normals", "material_index", "uvs", "generated"):
+            if getattr(arrays, name) is not None:
+                setattr(arrays, name, getattr(arrays, name)[keep_triangle])
 
 
-def _place(data, matrix, determinant, slot_rows, first_vertex, vertices, triangles, normals, material_index, uvs,
-           generated):
-    """Write one placement of data into the merged arrays' rows (vertices (V, 3), the others (T, ...))."""
+def _place(data, placement, rows):
+    """Write data transformed by the placement into its rows (a _Rows)."""
+    if rows.generated is not None:
+        generated = data.generated()    # from local positions: before they are transformed in place below
+        _per_corner(data, generated, "POINT", rows.generated)
+        del generated
     # float32 throughout (Embree traces in float32 anyway); the identity needs no arithmetic at all.
     normal_values = data.normals
-    if np.array_equal(matrix, np.eye(4)):
-        vertices[:] = data.positions
-    else:
-        linear, translation = matrix[:3, :3], matrix[:3, 3]
-        np.matmul(data.positions, linear.T.astype(np.float32), out=vertices)
-        vertices += translation.astype(np.float32)
+    matrix = placement.matrix
+    if not np.array_equal(matrix, np.eye(4)):
+        linear, translation = matrix[:3, :3], matrix[:3, 3].astype(np.float32)
+        transpose, inverse = linear.T.astype(np.float32), np.linalg.inv(linear).astype(np.float32)
         # Normals transform by the inverse transpose: n' = n @ inverse(linear), then renormalise. They are
         # transformed where Blender stores them (per vertex, say), before being spread over the corners.
-        normal_values = data.normals @ np.linalg.inv(linear).astype(np.float32)
-        length = np.sqrt(np.einsum("nd,nd->n", normal_values, normal_values))
-        normal_values /= np.maximum(length, np.float32(1e-30))[:, None]
-    np.add(data.triangles, first_vertex, out=triangles)
-    _per_corner(data, normal_values, data.normals_domain, normals)
-    if uvs is not None and data.uvs is not None:
-        _per_corner(data, data.uvs, "CORNER", uvs)
-    if generated is not None:
-        _per_corner(data, data.generated(), "POINT", generated)
+        if not data.in_rows:
+            normal_values = np.empty_like(data.normals)
+        for start in range(0, max(len(data.positions), len(normal_values)), BLOCK):
+            block = slice(start, start + BLOCK)
+            np.matmul(data.positions[block], transpose, out=rows.vertices[block])
+            rows.vertices[block] += translation
+            normals = data.normals[block] @ inverse
+            length = np.sqrt(np.einsum("nd,nd->n", normals, normals))
+            normals /= np.maximum(length, np.float32(1e-30))[:, None]
+            normal_values[block] = normals
+    elif not data.in_rows:
+        rows.vertices[:] = data.positions
+    _per_corner(data, normal_values, data.normals_domain, rows.normals)
+    if rows.uvs is not None and data.uvs is not None and not data.uvs_in_rows:
+        _per_corner(data, data.uvs, "CORNER", rows.uvs)
     if data.material_slot is None:
-        material_index[:] = slot_rows[0]
-    else:
-        np.take(slot_rows, data.material_slot, out=material_index, mode="clip")   # clip: unknown slots -> last
-    if determinant < 0:
+        rows.material_index[:] = placement.slot_rows[0]
+    else:   # clip: unknown slots -> the last one
+        np.take(placement.slot_rows, data.material_slot, out=rows.material_index, mode="clip")
+    # Last of the gathers by vertex: data.triangles may be these very rows (read in place).
+    np.add(data.triangles, placement.first_vertex, out=rows.triangles)
+    if placement.determinant < 0:
         # A mirroring transform turns faces inside out; swap two corners so winding still agrees
         # with the shading normals (inside/outside of glass comes from the winding).
-        for array in (triangles, normals, uvs if data.uvs is not None else None, generated):
+        for array in (rows.triangles, rows.normals, rows.uvs if data.uvs is not None else None, rows.generated):
             if array is not None:
                 _swap_last_two_corners(array)
 
@@ -302,7 +428,7 @@ def export_meshes(depsgraph, table, report, cache=None):
     (its `reads` tells how many meshes were actually read).
     """
     cache = MeshCache() if cache is None else cache
-    batch = _Batch()
+    batch = _Batch(cache)
     mesh_like = {}          # original object pointer -> (evaluated object, matrix) for the to_mesh fallback
     has_mesh_instance = set()
     for instance in depsgraph.object_instances:
@@ -311,19 +437,17 @@ def export_meshes(depsgraph, table, report, cache=None):
             continue  # e.g. a particle emitter with "Show Emitter" off
         if instance.is_instance and instance.parent is not None and instance.parent.original == obj.original:
             has_mesh_instance.add(obj.original.as_pointer())
-        data = obj.data
-        if obj.type == "MESH" and isinstance(data, bpy.types.Mesh):
+        data = _mesh_of(obj)
+        if data is not None:
             if data.is_editmode:
                 _add_to_mesh(obj, instance.matrix_world, depsgraph, batch, cache, table, report,
                              key=("edit", obj.original.as_pointer()))
                 continue
-            key = ("mesh", data.as_pointer())
             try:
-                mesh_data = cache.get(key, lambda: read_mesh(data, _texspace_owner(obj, data)))
+                batch.add_mesh(("mesh", data.as_pointer()), data, lambda: read_mesh(data, _texspace_owner(obj, data)),
+                               _matrix(instance.matrix_world), _slot_rows(obj, data, table))
             except Exception as error:  # degenerate data in one object must not stop the render
                 report("WARNING", f"Object '{obj.name}': cannot read its mesh ({error}); left out")
-                continue
-            batch.add(mesh_data, _matrix(instance.matrix_world), _slot_rows(obj, data, table))
         elif obj.type in MESH_LIKE and not instance.is_instance:
             mesh_like[obj.original.as_pointer()] = (obj, instance.matrix_world.copy())
     for pointer, (obj, matrix) in mesh_like.items():
@@ -331,7 +455,27 @@ def export_meshes(depsgraph, table, report, cache=None):
             _add_to_mesh(obj, matrix, depsgraph, batch, cache, table, report, key=("to_mesh", pointer))
     uses_generated = any(entry.get("coordinates") == tracer.scene.COORDS_GENERATED
                          for entry in table.texture_table.entries)
-    return batch.mesh(generated=uses_generated)
+    batch.allocate(generated=uses_generated)
+    # Second walk: meshes with a single placement are read straight into their rows.
+    if batch.waiting:
+        for instance in depsgraph.object_instances:
+            obj = instance.object
+            data = _mesh_of(obj) if instance.show_self else None
+            key = None if data is None else ("mesh", data.as_pointer())
+            if key in batch.waiting:
+                try:
+                    batch.read_into(key, data, _texspace_owner(obj, data))
+                except Exception as error:  # degenerate data in one object must not stop the render
+                    report("WARNING", f"Object '{obj.name}': cannot read its mesh ({error}); left out")
+                if not batch.waiting:
+                    break
+    return batch.mesh()
+
+
+def _mesh_of(obj):
+    """The evaluated bpy Mesh of a MESH object, or None."""
+    data = obj.data
+    return data if obj.type == "MESH" and isinstance(data, bpy.types.Mesh) else None
 
 
 def _texspace_owner(obj, data):

@@ -122,8 +122,9 @@ def test_geometry_nodes_instances_are_exported(export, fresh_file):
     mesh, cache, _ = meshes(export)
     assert points == 25
     assert mesh.triangle_count == points * 12 + 12      # a cube per grid point + the source cube
-    # read: the source object, geometry nodes' copy of it and the grid's own (empty) mesh; not one per point
-    assert cache.reads == 3
+    # read: the source object and geometry nodes' copy of it, not one per point (the grid's own mesh has no
+    # faces left and is not read at all)
+    assert cache.reads == 2
 
 
 def test_particle_instances_are_exported_and_the_hidden_emitter_is_not(export, fresh_file):
@@ -302,6 +303,32 @@ def test_compact_reads_equal_blenders_per_triangle_data(export, fresh_file, shap
     assert np.array_equal(mesh.uvs, uvs)
     names = table.materials().names[mesh.material_index]
     assert list(names) == list(np.array(["First", "Second", "Third"])[triangle_slots])
+
+
+@pytest.mark.parametrize("instances", [1, 3])
+def test_a_mesh_that_cannot_be_read_is_left_out_with_a_warning(export, fresh_file, monkeypatch, instances):
+    """One placement is read straight into the merged arrays, several through the cache: either way the
+    rows set aside for the broken mesh are taken out and the cubes around it keep their own vertices."""
+    add_cube("Before", location=(-5, 0, 0))
+    broken_mesh = add_cube("Broken 0", location=(5, 0, 0)).data
+    broken_mesh.name = "Broken"
+    for index in range(1, instances):
+        add_cube(f"Broken {index}", location=(5 + 3 * index, 0, 0)).data = broken_mesh
+    add_cube("After")
+    read_mesh = export.read_mesh
+
+    def failing_read(mesh, *args, **kwargs):
+        if mesh.name == "Broken":
+            raise ValueError("bad data")
+        return read_mesh(mesh, *args, **kwargs)
+
+    monkeypatch.setattr(export, "read_mesh", failing_read)
+    reports = Reports()
+    mesh, _, _ = meshes(export, reports)
+    assert mesh.triangle_count == 24 and len(mesh.vertices) == 16
+    centres = sorted(mesh.vertices[mesh.triangles].reshape(2, 36, 3).mean(axis=1)[:, 0].round(4))
+    assert centres == [-5.0, 0.0]
+    assert [w for w in reports.warnings() if "cannot read its mesh (bad data)" in w]
 
 
 def test_meshes_without_uvs_get_zero_uvs_beside_one_with_them(export, fresh_file):
