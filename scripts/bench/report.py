@@ -119,6 +119,15 @@ def targets(records):
                      f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}; "
                      f"counting only what the render adds to RSS: {render_beyond:.0f}: "
                      f"{verdict(render_beyond <= TARGET_BYTES_PER_TRIANGLE)}")
+        if "glass_sphere_10k" in named:
+            # glass_sphere_0 has no glass sphere at all, so the difference above also holds the rays the glass
+            # adds to every tile (independent of its triangles); glass_sphere_10k traces the same rays.
+            small = named["glass_sphere_10k"]
+            grown = ((full["peak_rss_mb"] - full["rss_before_render_mb"])
+                     - (small["peak_rss_mb"] - small["rss_before_render_mb"]))
+            same_rays = grown * 2**20 / (full["triangles"] - small["triangles"]) - EMBREE_BVH_BYTES_PER_TRIANGLE
+            lines.append(f"  the same against glass_sphere_10k (same glass sphere, same rays; what the render adds): "
+                         f"{same_rays:.0f} bytes/triangle beyond Embree's BVH")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]
