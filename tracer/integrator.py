@@ -24,7 +24,8 @@ from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
 from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
                     SceneError, Settings)
-from .textures import EnvironmentSampler, linear_world_image, sample_textures, world_average, world_radiance
+from .textures import (EnvironmentSampler, linear_world_image, sample_textures, world_average, world_radiance,
+                       world_uv)
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
 # this many extra layers are followed at most.
@@ -767,21 +768,22 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
     if by_image:
         uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
-        directions[:, by_cosine:] = sampler.sample(uv)[0].reshape(-1, by_image, 3)
+        directions[:, by_cosine:] = sampler.sample(uv, with_pdf=False)[0].reshape(-1, by_image, 3)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.smooth_normal[rows])
     above = np.flatnonzero(cos > 0)
-    rows, directions, cos = rows[above], directions[above], cos[above]
+    rows, directions, cos = rows[above], np.take(directions, above, axis=0), cos[above]
     if not len(rows):
         return
+    lookup = world_uv(ctx.scene.world, directions)   # one equirectangular mapping for pdf and radiance
     density = by_cosine * cos / np.pi
     if by_image:
-        density = density + by_image * sampler.pdf(directions)
+        density = density + by_image * sampler.pdf(directions, lookup)
     weight = (cos / np.pi / density).astype(np.float32)
-    light = scale_rows(world_radiance(ctx.scene.world, directions)
+    light = scale_rows(world_radiance(ctx.scene.world, directions, lookup)
                        * (np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0)), weight)
     keep = np.flatnonzero(_max3(light) > 0)
-    rows, directions, light = rows[keep], directions[keep], light[keep]
+    rows, directions, light = rows[keep], np.take(directions, keep, axis=0), np.take(light, keep, axis=0)
     ctx.check_cancel()
     visible = _transmittance(ctx, hits.shadow_origins(rows, directions), directions,
                              np.full(len(rows), 1e30, np.float32))

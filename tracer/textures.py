@@ -128,30 +128,43 @@ def equirectangular_uv(directions):
     return u, v
 
 
-def world_radiance(world, directions):
+def world_uv(world, directions):
+    """(u, v) of the world image seen along world directions (n, 3): world_radiance's and
+    EnvironmentSampler.pdf's lookups, for callers that need both."""
+    return equirectangular_uv(np.asarray(directions) @ world.rotation.T)
+
+
+def world_radiance(world, directions, uv=None):
     """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything.
 
-    An sRGB-encoded world image (world.image_srgb) is decoded after the bilinear interpolation.
+    uv: world_uv(world, directions) when the caller has it. An sRGB-encoded world image
+    (world.image_srgb) is decoded after the bilinear interpolation.
     """
     if not world.has_image:
         return np.broadcast_to(world.color * np.float32(world.strength), (len(directions), 3)).astype(np.float32)
-    u, v = equirectangular_uv(directions @ world.rotation.T)
+    u, v = world_uv(world, directions) if uv is None else uv
     height, width = world.image.shape[:2]
     # Wrap around horizontally; the poles clamp.
     x = u * width - 0.5
     y = np.clip(v * height - 0.5, 0, height - 1)
     x0 = np.floor(x).astype(np.int64)
     y0 = np.floor(y).astype(np.int64)
-    fx = (x - x0)[:, None].astype(np.float32)
-    fy = (y - y0)[:, None].astype(np.float32)
+    fx = (x - x0).astype(np.float32)
+    fy = (y - y0).astype(np.float32)
     i0, i1 = np.mod(x0, width), np.mod(x0 + 1, width)
-    j0, j1 = y0, np.minimum(y0 + 1, height - 1)
+    row0, row1 = y0 * width, np.minimum(y0 + 1, height - 1) * width
     image = world.image.reshape(-1, 3)
-    color = ((image[j0 * width + i0] * (1 - fx) + image[j0 * width + i1] * fx) * (1 - fy)
-             + (image[j1 * width + i0] * (1 - fx) + image[j1 * width + i1] * fx) * fy)
+    # four texel gathers (np.take: fast for rows), then the blend one channel at a time
+    t00, t01 = np.take(image, row0 + i0, axis=0), np.take(image, row0 + i1, axis=0)
+    t10, t11 = np.take(image, row1 + i0, axis=0), np.take(image, row1 + i1, axis=0)
+    gx, gy = 1 - fx, 1 - fy
+    color = np.empty((len(x), 3), np.float32)
+    for c in range(3):
+        color[:, c] = (t00[:, c] * gx + t01[:, c] * fx) * gy + (t10[:, c] * gx + t11[:, c] * fx) * fy
     if world.image_srgb:
         color = decode_srgb(color)
-    return (color * np.float32(world.strength)).astype(np.float32)
+    color *= np.float32(world.strength)
+    return color
 
 
 def world_average(world, linear_image=None):
@@ -205,8 +218,9 @@ class EnvironmentSampler:
         self.flat_column_cdf = (self.column_cdf + np.arange(self.height)[:, None]).ravel()
         self.texel_probability = weight / weight.sum()
 
-    def sample(self, samples):
-        """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""
+    def sample(self, samples, with_pdf=True):
+        """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)
+        (None without with_pdf, for callers that evaluate pdf() on a larger set anyway)."""
         row = np.clip(np.searchsorted(self.row_cdf, samples[:, 0], side="right") - 1, 0, self.height - 1)
         # invert the chosen row's CDF with one search in all rows' CDFs laid end to end, row r shifted
         # into [r, r + 1] (built once): O(n log texels), not an (n, width) copy of the rows
@@ -222,11 +236,11 @@ class EnvironmentSampler:
         u = (column + inside_u) / self.width
         v = (row + inside_v) / self.height
         directions = equirectangular_direction(u, v) @ self.rotation
-        return directions.astype(np.float32), self.pdf(directions)
+        return directions.astype(np.float32), self.pdf(directions) if with_pdf else None
 
-    def pdf(self, directions):
-        """Solid-angle density (n,) of sample() for world directions (n, 3)."""
-        u, v = equirectangular_uv(np.asarray(directions, np.float64) @ self.rotation.T)
+    def pdf(self, directions, uv=None):
+        """Solid-angle density (n,) of sample() for world directions (n, 3); uv: their world_uv if known."""
+        u, v = equirectangular_uv(np.asarray(directions, np.float64) @ self.rotation.T) if uv is None else uv
         column = np.clip((u * self.width).astype(np.int64), 0, self.width - 1)
         row = np.clip((v * self.height).astype(np.int64), 0, self.height - 1)
         elevation = (v - 0.5) * np.pi
