@@ -7,7 +7,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
         description="Anti-aliasing: N gives N x N stratified camera rays per pixel",
-        default=3, min=1, soft_max=8, max=64)
+        default=4, min=1, soft_max=8, max=64)
     max_depth: IntProperty(
         name="Max Depth",
         description="How many mirror reflections and glass refractions a ray may follow "

@@ -445,7 +445,7 @@ class World:
 @dataclass
 class Settings:
     """Render settings; the add-on fills them from scene.whitted, the command line from flags."""
-    samples: int = 3                # N: N x N stratified samples per pixel
+    samples: int = 4                # N: N x N stratified samples per pixel
     max_depth: int = 8              # reflection/refraction recursion limit (0 = no secondary rays)
     min_contribution: float = 0.001  # stop a ray once its throughput falls below this
     fresnel: str = "EXACT"          # EXACT (Cycles) or SCHLICK

@@ -19,13 +19,13 @@ REFERENCE_SAMPLES, LOW_SAMPLES = 1024, 64
 
 # scene: (largest FLIP(Whitted, Cycles 1024), smallest PSNR in dB), measured with margin (see the numbers in
 # the failure message when they move).
-# Measured with the defaults of 3 x 3 camera samples, 16 world samples, 8 x 8 adaptive (FLIP / PSNR):
-# 0.0106 / 40.1 dB, 0.0071 / 46.1 dB, 0.0276 / 36.2 dB (0.0347 / 36.0 dB before sRGB textures were
-# interpolated encoded, as Cycles does); the limits leave about 40 % of FLIP as margin.
+# Measured with the defaults of 4 x 4 camera samples, 16 world samples, 8 x 8 adaptive (FLIP / PSNR):
+# 0.0083 / 44.0 dB, 0.0061 / 47.6 dB, 0.0253 / 37.4 dB (at 3 x 3 samples: 0.0106, 0.0071, 0.0276); the
+# limits leave about 40 % of FLIP as margin.
 THRESHOLDS = {
-    "glass_sphere_checker": (0.015, 37.0),
-    "metal_glass_sun_point": (0.011, 42.0),
-    "textured_floor_spot_area": (0.039, 33.0),
+    "glass_sphere_checker": (0.012, 40.0),
+    "metal_glass_sun_point": (0.009, 44.0),
+    "textured_floor_spot_area": (0.035, 34.0),
 }
 
 
@@ -97,9 +97,9 @@ def test_whitted_matches_cycles(renders, name):
 # Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples: strict
 # xfail, with the numbers measured when this was written, so the test starts failing (XPASS) once it holds.
 TARGET_NOT_MET = {
-    "glass_sphere_checker": "measured FLIP Whitted 0.0107 vs Cycles 64 0.0075 (PSNR 40.1 vs 45.2 dB): grain in the "
-                            "world-lit floor at this small size",
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0276 vs Cycles 64 0.0208 (PSNR 36.2 vs 39.5 dB): grainy "
+    "glass_sphere_checker": "measured FLIP Whitted 0.0083 vs Cycles 64 0.0075 (PSNR 44.0 vs 45.2 dB) at this small "
+                            "size (met at make compare's 480 x 270: 0.0036 vs 0.0042)",
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0253 vs Cycles 64 0.0208 (PSNR 37.4 vs 39.5 dB): grainy "
                                 "area-light highlights on the glossy floor",
 }
 
