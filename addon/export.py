@@ -146,7 +146,8 @@ def read_mesh(mesh, texspace_mesh=None, rows=None):
     uv_layer = next((layer for layer in mesh.uv_layers if layer.active_render), None)
     data.uvs = None
     data.uvs_in_rows = rows is not None and only_triangles and rows.uvs is not None
-    if uv_layer is not None and corner_count:
+    # a mesh read into merged rows without UVs (no texture reads them) needs none either
+    if uv_layer is not None and corner_count and (rows is None or rows.uvs is not None):
         uvs_out = rows.uvs if data.uvs_in_rows else None
         data.uvs = _attribute(mesh, uv_layer.name, "CORNER", "FLOAT2", corner_count, 2, out=uvs_out)
         if data.uvs is None:
@@ -268,11 +269,11 @@ class _Batch:
         self.vertex_count += sign * placement.vertex_count
         self.triangle_count += sign * placement.triangle_count
 
-    def allocate(self, generated=True):
-        """Make the merged arrays; generated=False leaves out Generated coordinates (36 bytes a triangle)
-        when no texture reads them."""
+    def allocate(self, generated=True, uvs=True):
+        """Make the merged arrays; generated=False / uvs=False leave out Generated coordinates / UVs (36 / 24
+        bytes a triangle) when no texture reads them."""
         count = self.triangle_count
-        any_uvs = any(placement.has_uvs for placement in self.placements)
+        any_uvs = uvs and any(placement.has_uvs for placement in self.placements)
         self.arrays = _Rows(
             vertices=np.empty((self.vertex_count, 3), np.float32), triangles=np.empty((count, 3), np.int32),
             normals=np.empty((count, 3, 3), np.float32), material_index=np.empty(count, np.int32),
@@ -421,11 +422,13 @@ def _slot_rows(obj, mesh, table):
     return np.array([table.row_index(material) for material in materials], np.int32)
 
 
-def export_meshes(depsgraph, table, report, cache=None):
+def export_meshes(depsgraph, table, report, cache=None, coordinates=None):
     """All visible geometry of the depsgraph merged into one world-space tracer.Mesh.
 
     table: a materials.MaterialTable that hands out material rows. cache: a MeshCache to reuse
-    (its `reads` tells how many meshes were actually read).
+    (its `reads` tells how many meshes were actually read). UVs and Generated coordinates (24 and 36
+    bytes a triangle) are exported only when a texture reads them; coordinates={"uvs": True,
+    "generated": True} exports them regardless.
     """
     cache = MeshCache() if cache is None else cache
     batch = _Batch(cache)
@@ -453,9 +456,10 @@ def export_meshes(depsgraph, table, report, cache=None):
     for pointer, (obj, matrix) in mesh_like.items():
         if pointer not in has_mesh_instance:
             _add_to_mesh(obj, matrix, depsgraph, batch, cache, table, report, key=("to_mesh", pointer))
-    uses_generated = any(entry.get("coordinates") == tracer.scene.COORDS_GENERATED
-                         for entry in table.texture_table.entries)
-    batch.allocate(generated=uses_generated)
+    used = {entry.get("coordinates") for entry in table.texture_table.entries}
+    wanted = {"uvs": tracer.scene.COORDS_UV in used, "generated": tracer.scene.COORDS_GENERATED in used}
+    wanted.update(coordinates or {})
+    batch.allocate(generated=wanted["generated"], uvs=wanted["uvs"])
     # Second walk: meshes with a single placement are read straight into their rows.
     if batch.waiting:
         for instance in depsgraph.object_instances:

@@ -40,11 +40,14 @@ def add_cube(name="Cube", location=(0, 0, 0), size=2.0):
     return obj
 
 
-def meshes(export, reports=None):
+def meshes(export, reports=None, coordinates=None):
+    """export_meshes of the current file. UVs are exported whether or not a texture reads them unless
+    coordinates says otherwise (the export itself leaves unread ones out); Generated ones as the export does."""
     reports = Reports() if reports is None else reports
     from_table = export.MaterialTable(reports)
     cache = export.MeshCache()
-    mesh = export.export_meshes(depsgraph(), from_table, reports, cache=cache)
+    coordinates = {"uvs": True} if coordinates is None else coordinates
+    mesh = export.export_meshes(depsgraph(), from_table, reports, cache=cache, coordinates=coordinates)
     return mesh, cache, from_table
 
 
@@ -377,6 +380,29 @@ def test_active_render_uv_map_is_exported(export, fresh_file):
     second.active_render = True
     mesh, _, _ = meshes(export)
     assert np.allclose(mesh.uvs, 0.25)
+
+
+@pytest.mark.parametrize("instances", [1, 2])
+def test_uvs_are_exported_only_when_a_texture_reads_them(export, fresh_file, instances):
+    # one placement is read straight into the merged rows, two through the mesh cache
+    cubes = [add_cube("Cube 0")]
+    for index in range(1, instances):
+        cubes.append(add_cube(f"Cube {index}", location=(3 * index, 0, 0)))
+        cubes[-1].data = cubes[0].data
+    mesh, _, _ = meshes(export, coordinates={})
+    assert mesh.uvs.shape == (0, 3, 2)          # no texture: 24 bytes a triangle saved
+    material = bpy.data.materials.new("Textured")
+    use_nodes(material)
+    image = bpy.data.images.new("Texture", 2, 2)
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")   # UV is its default vector
+    texture.image = image
+    material.node_tree.links.new(texture.outputs["Color"],
+                                 material.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    cubes[0].data.materials.append(material)
+    mesh, _, _ = meshes(export, coordinates={})
+    forced, _, _ = meshes(export)
+    assert mesh.uvs.shape == (12 * instances, 3, 2) and np.any(mesh.uvs != 0)
+    assert np.array_equal(mesh.uvs, forced.uvs)
 
 
 def test_generated_coordinates_span_the_texture_space(export, fresh_file):
