@@ -113,6 +113,7 @@ class _Context:
         self.scene = scene
         self.settings = settings
         self.accel = Accelerator(scene.mesh)
+        self.probe, self.probe_ids = None, None
         mesh = scene.mesh
         finite = mesh.vertices[np.all(np.isfinite(mesh.vertices), axis=1)]
         points = np.concatenate([finite.astype(np.float64), scene.camera.matrix[None, :3, 3]])
@@ -142,6 +143,7 @@ class _Context:
         m = scene.materials
         self.material_columns = {name: np.ascontiguousarray(getattr(m, name), np.float32) for name in _MATERIAL_COLUMNS}
         self.layer_albedo_grid, self.layer_albedo = self._layer_albedo_tables(m)
+        self._build_probe(mesh, m)
 
     def _layer_albedo_tables(self, materials):
         """(M, K) albedo of each material's rough dielectric layer on one cos_o grid (K,); rows of sharp or
@@ -154,9 +156,66 @@ class _Context:
             tables[row] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row], self.schlick)
         return grid, tables
 
+    def _build_probe(self, mesh, materials, chunk=1 << 18):
+        """An Embree scene of the opaque triangles whose bounds touch the glass's (expanded by a few ray
+        offsets), for _prefer_opaque: a second, small BVH, as Embree cannot leave one face out of a query."""
+        if not mesh.triangle_count:
+            return
+        self.transmissive = materials.transmission_weight > 0
+        transmissive = self.transmissive[mesh.material_index]
+        if not transmissive.any() or transmissive.all():
+            return
+        glass_vertices = mesh.vertices[np.unique(mesh.triangles[transmissive])]
+        margin = 4 * (self.offset_scene + self.offset_relative * float(np.abs(glass_vertices).max()))
+        low, high = glass_vertices.min(axis=0) - margin, glass_vertices.max(axis=0) + margin
+        near = np.zeros(mesh.triangle_count, bool)
+        for start in range(0, mesh.triangle_count, chunk):
+            corners = mesh.vertices[mesh.triangles[start:start + chunk]]
+            near[start:start + chunk] = np.all((corners.min(axis=1) <= high) & (corners.max(axis=1) >= low), axis=1)
+        self.probe_ids = np.flatnonzero(near & ~transmissive).astype(np.int32)
+        if len(self.probe_ids):
+            self.probe = Accelerator(_TriangleSet(mesh.vertices, mesh.triangles[self.probe_ids]))
+
     def check_cancel(self):
         if self.cancel_event.is_set():
             raise RenderCancelled()
+
+
+class _TriangleSet:
+    """The part of a Mesh an Accelerator reads."""
+
+    def __init__(self, vertices, triangles):
+        self.vertices, self.triangles = vertices, triangles
+
+
+def _prefer_opaque(ctx, rays, triangle, t, u, v, raw_normal):
+    """Where a ray hits glass with an opaque surface coincident with it (a glass standing on a table), the
+    opaque surface is the hit (in place, on intersect's results).
+
+    Embree picks either of two coincident faces; a ray inside the glass that got the glass's bottom face
+    would refract out past the table (or reflect) and see what lies under it. Cycles shows the table
+    there: its ray leaves the glass onto the table at t ~ 0. So glass hits are probed in the opaque
+    triangles near glass (_Context.probe) over a few ray offsets around the hit, never behind the origin.
+    """
+    rows = np.flatnonzero(triangle >= 0)
+    rows = rows[ctx.transmissive[np.take(ctx.scene.mesh.material_index, np.take(triangle, rows))]]
+    if not len(rows):
+        return
+    direction = np.take(rays.direction, rows, axis=0)
+    distance = t[rows]
+    point = np.take(rays.origin, rows, axis=0) + scale_rows(direction, distance)
+    offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(point))
+    cos = np.abs(optics.dot(direction, optics.normalize(np.take(raw_normal, rows, axis=0))))
+    reach = 2 * offset / np.maximum(cos, np.float32(0.05))
+    first = np.maximum(distance - reach, 0)
+    start = np.take(rays.origin, rows, axis=0) + scale_rows(direction, first)
+    found, found_t, found_u, found_v, found_normal = ctx.probe.intersect(start, direction,
+                                                                         (distance + reach - first).astype(np.float32))
+    hit = np.flatnonzero(found >= 0)
+    rows = rows[hit]
+    triangle[rows] = ctx.probe_ids[found[hit]]
+    t[rows] = first[hit] + found_t[hit]
+    u[rows], v[rows], raw_normal[rows] = found_u[hit], found_v[hit], found_normal[hit]
 
 
 def _curved_triangles(mesh, tolerance, chunk=1 << 18):
@@ -830,6 +889,8 @@ def _trace(ctx, px, py, keys, groups, counts, passes, budget):
         if iteration:
             counts["secondary_rays"] += len(rays)
         triangle, t, u, v, raw_normal = ctx.accel.intersect(rays.origin, rays.direction, rays.tmax)
+        if ctx.probe is not None:
+            _prefer_opaque(ctx, rays, triangle, t, u, v, raw_normal)
         missed = triangle < 0
         escaped = np.flatnonzero(missed)
         if len(escaped):
@@ -996,9 +1057,11 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     stats["render_seconds"] = time.perf_counter() - started
     # Wall time inside embreex: building the BVH, plus the queries' thread-seconds spread over the
     # threads that ran them.
-    stats["embree_seconds"] = ctx.accel.build_seconds + ctx.accel.seconds / min(threads, max(len(tiles), 1))
-    stats["embree_thread_seconds"] = ctx.accel.seconds
-    stats["embree_build_seconds"] = ctx.accel.build_seconds
+    accels = [ctx.accel] + ([ctx.probe] if ctx.probe is not None else [])
+    build, queries = sum(a.build_seconds for a in accels), sum(a.seconds for a in accels)
+    stats["embree_seconds"] = build + queries / min(threads, max(len(tiles), 1))
+    stats["embree_thread_seconds"] = queries
+    stats["embree_build_seconds"] = build
     stats["dropped_triangles"] = ctx.accel.dropped
     stats["tiles"] = done
     stats["threads"] = threads

@@ -434,3 +434,22 @@ def test_rough_dielectric_layer_passes_what_it_does_not_reflect_to_the_diffuse_b
     # Rays over the lobe, Fresnel per microfacet: their mean is A again (16 x 4 stratified rays, 1 %).
     rough = render(scene, settings(samples=4, glossy_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
     assert rough == pytest.approx(expected, rel=1e-2)
+
+
+def test_glass_standing_on_a_floor_shows_the_floor_through_its_bottom():
+    # A glass cube whose bottom face coincides with the floor. Embree returns either of two coincident
+    # faces, by the order of the triangles: with the cube's first, rays inside the glass got its bottom
+    # face and refracted out past the floor into the white world below it (mean 1.20 against 0.74).
+    # Cycles shows the floor; so must Whitted, whatever the order. Under the cube the floor gets no
+    # light (glass blocks shadow and world rays, as in Cycles with caustics off): darker than the world.
+    materials = Materials.make([material_row(name="floor", diffuse_color=(0.8, 0.8, 0.8)),
+                                material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.5,
+                                             roughness=0)])
+    floor, cube = quad((0, 0, 0), (4, 0, 0), (0, 4, 0), 0), box((0.1, 0.05, 0.5), (0.5, 0.5, 0.5), 1)
+    camera = look_at((0, -3, 5), (0, 0, 0.3), width=16, height=16, lens=120, clip_start=0.1)
+    lights = Lights.make([light_row(kind="SUN", direction=(0, 0, -1), strength=3.0)])
+    images = [render(Scene(merge(*parts), materials, camera, lights, World(color=(1, 1, 1))),
+                     settings(samples=2, adaptive_threshold=0)).combined[:, :, :3] for parts in ((floor, cube), (cube, floor))]
+    np.testing.assert_allclose(images[1], images[0], atol=1e-4)
+    assert images[1].mean() == pytest.approx(0.737, abs=0.01)
+    assert images[1][6:10, 6:10].mean() < 0.5
