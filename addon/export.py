@@ -208,12 +208,13 @@ class _Rows:
 class _Placement:
     """One instance of a mesh in the world and where it goes in the merged arrays."""
     __slots__ = ("data", "vertex_count", "triangle_count", "has_uvs", "matrix", "determinant", "slot_rows",
-                 "first_vertex", "first_triangle", "failed")
+                 "first_vertex", "first_triangle", "failed", "wants_uvs", "wants_generated")
 
     def __init__(self, data, size, matrix, determinant, slot_rows):
         self.data, self.matrix, self.determinant, self.slot_rows = data, matrix, determinant, slot_rows
         self.vertex_count, self.triangle_count, self.has_uvs = size
         self.failed = False
+        self.wants_uvs = self.wants_generated = True
 
 
 class _Batch:
@@ -269,17 +270,24 @@ class _Batch:
         self.vertex_count += sign * placement.vertex_count
         self.triangle_count += sign * placement.triangle_count
 
-    def allocate(self, generated=True, uvs=True):
+    def allocate(self, generated=True, uvs=True, uv_materials=None, generated_materials=None):
         """Make the merged arrays; generated=False / uvs=False leave out Generated coordinates / UVs (36 / 24
-        bytes a triangle) when no texture reads them."""
+        bytes a triangle) when no texture reads them. uv_materials / generated_materials: (M,) bool, the
+        material rows whose textures read them; the rows of placements with none of those materials stay
+        zero, never written (np.zeros pages cost no memory until touched). None: every placement's."""
+        for placement in self.placements:
+            if uv_materials is not None:
+                placement.wants_uvs = bool(uv_materials[placement.slot_rows].any())
+            if generated_materials is not None:
+                placement.wants_generated = bool(generated_materials[placement.slot_rows].any())
         count = self.triangle_count
-        any_uvs = uvs and any(placement.has_uvs for placement in self.placements)
+        any_uvs = uvs and any(placement.has_uvs and placement.wants_uvs for placement in self.placements)
         self.arrays = _Rows(
             vertices=np.empty((self.vertex_count, 3), np.float32), triangles=np.empty((count, 3), np.int32),
             normals=np.empty((count, 3, 3), np.float32), material_index=np.empty(count, np.int32),
             # np.zeros maps untouched pages lazily: rows of meshes without UVs stay zero without costing memory.
             uvs=np.zeros((count, 3, 2), np.float32) if any_uvs else None,
-            generated=np.empty((count, 3, 3), np.float32) if generated else None)
+            generated=np.zeros((count, 3, 3), np.float32) if generated else None)
         first_vertex = first_triangle = 0
         for placement in self.placements:
             placement.first_vertex, placement.first_triangle = first_vertex, first_triangle
@@ -292,8 +300,9 @@ class _Batch:
         arrays = self.arrays
         return _Rows(vertices=arrays.vertices[vertices], triangles=arrays.triangles[triangles],
                      normals=arrays.normals[triangles], material_index=arrays.material_index[triangles],
-                     uvs=None if arrays.uvs is None else arrays.uvs[triangles],
-                     generated=None if arrays.generated is None else arrays.generated[triangles])
+                     uvs=None if arrays.uvs is None or not placement.wants_uvs else arrays.uvs[triangles],
+                     generated=None if arrays.generated is None or not placement.wants_generated
+                     else arrays.generated[triangles])
 
     def read_into(self, key, mesh, texspace_mesh):
         """Read the mesh of a waiting placement straight into its rows and place it there."""
@@ -456,10 +465,16 @@ def export_meshes(depsgraph, table, report, cache=None, coordinates=None):
     for pointer, (obj, matrix) in mesh_like.items():
         if pointer not in has_mesh_instance:
             _add_to_mesh(obj, matrix, depsgraph, batch, cache, table, report, key=("to_mesh", pointer))
-    used = {entry.get("coordinates") for entry in table.texture_table.entries}
-    wanted = {"uvs": tracer.scene.COORDS_UV in used, "generated": tracer.scene.COORDS_GENERATED in used}
-    wanted.update(coordinates or {})
-    batch.allocate(generated=wanted["generated"], uvs=wanted["uvs"])
+    # which material rows' textures read UVs / Generated coordinates (a loop over materials, not geometry)
+    entries = table.texture_table.entries
+    reads = [entries[row["texture"]].get("coordinates") if row.get("texture", -1) >= 0 else None for row in table.rows]
+    by_material = {kind: np.array([read == kind for read in reads] or [False], bool)
+                   for kind in (tracer.scene.COORDS_UV, tracer.scene.COORDS_GENERATED)}
+    forced = coordinates or {}
+    batch.allocate(generated=forced.get("generated", bool(by_material[tracer.scene.COORDS_GENERATED].any())),
+                   uvs=forced.get("uvs", bool(by_material[tracer.scene.COORDS_UV].any())),
+                   uv_materials=None if forced.get("uvs") else by_material[tracer.scene.COORDS_UV],
+                   generated_materials=None if forced.get("generated") else by_material[tracer.scene.COORDS_GENERATED])
     # Second walk: meshes with a single placement are read straight into their rows.
     if batch.waiting:
         for instance in depsgraph.object_instances:

@@ -405,6 +405,29 @@ def test_uvs_are_exported_only_when_a_texture_reads_them(export, fresh_file, ins
     assert np.array_equal(mesh.uvs, forced.uvs)
 
 
+def test_coordinates_are_written_only_for_meshes_whose_textures_read_them(export, fresh_file):
+    # a checker (Generated) on one cube, an image (UV) on another, nothing on the third: each cube's rows
+    # hold only what its own material reads; the rest stay zero (np.zeros pages never touched)
+    cubes = [add_cube(name, location=(4 * i, 0, 0)) for i, name in enumerate(("Checker", "Image", "Plain"))]
+    for cube, node_type in zip(cubes, ("ShaderNodeTexChecker", "ShaderNodeTexImage")):
+        material = bpy.data.materials.new(cube.name)
+        use_nodes(material)
+        texture = material.node_tree.nodes.new(node_type)
+        if node_type == "ShaderNodeTexImage":
+            texture.image = bpy.data.images.new("Texture", 2, 2)
+        material.node_tree.links.new(texture.outputs["Color"],
+                                     material.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+        cube.data.materials.append(material)
+    mesh, _, _ = meshes(export, coordinates={})
+    forced, _, _ = meshes(export, coordinates={"uvs": True, "generated": True})
+    which = np.round(mesh.vertices[mesh.triangles].mean(axis=1)[:, 0] / 4).astype(int)
+    assert np.bincount(which).tolist() == [12, 12, 12]
+    assert np.array_equal(mesh.generated[which == 0], forced.generated[which == 0])
+    assert np.all(mesh.generated[which != 0] == 0) and np.any(forced.generated[which != 0] != 0)
+    assert np.array_equal(mesh.uvs[which == 1], forced.uvs[which == 1])
+    assert np.all(mesh.uvs[which != 1] == 0) and np.any(forced.uvs[which != 1] != 0)
+
+
 def test_generated_coordinates_span_the_texture_space(export, fresh_file):
     cube = add_cube(size=4.0)
     cube.location = (10, 0, 0)
