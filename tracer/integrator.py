@@ -156,29 +156,81 @@ class _Context:
             tables[row] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row], self.schlick)
         return grid, tables
 
-    def _build_probe(self, mesh, materials, chunk=1 << 18):
-        """An Embree scene of the opaque triangles whose bounds touch the glass's (expanded by a few ray
-        offsets), for _prefer_opaque: a second, small BVH, as Embree cannot leave one face out of a query."""
+    def _build_probe(self, mesh, materials):
+        """An Embree scene of the opaque triangles that come within a few ray offsets of a glass triangle,
+        for _prefer_opaque: a second, small BVH, as Embree cannot leave one face out of a query."""
         if not mesh.triangle_count:
             return
         self.transmissive = materials.transmission_weight > 0
         transmissive = self.transmissive[mesh.material_index]
         if not transmissive.any() or transmissive.all():
             return
-        glass_vertices = mesh.vertices[np.unique(mesh.triangles[transmissive])]
-        margin = 4 * (self.offset_scene + self.offset_relative * float(np.abs(glass_vertices).max()))
-        low, high = glass_vertices.min(axis=0) - margin, glass_vertices.max(axis=0) + margin
-        near = np.zeros(mesh.triangle_count, bool)
-        for start in range(0, mesh.triangle_count, chunk):
-            corners = mesh.vertices[mesh.triangles[start:start + chunk]]
-            near[start:start + chunk] = np.all((corners.min(axis=1) <= high) & (corners.max(axis=1) >= low), axis=1)
-        self.probe_ids = np.flatnonzero(near & ~transmissive).astype(np.int32)
+        glass_low, glass_high = _triangle_bounds(mesh, np.flatnonzero(transmissive))
+        margin = 4 * (self.offset_scene + self.offset_relative
+                      * float(np.abs(np.concatenate([glass_low, glass_high])).max()))
+        glass_low -= margin
+        glass_high += margin
+        opaque = np.flatnonzero(~transmissive)
+        near = _boxes_touching(_triangle_bounds(mesh, opaque), (glass_low, glass_high))
+        self.probe_ids = opaque[near].astype(np.int32)
         if len(self.probe_ids):
             self.probe = Accelerator(_TriangleSet(mesh.vertices, mesh.triangles[self.probe_ids]))
 
     def check_cancel(self):
         if self.cancel_event.is_set():
             raise RenderCancelled()
+
+
+def _triangle_bounds(mesh, rows, chunk=1 << 18):
+    """Axis-aligned bounds (low (n, 3), high (n, 3)) of triangles `rows` of mesh."""
+    low, high = np.empty((len(rows), 3), np.float32), np.empty((len(rows), 3), np.float32)
+    for start in range(0, len(rows), chunk):
+        corners = mesh.vertices[mesh.triangles[rows[start:start + chunk]]]
+        low[start:start + chunk], high[start:start + chunk] = corners.min(axis=1), corners.max(axis=1)
+    return low, high
+
+
+def _boxes_touching(boxes, targets, max_big=256):
+    """(n,) bool: which of boxes (low, high) (n, 3) overlap at least one of targets (low, high) (m, 3).
+
+    Conservative and vectorised: targets and boxes no wider than two cells of a grid sized by the targets
+    are matched through the cells they cover (8 per box at most), wider ones against every box (up to
+    max_big of them) or, beyond that and for wide boxes, against the targets' common bounds.
+    """
+    low, high = boxes
+    target_low, target_high = targets
+    union_low, union_high = target_low.min(axis=0), target_high.max(axis=0)
+    in_union = np.all((low <= union_high) & (high >= union_low), axis=1)
+    size = float(np.median((target_high - target_low).max(axis=1)))
+    cell = max(2.0 * size, float((union_high - union_low).max()) / 2 ** 20, 1e-30)
+
+    def cells(lo, hi):
+        first = np.floor((lo - union_low) / cell).astype(np.int64)
+        last = np.floor((hi - union_low) / cell).astype(np.int64)
+        return first, last, np.all(last - first <= 1, axis=1)
+
+    def keys(first, last):
+        """The up to 8 cells (as int64 keys) of boxes spanning at most 2 cells per axis: (8, n)."""
+        ends = (first, last)
+        out = []
+        for corner in range(8):
+            ix, iy, iz = (np.clip(ends[(corner >> axis) & 1][:, axis], -1, (1 << 21) - 2) + 1 for axis in range(3))
+            out.append(ix | (iy << 21) | (iz << 42))
+        return np.stack(out)
+
+    t_first, t_last, t_small = cells(target_low, target_high)
+    near = np.zeros(len(low), bool)
+    big_targets = np.flatnonzero(~t_small)
+    if len(big_targets) > max_big:
+        return in_union
+    for target in big_targets:
+        near |= np.all((low <= target_high[target]) & (high >= target_low[target]), axis=1)
+    b_first, b_last, b_small = cells(low, high)
+    target_keys = np.unique(keys(t_first[t_small], t_last[t_small]))
+    small = np.flatnonzero(b_small & in_union)
+    near[small] |= np.isin(keys(b_first[small], b_last[small]), target_keys).any(axis=0)
+    near[~b_small & in_union] = True
+    return near
 
 
 class _TriangleSet:

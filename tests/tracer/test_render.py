@@ -453,3 +453,24 @@ def test_glass_standing_on_a_floor_shows_the_floor_through_its_bottom():
     np.testing.assert_allclose(images[1], images[0], atol=1e-4)
     assert images[1].mean() == pytest.approx(0.737, abs=0.01)
     assert images[1][6:10, 6:10].mean() < 0.5
+
+
+def test_the_glass_probe_keeps_every_opaque_triangle_that_touches_glass():
+    # _boxes_touching (which opaque triangles go into the probe BVH) against brute force: it may keep
+    # more than needed, never fewer; with small boxes scattered in a large scene it keeps few.
+    from tracer.integrator import _boxes_touching
+    rng = np.random.default_rng(3)
+    for big_targets in (0, 5):
+        centres = rng.uniform(-50, 50, (400, 3))
+        targets = (centres - rng.uniform(0.1, 1, (400, 3)), centres + rng.uniform(0.1, 1, (400, 3)))
+        if big_targets:
+            targets[1][:big_targets] += 30.0
+        box_centres = rng.uniform(-60, 60, (5000, 3))
+        boxes = (box_centres - rng.uniform(0.1, 2, (5000, 3)), box_centres + rng.uniform(0.1, 2, (5000, 3)))
+        boxes[1][:10] += 100.0                              # a few huge boxes (a floor)
+        truth = np.zeros(5000, bool)
+        for low, high in zip(*targets):
+            truth |= np.all((boxes[0] <= high) & (boxes[1] >= low), axis=1)
+        kept = _boxes_touching(boxes, targets)
+        assert np.all(kept[truth]), "a box touching glass was left out"
+        assert kept.sum() < 0.5 * len(kept) and truth.sum() > 50
