@@ -253,14 +253,14 @@ def _prefer_opaque(ctx, rays, triangle, t, u, v, raw_normal):
     rows = rows[ctx.transmissive[np.take(ctx.scene.mesh.material_index, np.take(triangle, rows))]]
     if not len(rows):
         return
-    direction = np.take(rays.direction, rows, axis=0)
+    direction, origin = np.take(rays.direction, rows, axis=0), np.take(rays.origin, rows, axis=0)
     distance = t[rows]
-    point = np.take(rays.origin, rows, axis=0) + scale_rows(direction, distance)
+    point = origin + scale_rows(direction, distance)
     offset = ctx.offset_scene + ctx.offset_relative * _max3(np.abs(point))
     cos = np.abs(optics.dot(direction, optics.normalize(np.take(raw_normal, rows, axis=0))))
     reach = 2 * offset / np.maximum(cos, np.float32(0.05))
     first = np.maximum(distance - reach, 0)
-    start = np.take(rays.origin, rows, axis=0) + scale_rows(direction, first)
+    start = origin + scale_rows(direction, first)
     found, found_t, found_u, found_v, found_normal = ctx.probe.intersect(start, direction,
                                                                          (distance + reach - first).astype(np.float32))
     hit = np.flatnonzero(found >= 0)
@@ -422,12 +422,8 @@ class _Hits:
         side = np.where(self.front, np.float32(1), np.float32(-1))
         self.geometric = scale_rows(geometric, side)
         # Smooth shading: corner normals blended with Embree's barycentrics (coordinate by coordinate).
-        w = 1.0 - u - v
-        self.weights = np.stack([w, u, v], axis=1)
-        corner_normals = np.take(mesh.normals, triangle, axis=0)
-        shading = np.empty((len(triangle), 3), np.float32)
-        for d in range(3):
-            shading[:, d] = w * corner_normals[:, 0, d] + u * corner_normals[:, 1, d] + v * corner_normals[:, 2, d]
+        self.weights = np.stack([1.0 - u - v, u, v], axis=1)
+        shading = _interpolate(mesh.normals, triangle, self.weights)
         shading = scale_rows(optics.normalize(np.nan_to_num(shading, copy=False)), side)
         cos_o = optics.dot(self.wo, shading)
         # Diffuse light, world light and shadow offsets take the interpolated normal as it is, as Cycles'
