@@ -17,7 +17,7 @@ def main():
     parser.add_argument("--out", default="out", help="output folder")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
-    parser.add_argument("--samples", type=int, default=3, help="N: N x N samples per pixel (the default, 3)")
+    parser.add_argument("--samples", type=int, help="N: N x N samples per pixel (default: the add-on's Samples)")
     arguments = parser.parse_args()
     out = pathlib.Path(arguments.out).resolve()
     out.mkdir(parents=True, exist_ok=True)

@@ -54,14 +54,16 @@ def _sphere(name, location, material):
     return sphere
 
 
-def build(width=640, height=360, samples=2, max_depth=8):
-    """Replace the open file with the demo scene; returns the scene (engine WHITTED)."""
+def build(width=640, height=360, samples=None, max_depth=8):
+    """Replace the open file with the demo scene; returns the scene (engine WHITTED). samples None keeps
+    the add-on's default Samples."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = "WHITTED"
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.render.resolution_percentage = 100
-    scene.whitted.samples = samples
+    if samples is not None:
+        scene.whitted.samples = samples
     scene.whitted.max_depth = max_depth
 
     bpy.ops.mesh.primitive_plane_add(size=12.0, location=(0, 1, 0))
