@@ -43,6 +43,19 @@ def _wrap(index, size, extension):
     return np.mod(index, size)
 
 
+def _bilinear(texels, row0, row1, i0, i1, fx, fy):
+    """Texels (N, c) blended between columns i0, i1 of the rows starting at row0, row1 with weights fx, fy
+    (n,): four row gathers (np.take: fast for rows), then the blend one channel at a time. (n, c) float32."""
+    t00, t01 = np.take(texels, row0 + i0, axis=0), np.take(texels, row0 + i1, axis=0)
+    t10, t11 = np.take(texels, row1 + i0, axis=0), np.take(texels, row1 + i1, axis=0)
+    fx, fy = np.asarray(fx, np.float32), np.asarray(fy, np.float32)
+    gx, gy = 1 - fx, 1 - fy
+    color = np.empty((len(fx), texels.shape[1]), np.float32)
+    for c in range(texels.shape[1]):
+        color[:, c] = (t00[:, c] * gx + t01[:, c] * fx) * gy + (t10[:, c] * gx + t11[:, c] * fx) * fy
+    return color
+
+
 def sample_image(texels, offset, width, height, s, t, interpolation, extension, srgb=False):
     """Look up one image stored at texels[offset:] at coordinates s, t (n,) (0..1 spans the image).
 
@@ -61,16 +74,11 @@ def sample_image(texels, offset, width, height, s, t, interpolation, extension, 
         y = y - 0.5
         x0 = np.floor(x)
         y0 = np.floor(y)
-        fx = (x - x0).astype(np.float32)[:, None]
-        fy = (y - y0).astype(np.float32)[:, None]
         i0 = _wrap(x0.astype(np.int64), width, extension)
         i1 = _wrap(x0.astype(np.int64) + 1, width, extension)
         j0 = _wrap(y0.astype(np.int64), height, extension)
         j1 = _wrap(y0.astype(np.int64) + 1, height, extension)
-        row0 = offset + j0 * width
-        row1 = offset + j1 * width
-        color = ((texels[row0 + i0] * (1 - fx) + texels[row0 + i1] * fx) * (1 - fy)
-                 + (texels[row1 + i0] * (1 - fx) + texels[row1 + i1] * fx) * fy)
+        color = _bilinear(texels, offset + j0 * width, offset + j1 * width, i0, i1, x - x0, y - y0)
     if extension == EXTEND_CLIP:
         outside = (s < 0) | (s > 1) | (t < 0) | (t > 1)
         color = np.where(outside[:, None], 0.0, color)
@@ -149,18 +157,9 @@ def world_radiance(world, directions, uv=None):
     y = np.clip(v * height - 0.5, 0, height - 1)
     x0 = np.floor(x).astype(np.int64)
     y0 = np.floor(y).astype(np.int64)
-    fx = (x - x0).astype(np.float32)
-    fy = (y - y0).astype(np.float32)
     i0, i1 = np.mod(x0, width), np.mod(x0 + 1, width)
     row0, row1 = y0 * width, np.minimum(y0 + 1, height - 1) * width
-    image = world.image.reshape(-1, 3)
-    # four texel gathers (np.take: fast for rows), then the blend one channel at a time
-    t00, t01 = np.take(image, row0 + i0, axis=0), np.take(image, row0 + i1, axis=0)
-    t10, t11 = np.take(image, row1 + i0, axis=0), np.take(image, row1 + i1, axis=0)
-    gx, gy = 1 - fx, 1 - fy
-    color = np.empty((len(x), 3), np.float32)
-    for c in range(3):
-        color[:, c] = (t00[:, c] * gx + t01[:, c] * fx) * gy + (t10[:, c] * gx + t11[:, c] * fx) * fy
+    color = _bilinear(world.image.reshape(-1, 3), row0, row1, i0, i1, x - x0, y - y0)
     if world.image_srgb:
         color = decode_srgb(color)
     color *= np.float32(world.strength)
