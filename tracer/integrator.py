@@ -628,7 +628,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         # the layer's part apart: its Fresnel is taken per microfacet normal, the other lobes' at cos_o
         coat_color = throughput * (alpha * coat_weight)[:, None] * specular_tint
         spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
-                                    budget.glossy_samples, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
+                                    budget, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
                                     coat_color, coat_ior))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
@@ -703,22 +703,30 @@ def _rough_layer_albedo(ctx, coat, rows, cos_o, material, coat_weight):
     coat[rows] = coat_weight[rows] * albedo
 
 
-def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, samples, coat_part, coat_color, coat_ior):
-    """Distributed reflection over the GGX lobe: glossy_samples rays at camera hits, one deeper down.
+def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coat_part, coat_color, coat_ior):
+    """Distributed reflection over the GGX lobe: budget.glossy_samples rays at camera hits, one deeper down,
+    their microfacet normals stratified jointly over the pixel's camera samples (sampling.joint).
 
     reflect_throughput (n, 3) holds every lobe at its reflectance towards the viewer; of it, coat_part is
     the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h).
     """
     rays = hits.rays
-    count = np.where(rays.depth[index] == 0, samples, 1)
+    samples = budget.glossy_samples
+    # camera hits first, then the deeper ones: sampling.joint hands out each row's points adjacent
+    index = np.concatenate([index[rays.depth[index] == 0], index[rays.depth[index] > 0]])
+    primary = int(np.count_nonzero(rays.depth[index] == 0))
+    count = np.where(np.arange(len(index)) < primary, samples, 1)
     rows = np.repeat(index, count)
     share = np.repeat(1.0 / count, count).astype(np.float32)
     a = glossy_alpha[rows]
     # the k-th glossy child of each ray gets its own key
     first = np.repeat(np.cumsum(count) - count, count)
     children = rays.children(rows, sampling.BRANCH_GLOSSY, np.arange(len(rows)) - first)
-    keys = children[0]
-    uv = np.stack([sampling.uniform(keys, sampling.GLOSSY, 0, d) for d in (0, 1)], axis=1)
+    uv = np.empty((len(rows), 2), np.float32)
+    for part, per_sample, offset in ((index[:primary], samples, 0), (index[primary:], 1, primary * samples)):
+        if len(part):
+            uv[offset:offset + len(part) * per_sample] = sampling.joint(
+                rays.group[part], rays.stratum[part], budget.strata, per_sample, sampling.GLOSSY, rays.key[part])
     normal = _sample_ggx_normal(hits.shading[rows], a, uv)
     wo = hits.wo[rows]
     direction = optics.reflect(wo, normal)

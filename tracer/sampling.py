@@ -70,25 +70,35 @@ def joint(groups, strata, count, per_sample, purpose, keys):
 
     groups (n,) uint32: one value shared by all samples of a pixel that took the same path; strata (n,)
     int: which of the pixel's `count` samples each row is; keys (n,) uint32: the samples' own keys, for
-    the jitter. Sample s takes cells s, s + count, ... of a grid of count * per_sample cells, so the
-    pixel as a whole sees one point in every cell; the grid is shifted per pixel (Cranley-Patterson)
-    so neighbouring pixels do not repeat its pattern. Returns (n * per_sample, 2) float32, the points
-    of one row adjacent.
+    the jitter. The square is cut into count x per_sample cells, and the pixel as a whole sees one point
+    in every cell. With the samples on a grid of (Sc, Sr) and each one's points on (Pc, Pr), the grid has
+    Pc Sc columns and Pr Sr rows, and sample (sx, sy) puts its point (kx, ky) into column kx Sc + sx, row
+    ky Sr + sy: each sample's own points are spread over the whole square too (one per block of Sc x Sr
+    cells), so a single sample is already a fair estimate and the adaptive test (which compares samples)
+    is not set off by which corner of a light one sample happened to get. Which sample gets which cells
+    is rotated per pixel by whole columns and rows, so neighbouring pixels do not repeat the pattern. (A
+    fractional, Cranley-Patterson shift wraps one column and one row of cells around the square's edges;
+    on a light or a hemisphere, which do not wrap, their points then spread over the whole domain:
+    measured, three to four times the noise of exact stratification.) Returns (n * per_sample, 2) float32,
+    the points of one row adjacent.
     """
-    columns, rows = grid_shape(count * per_sample)
+    sample_columns, sample_rows = grid_shape(count)
+    point_columns, point_rows = grid_shape(per_sample)
+    columns, rows = point_columns * sample_columns, point_rows * sample_rows
     # the grid cell of sample s's k-th point, as (column, row) tables of (count, per_sample)
-    cell = np.arange(per_sample)[None, :] * count + np.arange(count)[:, None]
+    s, k = np.arange(count)[:, None], np.arange(per_sample)[None, :]
+    cell_column = (k % point_columns) * sample_columns + s % sample_columns
+    cell_row = (k // point_columns) * sample_rows + s // sample_columns
     strata = np.asarray(strata, np.intp)
-    column = np.take((cell % columns).astype(np.float32), strata, axis=0)
-    row = np.take((cell // columns).astype(np.float32), strata, axis=0)
+    # the rotation is the pixel's (one per group), the same for all its points
+    shift_u = (_draw(groups, purpose, 0, 2) % np.uint32(columns)).astype(np.intp)[:, None]
+    shift_v = (_draw(groups, purpose, 0, 3) % np.uint32(rows)).astype(np.intp)[:, None]
+    column = ((np.take(cell_column, strata, axis=0) + shift_u) % columns).astype(np.float32)
+    row = ((np.take(cell_row, strata, axis=0) + shift_v) % rows).astype(np.float32)
     # one hash per point jitters it inside its cell: its high and low 16 bits are the two coordinates
     jitter = _draw(np.asarray(keys, np.uint32)[:, None], purpose, np.arange(per_sample, dtype=np.uint32), 0)
     scale = np.float32(1.0 / (1 << 16))
-    # the shift is the pixel's (one per group), the same for all its points
-    shift_u = uniform(groups, purpose, 0, 2).astype(np.float32)[:, None]
-    shift_v = uniform(groups, purpose, 0, 3).astype(np.float32)[:, None]
     points = np.empty((len(strata), per_sample, 2), np.float32)
-    points[:, :, 0] = (column + (jitter >> np.uint32(16)).astype(np.float32) * scale) * np.float32(1 / columns) + shift_u
-    points[:, :, 1] = (row + (jitter & np.uint32(0xFFFF)).astype(np.float32) * scale) * np.float32(1 / rows) + shift_v
-    points %= np.float32(1)
+    points[:, :, 0] = (column + (jitter >> np.uint32(16)).astype(np.float32) * scale) * np.float32(1 / columns)
+    points[:, :, 1] = (row + (jitter & np.uint32(0xFFFF)).astype(np.float32) * scale) * np.float32(1 / rows)
     return points.reshape(-1, 2)

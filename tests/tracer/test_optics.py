@@ -134,15 +134,30 @@ def test_dispersive_ior_from_abbe_number():
 def test_joint_stratification_puts_one_point_of_a_pixel_in_every_cell():
     from tracer import sampling
     keys = sampling.hash32(np.arange(4), 7)
-    groups = np.full(4, 12345, np.uint32)
-    points = sampling.joint(groups, np.arange(4), 4, 4, sampling.LIGHT, keys)
-    assert points.shape == (16, 2) and points.min() >= 0 and points.max() < 1
-    # undo the per-pixel shift: then every cell of the 4 x 4 grid holds exactly one point
-    shift = np.array([sampling.uniform(groups[:1], sampling.LIGHT, 0, 2)[0],
-                      sampling.uniform(groups[:1], sampling.LIGHT, 0, 3)[0]])
-    cells = np.floor(((points - shift) % 1.0) * 4).astype(int)
-    assert sorted(cells[:, 0] + 4 * cells[:, 1]) == list(range(16))
+    for group in (12345, 777, 2**31 + 5):
+        groups = np.full(4, group, np.uint32)
+        points = sampling.joint(groups, np.arange(4), 4, 4, sampling.LIGHT, keys)
+        assert points.shape == (16, 2) and points.min() >= 0 and points.max() < 1
+        # the per-pixel rotation moves whole cells: every cell of the 4 x 4 grid holds exactly one point
+        cells = np.floor(points * 4).astype(int)
+        assert sorted(cells[:, 0] + 4 * cells[:, 1]) == list(range(16))
     assert sampling.grid_shape(8) == (4, 2) and sampling.grid_shape(7) == (7, 1)
+
+
+def test_joint_stratification_integrates_a_function_that_does_not_wrap_as_exact_strata_do():
+    """The mean of u * v (1/4 over the square) from a pixel's 16 x 4 joint points, over 2000 pixels. Exact
+    8 x 8 jittered strata give a standard deviation of sqrt(sum of the cells' variances) / 64 =
+    sqrt(64 (1/8)^2 / 12 x 2/3) / 64 = 0.0037; a fractional per-pixel shift, which splits a column and a
+    row of cells across the square's edges, gave 0.013."""
+    from tracer import sampling
+    pixels, count, per_sample = 2000, 16, 4
+    groups = np.repeat(sampling.hash32(np.arange(pixels), 3), count)
+    strata = np.tile(np.arange(count), pixels)
+    keys = sampling.hash32(np.arange(pixels * count), 11)
+    points = sampling.joint(groups, strata, count, per_sample, sampling.LIGHT, keys).astype(np.float64)
+    estimates = (points[:, 0] * points[:, 1]).reshape(pixels, -1).mean(axis=1)
+    assert abs(estimates.mean() - 0.25) < 3 * 0.0037 / np.sqrt(pixels)
+    assert estimates.std() == pytest.approx(0.0037, rel=0.15)
 
 
 def ggx_albedo_by_quadrature(cos_o, alpha, eta, steps=800):
