@@ -143,6 +143,7 @@ class _Context:
         m = scene.materials
         self.material_columns = {name: np.ascontiguousarray(getattr(m, name), np.float32) for name in _MATERIAL_COLUMNS}
         self.layer_albedo_grid, self.layer_albedo = self._layer_albedo_tables(m)
+        self._energy_tables(m)
         self._build_probe(mesh, m)
 
     def _layer_albedo_tables(self, materials):
@@ -155,6 +156,29 @@ class _Context:
         for row in rows:    # one per material, not per ray; the tables are cached by (alpha, ior)
             tables[row] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row], self.schlick)
         return grid, tables
+
+    def _energy_tables(self, materials):
+        """Per material with a rough coat or metal lobe: E(cos_o) of its GGX lobe with F = 1 on the albedo
+        grid, (M, K), Schlick's edge term E5 likewise (a metal's albedo is F0 E + (1 - F0) E5), the average
+        E_avg (M,), and the coat's average Fresnel F_avg x Specular Tint (M, 3):
+        what multiscatter_factor needs to put back the light single scattering loses (Cycles' Principled
+        uses multiscatter GGX). Rows of other materials are unused."""
+        alpha = materials.roughness.astype(np.float32) ** 2
+        lobed = (materials.coat_weight > 0) | (materials.metal_weight > 0)
+        rows = np.flatnonzero(lobed & (alpha * alpha > SHARP_ALPHA2))
+        grid = optics.ggx_dielectric_albedo_grid()
+        self.energy = np.ones((materials.count, len(grid)), np.float32)
+        self.energy_edge = np.zeros((materials.count, len(grid)), np.float32)     # Schlick's E5, for metals
+        self.energy_average = np.ones(materials.count, np.float32)
+        self.coat_average_fresnel = np.zeros((materials.count, 3), np.float32)
+        for row in rows:    # one per material, not per ray; cached by alpha and IOR
+            self.energy[row] = optics.ggx_albedo(grid, alpha[row])
+            self.energy_edge[row] = optics.ggx_schlick_edge_albedo(grid, alpha[row])
+            self.energy_average[row] = optics.ggx_average_albedo(float(alpha[row]))
+            if materials.coat_weight[row] > 0:
+                fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[row]), self.schlick)
+                self.coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[row], 0.0, 1.0)
+        self.multiscatter = bool(len(rows))
 
     def _build_probe(self, mesh, materials):
         """An Embree scene of the opaque triangles that come within a few ray offsets of a glass triangle,
@@ -571,6 +595,10 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     reflectance = mirror.copy()
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
+    coat_boost, metal_boost, metal_albedo = _multiscatter(ctx, rough, coat_weight, metal_weight, metal, material,
+                                                          cos_o)
+    if coat_boost is not None:
+        f["coat_boost"], f["metal_boost"] = coat_boost, metal_boost
     coat = np.zeros(n, np.float32)
     coated = np.flatnonzero(coat_weight > 0)
     if len(coated):
@@ -578,10 +606,18 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
         # base below gets the rest (Cycles' Principled layering).
         _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, material, coat_weight)
-        reflectance[coated] += coat[coated, None] * specular_tint[coated]
+        coat_reflectance = coat[coated, None] * specular_tint[coated]
+        reflectance[coated] += coat_reflectance if coat_boost is None else coat_reflectance * coat_boost[coated]
+    # what the dielectric layer takes from the base: its albedo, multiple scattering included
+    layer = coat if coat_boost is None else coat * _max3(coat_boost)
     metallic = np.flatnonzero(metal_weight > 0)
     if len(metallic):
-        reflectance[metallic] += optics.fresnel_schlick(cos_o[metallic], metal[metallic]) * metal_weight[metallic, None]
+        # sharp: Schlick's F(cos_o); rough: the lobe's albedo (as the layer's), multiple scattering included
+        metal_fresnel = optics.fresnel_schlick(cos_o[metallic], metal[metallic])
+        if metal_albedo is not None:
+            metal_fresnel = np.where(rough[metallic, None], metal_albedo[metallic] * metal_boost[metallic],
+                                     metal_fresnel)
+        reflectance[metallic] += metal_fresnel * metal_weight[metallic, None]
     glass = np.flatnonzero(transmission > 0)
     if len(glass):
         # Entering or leaving is the side of the face the ray arrives on; eta inverts on the way out.
@@ -599,7 +635,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light.
     reflectance = scale_rows(reflectance, alpha)
     # The dielectric layer reflects what the diffuse base then does not get.
-    diffuse = scale_rows(diffuse, alpha * (1.0 - coat))
+    diffuse = scale_rows(diffuse, alpha * np.maximum(1.0 - layer, 0.0))
 
     radiance = np.zeros((n, 3), np.float32) if ctx.env_sampling else diffuse * ctx.ambient
     if ctx.has_emission:
@@ -627,9 +663,15 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     if np.any(glossy):
         # the layer's part apart: its Fresnel is taken per microfacet normal, the other lobes' at cos_o
         coat_color = throughput * (alpha * coat_weight)[:, None] * specular_tint
+        metal_part = metal_color = None
+        if coat_boost is not None:
+            coat_color *= coat_boost
+            # a rough metal's part likewise: its albedo replaced by Schlick's F(wo.h) per ray
+            metal_color = throughput * (alpha * metal_weight)[:, None] * metal_boost
+            metal_part = np.where(rough[:, None], metal_color * metal_albedo, 0.0)
         spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
                                     budget, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
-                                    coat_color, coat_ior))
+                                    coat_color, coat_ior, metal_part, metal_color, metal))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
@@ -688,27 +730,60 @@ def _spawn(rays, index, origin, direction, throughput, depth, children):
                  np.zeros(count, np.float32), *children)
 
 
-def _rough_layer_albedo(ctx, coat, rows, cos_o, material, coat_weight):
-    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer at cos_o, interpolated in
-    the material's table (_Context.layer_albedo; as np.interp on optics' grid)."""
-    if not len(rows):
-        return
-    grid = ctx.layer_albedo_grid
-    cos = np.clip(cos_o[rows], grid[0], 1.0)
+def _per_material_table(grid, tables, materials, cos):
+    """Values of each row's material table (tables (M, K) on grid (K,)) at cos (m,), interpolated linearly
+    (as np.interp), for many materials at once."""
+    cos = np.clip(cos, grid[0], 1.0)
     cell = np.minimum(np.searchsorted(grid, cos, side="right") - 1, len(grid) - 2)
     fraction = ((cos - grid[cell]) / (grid[cell + 1] - grid[cell])).astype(np.float32)
-    table = ctx.layer_albedo.reshape(-1)
-    first = np.take(material, rows) * len(grid) + cell
-    albedo = np.take(table, first) * (1 - fraction) + np.take(table, first + 1) * fraction
-    coat[rows] = coat_weight[rows] * albedo
+    table = tables.reshape(-1)
+    first = materials * len(grid) + cell
+    return np.take(table, first) * (1 - fraction) + np.take(table, first + 1) * fraction
 
 
-def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coat_part, coat_color, coat_ior):
+def _rough_layer_albedo(ctx, coat, rows, cos_o, material, coat_weight):
+    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer at cos_o, interpolated in
+    the material's table (_Context.layer_albedo)."""
+    if not len(rows):
+        return
+    coat[rows] = coat_weight[rows] * _per_material_table(ctx.layer_albedo_grid, ctx.layer_albedo,
+                                                         np.take(material, rows), cos_o[rows])
+
+
+def _multiscatter(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
+    """(coat, metal) factors (n, 3) by which multiple scattering between microfacets brightens the rough
+    dielectric layer and metal lobes (Cycles' multiscatter GGX, optics.multiscatter_factor), 1 on sharp
+    lobes, and the rough metal lobes' single-scattering albedo (n, 3) (0 elsewhere); (None, None, None)
+    when no material has such a lobe."""
+    if not ctx.multiscatter:
+        return None, None, None
+    rows = np.flatnonzero(rough & ((coat_weight > 0) | (metal_weight > 0)))
+    n = len(cos_o)
+    coat_boost = np.ones((n, 3), np.float32)
+    metal_boost = np.ones((n, 3), np.float32)
+    metal_albedo = np.zeros((n, 3), np.float32)
+    if len(rows):
+        which = np.take(material, rows)
+        energy = _per_material_table(ctx.layer_albedo_grid, ctx.energy, which, cos_o[rows])
+        average = np.take(ctx.energy_average, which)
+        coat_boost[rows] = optics.multiscatter_factor(energy, average, np.take(ctx.coat_average_fresnel, which, axis=0))
+        # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
+        f0 = np.clip(np.take(metal, rows, axis=0), 0.0, 1.0)
+        metal_boost[rows] = optics.multiscatter_factor(energy, average, f0 + (1.0 - f0) / 21.0)
+        edge = _per_material_table(ctx.layer_albedo_grid, ctx.energy_edge, which, cos_o[rows])
+        metal_albedo[rows] = f0 * energy[:, None] + (1.0 - f0) * edge[:, None]
+    return coat_boost, metal_boost, metal_albedo
+
+
+def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coat_part, coat_color, coat_ior,
+                 metal_part=None, metal_color=None, metal_f0=None):
     """Distributed reflection over the GGX lobe: budget.glossy_samples rays at camera hits, one deeper down,
     their microfacet normals stratified jointly over the pixel's camera samples (sampling.joint).
 
     reflect_throughput (n, 3) holds every lobe at its reflectance towards the viewer; of it, coat_part is
-    the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h).
+    the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h), and
+    metal_part (if given) a rough metal's (metal_color x its albedo), replaced by metal_color x Schlick's
+    F(wo.h) with F0 metal_f0.
     """
     rays = hits.rays
     samples = budget.glossy_samples
@@ -741,7 +816,10 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     keep = np.flatnonzero(valid)
     rows, weight, cos_oh = rows[keep], weight[keep], cos_oh[keep]
     fresnel = _dielectric_fresnel(ctx, cos_oh, coat_ior[rows])[:, None]
-    throughput = (reflect_throughput[rows] - coat_part[rows] + coat_color[rows] * fresnel) * weight[:, None]
+    lobes = reflect_throughput[rows] - coat_part[rows] + coat_color[rows] * fresnel
+    if metal_part is not None:
+        lobes += metal_color[rows] * optics.fresnel_schlick(cos_oh, np.take(metal_f0, rows, axis=0)) - metal_part[rows]
+    throughput = lobes * weight[:, None]
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
                   tuple(child[keep] for child in children))
 
@@ -838,7 +916,11 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
     ior = f["ior"][:, 0]
     eta = np.where(hits.front[rows], ior, 1.0 / ior)
     fresnel = scale_rows(f["specular_color"], f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))
-    fresnel += scale_rows(optics.fresnel_schlick(cos_lh, f["metal_color"]), f["metal_weight"])
+    metal = scale_rows(optics.fresnel_schlick(cos_lh, f["metal_color"]), f["metal_weight"])
+    if "coat_boost" in fields:      # multiple scattering put back (_multiscatter)
+        fresnel *= np.take(fields["coat_boost"], rows, axis=0)
+        metal *= np.take(fields["metal_boost"], rows, axis=0)
+    fresnel += metal
     fresnel += f["mirror_color"]
     fresnel += scale_rows(f["transmission_color"], f["transmission_weight"] * f["glass_reflection"]
                           * _dielectric_fresnel(ctx, cos_lh, eta))

@@ -160,10 +160,10 @@ def ggx_dielectric_albedo_grid(count=ALBEDO_GRID_SIZE):
     return cos_o
 
 
-@functools.lru_cache(maxsize=128)
-def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
-    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel, by stratified
-    visible-normal quadrature: the mean of F(wo.h) G2 / G1(wo) over the visible normals."""
+def _ggx_albedo_quadrature(alpha, count, strata):
+    """(cos_o grid (count,), cos(wo, h) (count, strata^2), weights (count, strata^2)): stratified
+    visible-normal quadrature of one GGX reflection lobe; the mean of F(wo.h) x weight over a row is the
+    lobe's directional albedo at that cos_o with Fresnel F (weight = G2 / G1(wo), 0 below the horizon)."""
     cos_o = ggx_dielectric_albedo_grid(count)
     grid = (np.arange(strata) + 0.5) / strata
     u, v = (a.ravel() for a in np.meshgrid(grid, grid))
@@ -172,11 +172,33 @@ def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, st
     wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=-1)
     cos_oh = np.maximum(dot(wo, half), 0.0)
     cos_i = 2.0 * cos_oh * half[:, 2] - mu
-    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(cos_oh, np.float64(eta))
     alpha2 = alpha * alpha
-    weight = np.where(cos_i > 0, fresnel * ggx_masking_shadowing(np.maximum(cos_i, 1e-6), mu, alpha2)
+    weight = np.where(cos_i > 0, ggx_masking_shadowing(np.maximum(cos_i, 1e-6), mu, alpha2)
                       * (1.0 + ggx_lambda(mu, alpha2)), 0.0)
-    return cos_o, weight.reshape(count, -1).mean(axis=1)
+    return cos_o, cos_oh.reshape(count, -1), weight.reshape(count, -1)
+
+
+@functools.lru_cache(maxsize=128)
+def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
+    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel (eta None: F = 1)."""
+    cos_o, cos_oh, weight = _ggx_albedo_quadrature(alpha, count, strata)
+    fresnel = 1.0 if eta is None else (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(
+        cos_oh, np.float64(eta))
+    return cos_o, (fresnel * weight).mean(axis=1)
+
+
+@functools.lru_cache(maxsize=128)
+def _ggx_schlick_edge_table(alpha, count=ALBEDO_GRID_SIZE, strata=48):
+    """(cos_o grid, E5 (count,)): the albedo of a GGX lobe with "Fresnel" (1 - wo.h)^5, Schlick's edge term."""
+    cos_o, cos_oh, weight = _ggx_albedo_quadrature(alpha, count, strata)
+    return cos_o, ((1.0 - cos_oh) ** 5 * weight).mean(axis=1)
+
+
+def ggx_schlick_edge_albedo(cos_o, alpha):
+    """E5(cos_o): with ggx_albedo E, a GGX lobe with Schlick's Fresnel of F0 has the albedo F0 E + (1 - F0) E5
+    (Schlick is linear in F0), so one pair of tables serves every colour of a rough metal."""
+    grid, albedo = _ggx_schlick_edge_table(float(alpha))
+    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
 
 
 def ggx_dielectric_albedo(cos_o, alpha, eta, schlick=False):
@@ -186,3 +208,41 @@ def ggx_dielectric_albedo(cos_o, alpha, eta, schlick=False):
     """
     grid, albedo = _ggx_dielectric_albedo_table(float(alpha), float(eta), bool(schlick))
     return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
+
+
+# -- energy lost by single scattering (Cycles' multiscatter GGX) ----------------------------------------
+
+def ggx_albedo(cos_o, alpha):
+    """Directional albedo E(cos_o) of a GGX reflection lobe with F = 1: what single scattering keeps of
+    the light from wo; the rest (1 - E) is light that bounces between microfacets more than once."""
+    grid, albedo = _ggx_dielectric_albedo_table(float(alpha), None, False)
+    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=128)
+def ggx_average_albedo(alpha):
+    """E_avg = 2 * integral of E(mu) mu dmu over [0, 1]: the hemispherical average of ggx_albedo."""
+    grid, albedo = _ggx_dielectric_albedo_table(float(alpha), None, False)
+    integrand = 2.0 * albedo * grid
+    return float(np.sum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(grid)))
+
+
+@functools.lru_cache(maxsize=128)
+def fresnel_dielectric_average(eta, schlick=False, steps=2048):
+    """F_avg = 2 * integral of F(mu) mu dmu over [0, 1] for a dielectric of relative IOR eta (> 1)."""
+    mu = (np.arange(steps) + 0.5) / steps
+    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(mu, np.float64(eta))
+    return float(np.mean(2.0 * fresnel * mu))
+
+
+def multiscatter_factor(energy, average_energy, average_fresnel):
+    """How much brighter a GGX lobe is with its multiple scattering put back (Kulla and Conty 2017, as
+    Cycles' multiscatter GGX does it): 1 + F_ms (1 - E) / E with F_ms = F_avg E_avg / (1 - F_avg (1 - E_avg)),
+    the share of the missing light that survives the Fresnel of the extra bounces. energy E (n,),
+    average_energy E_avg (n,) or scalar, average_fresnel F_avg (n, 3) or (n,); returns the shape of F_avg."""
+    energy = np.maximum(energy, 1e-3)
+    if np.ndim(average_fresnel) == 2:
+        energy = energy[:, None]
+        average_energy = np.asarray(average_energy)[..., None] if np.ndim(average_energy) else average_energy
+    multiple = average_fresnel * average_energy / (1.0 - average_fresnel * (1.0 - average_energy))
+    return (1.0 + multiple * (1.0 - energy) / energy).astype(np.float32)

@@ -99,8 +99,8 @@ def test_whitted_matches_cycles(renders, name):
 TARGET_NOT_MET = {
     "glass_sphere_checker": "measured FLIP Whitted 0.0083 vs Cycles 64 0.0075 (PSNR 44.0 vs 45.2 dB) at this small "
                             "size (met at make compare's 480 x 270: 0.0036 vs 0.0042)",
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0253 vs Cycles 64 0.0208 (PSNR 37.4 vs 39.5 dB): grainy "
-                                "area-light highlights on the glossy floor",
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0246 vs Cycles 64 0.0208 (PSNR 37.4 vs 39.5 dB): "
+                                "anti-aliasing noise on the thin texture lines and shadow edges",
 }
 
 

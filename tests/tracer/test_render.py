@@ -415,8 +415,10 @@ def test_diffuse_light_takes_a_shading_normal_turned_from_the_viewer_as_it_is(li
 
 def test_rough_dielectric_layer_passes_what_it_does_not_reflect_to_the_diffuse_base():
     # A Principled-like floor (base 0.8, specular layer IOR 1.5, roughness 0.5) under a uniform white world,
-    # seen 15 degrees above the horizon. The layer reflects its lobe's albedo A (0.116 here, not F = 0.252)
-    # and the diffuse base gets 1 - A: 0.8 (1 - A) + A. Cycles 1024 spp renders 0.819 (bpy 5.0.1), this 0.830.
+    # seen 15 degrees above the horizon. The layer reflects its lobe's albedo A (0.116 here, not F = 0.252),
+    # brightened by the multiple scattering single-scattering GGX loses (b = 1.016 here, as Cycles'
+    # multiscatter GGX), and the diffuse base gets the rest: 0.8 (1 - A b) + A b = 0.8236. Cycles 1024 spp
+    # renders 0.819 (bpy 5.0.1).
     from tracer import optics
     cos_o = np.sin(np.radians(15))
     floor = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)))
@@ -427,13 +429,43 @@ def test_rough_dielectric_layer_passes_what_it_does_not_reflect_to_the_diffuse_b
     scene = Scene(floor, Materials.make([layered]), camera, world=World(color=(1, 1, 1)))
     albedo = optics.ggx_dielectric_albedo(np.array([cos_o]), 0.25, 1.5)[0]
     assert albedo == pytest.approx(0.116, abs=2e-3)
-    expected = 0.8 * (1 - albedo) + albedo
+    alpha = 0.25
+    boost = optics.multiscatter_factor(optics.ggx_albedo(np.array([cos_o]), alpha), optics.ggx_average_albedo(alpha),
+                                       np.full((1, 3), optics.fresnel_dielectric_average(1.5)))[0, 0]
+    assert boost == pytest.approx(1.0157, abs=2e-3)
+    expected = 0.8 * (1 - albedo * boost) + albedo * boost
     # Glossy Samples 0: the layer's reflection is one mirror ray carrying A, so the value is exact.
     sharp = render(scene, settings(glossy_samples=0)).combined[0, 0, 0]
     assert sharp == pytest.approx(expected, rel=1e-4)
     # Rays over the lobe, Fresnel per microfacet: their mean is A again (16 x 4 stratified rays, 1 %).
     rough = render(scene, settings(samples=4, glossy_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
     assert rough == pytest.approx(expected, rel=1e-2)
+
+
+@pytest.mark.parametrize("roughness", [0.3, 0.6, 1.0])
+def test_rough_white_metal_in_a_white_world_reflects_everything(roughness):
+    # The white furnace: a metal with F0 = 1 loses nothing to Fresnel, so with multiple scattering put back
+    # (Cycles' multiscatter GGX) it reflects all of a uniform world at every angle: 1.0, where single
+    # scattering alone keeps only E(cos_o) (0.96 at roughness 0.3 seen at 20 degrees, 0.31 at 1.0 from above).
+    from tracer import optics
+    floor = merge(quad((-25, -25, 0), (50, 0, 0), (0, 50, 0)))
+    metal = material_row(diffuse_color=(0, 0, 0), metal_weight=1.0, metal_color=(1, 1, 1), roughness=roughness)
+    singles = []
+    for elevation in (20, 60, 90):
+        cos_o = np.sin(np.radians(elevation))
+        direction = np.array([np.cos(np.radians(elevation)), 0, cos_o])
+        camera = look_at(tuple(10 * direction), (0, 0, 0), projection=ORTHOGRAPHIC, ortho_scale=1e-3, width=1,
+                         height=1, up=(0, 1, 0) if elevation == 90 else (0, 0, 1))
+        scene = Scene(floor, Materials.make([metal]), camera, world=World(color=(1, 1, 1)))
+        singles.append(optics.ggx_albedo(np.array([cos_o]), roughness**2)[0])
+        # Glossy Samples 0: one mirror ray carrying the lobe's reflectance towards the viewer, exact
+        sharp = render(scene, settings(glossy_samples=0, max_depth=1)).combined[0, 0, 0]
+        assert sharp == pytest.approx(1.0, abs=2e-3)
+        # rays over the lobe: weights F G2 (wo.h) / (cos_o cos_h), mean E, boosted to 1; 16 x 64 stratified
+        # rays: within 1.5 % (measured: 0.3 % at most)
+        rough = render(scene, settings(samples=4, glossy_samples=64, adaptive_threshold=0, max_depth=1)).combined[0, 0, 0]
+        assert rough == pytest.approx(1.0, abs=0.015)
+    assert min(singles) < 0.97     # what single scattering alone would have given
 
 
 def test_glass_standing_on_a_floor_shows_the_floor_through_its_bottom():
