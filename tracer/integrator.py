@@ -189,20 +189,46 @@ class _Context:
         transmissive = self.transmissive[mesh.material_index]
         if not transmissive.any() or transmissive.all():
             return
-        glass_low, glass_high = _triangle_bounds(mesh, np.flatnonzero(transmissive))
-        margin = 4 * (self.offset_scene + self.offset_relative
-                      * float(np.abs(np.concatenate([glass_low, glass_high])).max()))
-        glass_low -= margin
-        glass_high += margin
-        opaque = np.flatnonzero(~transmissive)
-        near = _boxes_touching(_triangle_bounds(mesh, opaque), (glass_low, glass_high))
-        self.probe_ids = opaque[near].astype(np.int32)
+        glass, opaque = np.flatnonzero(transmissive), np.flatnonzero(~transmissive)
+        glass_union = _vertex_bounds(mesh, glass)
+        margin = np.float32(4 * (self.offset_scene + self.offset_relative * float(np.abs(glass_union).max())))
+        # Only triangles near the other side's common bounds need their own bounds (per-vertex outcodes cut
+        # the rest): a million-triangle glass on a small floor keeps the few glass triangles at the floor.
+        opaque = opaque[_not_outside(mesh, opaque, glass_union[0] - margin, glass_union[1] + margin)]
+        self.probe_ids = np.zeros(0, np.int32)
+        if len(opaque):
+            opaque_low, opaque_high = _triangle_bounds(mesh, opaque)
+            glass = glass[_not_outside(mesh, glass, opaque_low.min(axis=0) - margin, opaque_high.max(axis=0) + margin)]
+            glass_low, glass_high = _triangle_bounds(mesh, glass)
+            near = _boxes_touching((opaque_low, opaque_high), (glass_low - margin, glass_high + margin))
+            self.probe_ids = opaque[near].astype(np.int32)
         if len(self.probe_ids):
             self.probe = Accelerator(_TriangleSet(mesh.vertices, mesh.triangles[self.probe_ids]))
 
     def check_cancel(self):
         if self.cancel_event.is_set():
             raise RenderCancelled()
+
+
+def _vertex_bounds(mesh, rows):
+    """(2, 3) float32: the common bounds (low, high) of triangles `rows` of mesh, from the vertices they use."""
+    used = np.zeros(len(mesh.vertices), bool)
+    used[mesh.triangles[rows].ravel()] = True
+    points = mesh.vertices[used]
+    return np.stack([points.min(axis=0), points.max(axis=0)])
+
+
+def _not_outside(mesh, rows, low, high):
+    """(len(rows),) bool: triangles `rows` not wholly on the far side of one face of the box (low, high),
+    by Cohen-Sutherland outcodes of the vertices (a triangle whose three corners share an outside bit
+    cannot touch the box; the others might)."""
+    vertices = mesh.vertices
+    code = np.zeros(len(vertices), np.uint8)
+    for axis in range(3):
+        code |= (vertices[:, axis] < low[axis]).astype(np.uint8) << np.uint8(2 * axis)
+        code |= (vertices[:, axis] > high[axis]).astype(np.uint8) << np.uint8(2 * axis + 1)
+    corners = mesh.triangles[rows]
+    return (np.take(code, corners[:, 0]) & np.take(code, corners[:, 1]) & np.take(code, corners[:, 2])) == 0
 
 
 def _triangle_bounds(mesh, rows, chunk=1 << 18):
@@ -217,10 +243,31 @@ def _triangle_bounds(mesh, rows, chunk=1 << 18):
 def _boxes_touching(boxes, targets, max_big=256):
     """(n,) bool: which of boxes (low, high) (n, 3) overlap at least one of targets (low, high) (m, 3).
 
-    Conservative and vectorised: targets and boxes no wider than two cells of a grid sized by the targets
-    are matched through the cells they cover (8 per box at most), wider ones against every box (up to
-    max_big of them) or, beyond that and for wide boxes, against the targets' common bounds.
+    Conservative and vectorised. Each side is first cut down to what overlaps the other's common bounds
+    (a million-triangle glass standing on a two-triangle floor leaves only the glass triangles near the
+    floor: the grid of the full sets took 1.4 s and 270 MB there); then targets and boxes no wider than
+    two cells of a grid sized by the targets are matched through the cells they cover (8 per box at
+    most), wider ones against every box (up to max_big of them) or, beyond that and for wide boxes,
+    against the targets' common bounds.
     """
+    low, high = boxes
+    target_low, target_high = targets
+    near = np.zeros(len(low), bool)
+    if not len(low) or not len(target_low):
+        return near
+    candidates = np.flatnonzero(np.all((low <= target_high.max(axis=0)) & (high >= target_low.min(axis=0)), axis=1))
+    if not len(candidates):
+        return near
+    candidate_low, candidate_high = low[candidates].min(axis=0), high[candidates].max(axis=0)
+    kept = np.flatnonzero(np.all((target_low <= candidate_high) & (target_high >= candidate_low), axis=1))
+    if len(kept):
+        near[candidates] = _boxes_touching_grid((low[candidates], high[candidates]),
+                                                (target_low[kept], target_high[kept]), max_big)
+    return near
+
+
+def _boxes_touching_grid(boxes, targets, max_big):
+    """_boxes_touching after the cut: the grid match."""
     low, high = boxes
     target_low, target_high = targets
     union_low, union_high = target_low.min(axis=0), target_high.max(axis=0)

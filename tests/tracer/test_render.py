@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from tracer import Lights, Materials, Scene, Settings, World, light_row, material_row, render
+from tracer import Lights, Materials, Mesh, Scene, Settings, World, light_row, material_row, render
 from tracer.scene import ORTHOGRAPHIC
 from tracer.shapes import box, look_at, merge, quad
 
@@ -506,3 +506,32 @@ def test_the_glass_probe_keeps_every_opaque_triangle_that_touches_glass():
         kept = _boxes_touching(boxes, targets)
         assert np.all(kept[truth]), "a box touching glass was left out"
         assert kept.sum() < 0.5 * len(kept) and truth.sum() > 50
+
+
+def test_the_glass_probe_of_a_scene_holds_every_opaque_triangle_near_glass():
+    # The whole _build_probe (outcode cuts, then bounds) against brute force over triangle bounds, on
+    # random triangles: a dense glass cloud over a large scattered opaque set, and the other way round.
+    from tracer.integrator import _Context
+    rng = np.random.default_rng(5)
+    for glass_count, opaque_count, spread in ((20000, 300, 6), (300, 8000, 12)):
+        count = glass_count + opaque_count
+        centres = np.concatenate([rng.uniform(-2, 2, (glass_count, 3)), rng.uniform(-spread, spread, (opaque_count, 3))])
+        vertices = (np.repeat(centres, 3, axis=0) + rng.uniform(-0.3, 0.3, (3 * count, 3))).astype(np.float32)
+        triangles = np.arange(3 * count, dtype=np.int32).reshape(-1, 3)
+        material = np.r_[np.ones(glass_count, np.int32), np.zeros(opaque_count, np.int32)]
+        normals = np.tile(np.array([0, 0, 1], np.float32), (count, 3, 1))
+        mesh = Mesh(vertices, triangles, normals, material)
+        materials = Materials.make([material_row(), material_row(transmission_weight=1.0, roughness=0)])
+        scene = Scene(mesh, materials, look_at((0, -60, 0), (0, 0, 0), width=4, height=4))
+        context = _Context(scene, settings())
+        corners = vertices[triangles]
+        low, high = corners.min(axis=1), corners.max(axis=1)
+        glass = material == 1
+        margin = 4 * (context.offset_scene + context.offset_relative * np.abs(corners[glass]).max())
+        truth = np.zeros(count, bool)
+        for o in np.flatnonzero(~glass):
+            truth[o] = np.any(np.all((low[glass] - margin <= high[o]) & (high[glass] + margin >= low[o]), axis=1))
+        kept = np.zeros(count, bool)
+        kept[context.probe_ids] = True
+        assert np.all(kept[truth]), "an opaque triangle near glass is missing from the probe"
+        assert not np.any(kept[glass]) and 10 < truth.sum() <= kept.sum() < opaque_count
