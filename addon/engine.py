@@ -33,6 +33,30 @@ def render_region(width, height, render_settings):
     return x0, y0, x1, y1
 
 
+def _memory(reset_peak=False):
+    """(resident MB, peak resident MB) of this process from /proc/self/status (Linux), or (None, None).
+
+    reset_peak first resets the kernel's high-water mark (/proc/self/clear_refs), so the peak read after a
+    render is the render's own. Only when WHITTED_MEASURE_MEMORY=1 (scripts/bench sets it): resetting a
+    process statistic is not something a render engine should do to a user's Blender.
+    """
+    import os
+    if os.environ.get("WHITTED_MEASURE_MEMORY") != "1":
+        return None, None
+    try:
+        if reset_peak:
+            with open("/proc/self/clear_refs", "w") as clear:
+                clear.write("5")
+        values = {}
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    values[line.split(":")[0]] = int(line.split()[1]) / 1024.0
+        return values.get("VmRSS"), values.get("VmHWM")
+    except OSError:
+        return None, None
+
+
 class WhittedRenderEngine(bpy.types.RenderEngine):
     bl_idname = "WHITTED"
     bl_label = "Whitted"
@@ -74,6 +98,8 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
 
         scene = depsgraph.scene
         view_layer = depsgraph.view_layer
+        # Blender has evaluated its render copy of the scene by now: what this engine adds starts here.
+        rss_start, _ = _memory(reset_peak=True)
         started = time.perf_counter()
         self.update_stats("", "Exporting scene")
         try:
@@ -97,6 +123,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             self.add_pass("Normal", 3, "XYZ", layer=view_layer.name)
         writer = _TileWriter(self, view_layer.name, region, settings.tile_size)
         export_seconds = time.perf_counter() - started
+        rss_exported, peak_export = _memory()
 
         def progress(fraction):
             self.update_progress(fraction)
@@ -114,6 +141,10 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         last_render_stats.clear()
         last_render_stats.update(stats, export_seconds=export_seconds, total_seconds=seconds,
                                  triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled)
+        if rss_start is not None:
+            _, peak = _memory()
+            last_render_stats.update(rss_start_mb=rss_start, rss_exported_mb=rss_exported,
+                                     export_peak_rss_mb=peak_export, render_peak_rss_mb=peak)
         state = "Cancelled" if result.cancelled else "Done"
         info = (f"{state} | {stats.get('rays', 0):,} rays ({stats.get('primary_rays', 0):,} camera, "
                 f"{stats.get('shadow_rays', 0):,} shadow, {stats.get('secondary_rays', 0):,} secondary) | "

@@ -115,6 +115,12 @@ def main():
         # Other work on the machine slows every timing: the 1-minute load average when Whitted started.
         "load_average": load_before,
         "peak_rss_mb": peak_rss,
+        # The engine's own: RSS when its render() started (Blender's render copy of the scene already
+        # evaluated), after the export, and the peaks of the export and of the whole engine render.
+        "engine_rss_start_mb": stats.get("rss_start_mb"),
+        "engine_rss_exported_mb": stats.get("rss_exported_mb"),
+        "engine_export_peak_rss_mb": stats.get("export_peak_rss_mb"),
+        "engine_peak_rss_mb": stats.get("render_peak_rss_mb"),
         "whitted_image": str(whitted_image) if whitted_image else None,
         "cycles_samples": None,
         "cycles_seconds": None,

@@ -128,6 +128,21 @@ def targets(records):
             same_rays = grown * 2**20 / (full["triangles"] - small["triangles"]) - EMBREE_BVH_BYTES_PER_TRIANGLE
             lines.append(f"  the same against glass_sphere_10k (same glass sphere, same rays; what the render adds): "
                          f"{same_rays:.0f} bytes/triangle beyond Embree's BVH")
+            if full.get("engine_peak_rss_mb") is not None and small.get("engine_peak_rss_mb") is not None:
+                # The engine's own numbers: from the moment its render() starts (Blender has evaluated its
+                # render copy of the scene, which Cycles makes too) to its own peak, export and trace.
+                def added(record, peak):
+                    return record[peak] - record["engine_rss_start_mb"]
+                triangles = full["triangles"] - small["triangles"]
+                engine = ((added(full, "engine_peak_rss_mb") - added(small, "engine_peak_rss_mb")) * 2**20 / triangles
+                          - EMBREE_BVH_BYTES_PER_TRIANGLE)
+                export = (added(full, "engine_export_peak_rss_mb") - added(small, "engine_export_peak_rss_mb")) * 2**20 / triangles
+                kept = ((full["engine_rss_exported_mb"] - full["engine_rss_start_mb"])
+                        - (small["engine_rss_exported_mb"] - small["engine_rss_start_mb"])) * 2**20 / triangles
+                lines.append(f"  what Whitted itself adds (its render's peak from when it starts, glass_sphere_1m minus "
+                             f"glass_sphere_10k): {engine:.0f} bytes/triangle beyond Embree's BVH (target <= "
+                             f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
+                             f"export peaks at {export:.0f} and keeps {kept:.0f} (the tracer.Scene)")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]

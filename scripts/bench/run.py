@@ -48,7 +48,8 @@ def main():
     started = time.perf_counter()
     # One throwaway Blender user folder with the extension installed; every scene's process shares it.
     user_folder = tempfile.mkdtemp(prefix="whitted-bench-user-")
-    env = dict(os.environ, BLENDER_USER_RESOURCES=user_folder)
+    # WHITTED_MEASURE_MEMORY: the engine records its own memory (addon/engine.py _memory)
+    env = dict(os.environ, BLENDER_USER_RESOURCES=user_folder, WHITTED_MEASURE_MEMORY="1")
     try:
         subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(arguments.zip).resolve())], env=env,
                        check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
