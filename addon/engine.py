@@ -140,7 +140,8 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         seconds = time.perf_counter() - started
         last_render_stats.clear()
         last_render_stats.update(stats, export_seconds=export_seconds, total_seconds=seconds,
-                                 triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled)
+                                 triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled,
+                                 blender_evaluation_seconds=export.last_export_stats.get("blender_evaluation_seconds"))
         if rss_start is not None:
             _, peak = _memory()
             last_render_stats.update(rss_start_mb=rss_start, rss_exported_mb=rss_exported,

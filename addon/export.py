@@ -4,6 +4,7 @@ Everything comes from the depsgraph the engine is given (never bpy.context), and
 with foreach_get into numpy: there is no Python loop per vertex, triangle or pixel.
 """
 import math
+import time
 
 import bpy
 import numpy as np
@@ -22,14 +23,44 @@ class ExportError(Exception):
 MESH_LIKE = {"CURVE", "FONT", "SURFACE", "META"}
 
 
+# Blender builds parts of an evaluated mesh only when they are first read: a Subdivision modifier's result,
+# the loop triangles, the normals. That time is Blender's own evaluation (Cycles waits for it too), not the
+# conversion's: export_scene leaves it in last_export_stats["blender_evaluation_seconds"].
+last_export_stats = {}
+_evaluated = set()
+
+
+def _evaluate(mesh):
+    """Make Blender build what it builds lazily of an evaluated mesh (once per mesh and export), timed."""
+    key = mesh.as_pointer()
+    if key in _evaluated:
+        return
+    _evaluated.add(key)
+    started = time.perf_counter()
+    if len(mesh.vertices):
+        if len(mesh.loops) != 3 * len(mesh.polygons) and len(mesh.loop_triangles):
+            mesh.loop_triangles[0].loops[0]
+        domain = getattr(mesh, "normals_domain", "CORNER")
+        normals = getattr(mesh, {"POINT": "vertex_normals", "FACE": "polygon_normals"}.get(domain, "corner_normals"),
+                          None)
+        if normals is not None and len(normals):
+            normals[0].vector[0]
+    last_export_stats["blender_evaluation_seconds"] += time.perf_counter() - started
+
+
 def export_scene(depsgraph, report):
     """The whole scene seen by the depsgraph as a tracer.Scene (settings left at their defaults).
 
     report(level, message) receives user-facing problems; ExportError is raised for fatal ones.
     """
+    last_export_stats.clear()
+    last_export_stats["blender_evaluation_seconds"] = 0.0
     camera = export_camera(depsgraph, report)
     table = MaterialTable(report)
-    mesh = export_meshes(depsgraph, table, report)
+    try:
+        mesh = export_meshes(depsgraph, table, report)
+    finally:
+        _evaluated.clear()
     lights = export_lights(depsgraph, report)
     world = export_world(depsgraph, report)
     return tracer.Scene(mesh=mesh, materials=table.materials(), camera=camera, lights=lights, world=world,
@@ -88,6 +119,7 @@ def _read(collection, field, count, dtype, width=1, out=None):
 
 def mesh_size(mesh):
     """(vertices, triangles, has UVs) of an evaluated bpy Mesh as read_mesh will read it, without reading it."""
+    _evaluate(mesh)
     corner_count, polygon_count = len(mesh.loops), len(mesh.polygons)
     triangle_count = polygon_count if corner_count == 3 * polygon_count else len(mesh.loop_triangles)
     has_uvs = corner_count > 0 and any(layer.active_render for layer in mesh.uv_layers)
@@ -492,8 +524,12 @@ def export_meshes(depsgraph, table, report, cache=None, coordinates=None):
 
 
 def _mesh_of(obj):
-    """The evaluated bpy Mesh of a MESH object, or None."""
+    """The evaluated bpy Mesh of a MESH object, or None. The first access of a Subdivision modifier's result
+    makes Blender build it: that time goes to last_export_stats["blender_evaluation_seconds"]."""
+    started = time.perf_counter()
     data = obj.data
+    if "blender_evaluation_seconds" in last_export_stats:
+        last_export_stats["blender_evaluation_seconds"] += time.perf_counter() - started
     return data if obj.type == "MESH" and isinstance(data, bpy.types.Mesh) else None
 
 

@@ -108,6 +108,9 @@ def main():
         "embree_thread_seconds": stats["embree_thread_seconds"],   # the queries, summed over threads
         "embree_build_seconds": stats["embree_build_seconds"],     # building the BVH (in embree_seconds)
         "export_seconds": stats["export_seconds"],
+        # of it, Blender building what it builds lazily of the evaluated meshes (a Subdivision's result,
+        # loop triangles, normals) on their first read
+        "blender_evaluation_seconds": stats.get("blender_evaluation_seconds"),
         "whitted_wall_seconds": wall_seconds,       # bpy.ops.render.render, all of it
         "threads": stats.get("threads"),
         "scene_build_seconds": build_seconds,

@@ -104,6 +104,12 @@ def targets(records):
         lines.append("export triangles/s: " + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in rates.items())
                      + f" (target >= {TARGET_EXPORT_TRIANGLES_PER_SECOND / 1e6:.0f} M/s): "
                      + verdict(min(rates.values()) >= TARGET_EXPORT_TRIANGLES_PER_SECOND))
+        lazy = {r["scene"]: r.get("blender_evaluation_seconds") for r in big}
+        if all(v is not None for v in lazy.values()):
+            conversion = {r["scene"]: r["triangles"] / max(r["export_seconds"] - lazy[r["scene"]], 1e-9) for r in big}
+            lines.append("  of the export, Blender building lazily evaluated mesh data on first read: "
+                         + ", ".join(f"{n} {lazy[n]:.2f} s" for n in lazy) + "; the conversion alone: "
+                         + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in conversion.items()))
 
     if "glass_sphere_1m" in named and "glass_sphere_0" in named:
         full, empty = named["glass_sphere_1m"], named["glass_sphere_0"]
