@@ -159,7 +159,8 @@ def targets(records):
 
     if "classic_540p" in named and "classic_1080p" in named:
         b = _exponent(named["classic_540p"], named["classic_1080p"], "pixels")
-        lines.append(f"render time ~ pixels^{b:.2f} (540p -> 1080p; 1 = linear): {verdict(0.85 <= b <= 1.15)}")
+        lines.append(f"render time ~ pixels^{b:.3f} (540p -> 1080p; 1 = linear, about linear: 0.85 to 1.15): "
+                     f"{verdict(0.85 <= b <= 1.15)}")
     scaling = [named[n] for n in ("glass_sphere_10k", "glass_sphere_100k", "glass_sphere_1m") if n in named]
     if len(scaling) >= 2:
         steps = [f"{a['triangles']:,} -> {b['triangles']:,}: ^{_exponent(a, b, 'triangles'):.2f}"
