@@ -51,8 +51,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         default=4, min=0, soft_max=32, max=256)
     adaptive_threshold: FloatProperty(
         name="Adaptive Threshold",
-        description="Adaptive supersampling: pixels whose samples differ by more than this (tone-mapped "
-                    "luminance) get Adaptive Samples more rays, as in Whitted's 1980 paper. 0 = off",
+        description="Adaptive supersampling, as in Whitted's 1980 paper: pixels whose two interleaved halves "
+                    "of samples differ by more than a quarter of this, or whose samples differ by more than "
+                    "5 x this (an edge), in tone-mapped luminance, get Adaptive Samples more rays. 0 = off",
         default=0.02, min=0.0, max=1.0, precision=3, step=0.1)
     adaptive_samples: IntProperty(
         name="Adaptive Samples",

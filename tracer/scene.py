@@ -461,7 +461,8 @@ class Settings:
     env_samples: int = 16           # occluded world-light rays per diffuse hit and camera sample; 0 = classic
     #                                 unoccluded ambient term
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
-    adaptive_threshold: float = 0.02  # refine pixels whose samples differ more than this; 0 = off
+    adaptive_threshold: float = 0.02  # refine pixels whose estimate is uncertain or that hold an edge (see
+    #                                   integrator._needs_refining); 0 = off
     adaptive_samples: int = 8       # M: M x M extra samples in refined pixels
 
     def __post_init__(self):

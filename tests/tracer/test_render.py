@@ -535,3 +535,29 @@ def test_the_glass_probe_of_a_scene_holds_every_opaque_triangle_near_glass():
         kept[context.probe_ids] = True
         assert np.all(kept[truth]), "an opaque triangle near glass is missing from the probe"
         assert not np.any(kept[glass]) and 10 < truth.sum() <= kept.sum() < opaque_count
+
+
+def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample_spread():
+    # _needs_refining on hand-made 4 x 4 samples per pixel, in luminance mapped by L / (1 + L).
+    from tracer.integrator import _needs_refining
+
+    def pixel(mapped):     # grey samples whose mapped luminance is `mapped` (16,)
+        value = np.asarray(mapped, np.float64) / (1.0 - np.asarray(mapped, np.float64))
+        return np.repeat(value[:, None], 3, axis=1)
+
+    cell = np.arange(16)
+    half = (cell % 4 + cell // 4) % 2 == 0
+    base = np.full(16, 0.4)
+    # jointly stratified light: samples spread by 0.06 but both halves see the same share of it
+    spread = base + np.where(cell % 2 == 0, 0.03, -0.03)
+    assert np.isclose(spread[half].mean(), spread[~half].mean())
+    # the halves disagree by 0.008 (half-difference 0.004 > 0.02 / 8): the mean is uncertain
+    uncertain = base + np.where(half, 0.004, -0.004)
+    # an edge through the pixel, the same in both halves: samples 0.15 apart (> 5 x 0.02)
+    edge = base + np.where(cell % 4 < 2, 0.075, -0.075)
+    colors = np.stack([pixel(base), pixel(spread), pixel(uncertain), pixel(edge)])
+    np.testing.assert_array_equal(_needs_refining(colors, 4, 0.02), [False, False, True, True])
+    # the test before (any two samples more than 0.02 apart) refined the spread pixel too
+    assert spread.max() - spread.min() > 0.02
+    # one sample per pixel: nothing to compare
+    assert not _needs_refining(pixel([0.9])[None], 1, 0.02).any()
