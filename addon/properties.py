@@ -53,7 +53,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="Adaptive Threshold",
         description="Adaptive supersampling, as in Whitted's 1980 paper: pixels whose two interleaved halves "
                     "of samples differ by more than a quarter of this, or whose samples differ by more than "
-                    "5 x this (an edge), in tone-mapped luminance, get Adaptive Samples more rays. 0 = off",
+                    "5 x this (an edge), in tone-mapped luminance, get Adaptive Samples more rays (below "
+                    "Samples 4: samples more than this apart). 0 = off",
         default=0.02, min=0.0, max=1.0, precision=3, step=0.1)
     adaptive_samples: IntProperty(
         name="Adaptive Samples",

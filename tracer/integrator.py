@@ -1118,12 +1118,15 @@ def _needs_refining(sample_color, samples, threshold):
     samples alone (the test before) fired on 63-66 % of the pixels of the noisy compare scenes, because one
     sample of jointly stratified light sees only its share of the light; the halves measure the error of the
     mean itself (measured: HDRI monkey 0.0145 -> 0.0141 FLIP with 29 % refined instead of 65 %, 28 % faster).
+    With fewer than 4 x 4 samples the single-sample test stays.
     """
     mapped = _luminance(sample_color) / (1.0 + _luminance(sample_color))
     contrast = mapped.max(axis=1) - mapped.min(axis=1)
+    if mapped.shape[1] < 16:
+        # Halves of fewer than 8 samples estimate the error too poorly (at Samples 2 they refined more
+        # than single samples did): below Samples 4, any two samples more than threshold apart.
+        return contrast > threshold
     edge = contrast > 5.0 * threshold
-    if mapped.shape[1] < 2:
-        return edge
     cell = np.arange(mapped.shape[1])
     half = (cell % samples + cell // samples) % 2 == 0
     error = 0.5 * np.abs(mapped[:, half].mean(axis=1) - mapped[:, ~half].mean(axis=1))

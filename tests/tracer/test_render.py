@@ -559,5 +559,7 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
     np.testing.assert_array_equal(_needs_refining(colors, 4, 0.02), [False, False, True, True])
     # the test before (any two samples more than 0.02 apart) refined the spread pixel too
     assert spread.max() - spread.min() > 0.02
-    # one sample per pixel: nothing to compare
+    # one sample per pixel: nothing to compare; 2 x 2 samples: any two more than the threshold apart
     assert not _needs_refining(pixel([0.9])[None], 1, 0.02).any()
+    np.testing.assert_array_equal(_needs_refining(np.stack([pixel([0.4, 0.41, 0.4, 0.41]), pixel([0.4, 0.43, 0.4, 0.4])]),
+                                                  2, 0.02), [False, True])
