@@ -97,9 +97,9 @@ def test_whitted_matches_cycles(renders, name):
 # Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples: strict
 # xfail, with the numbers measured when this was written, so the test starts failing (XPASS) once it holds.
 TARGET_NOT_MET = {
-    "glass_sphere_checker": "measured FLIP Whitted 0.0083 vs Cycles 64 0.0075 (PSNR 44.0 vs 45.2 dB) at this small "
-                            "size (met at make compare's 480 x 270: 0.0036 vs 0.0042)",
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0246 vs Cycles 64 0.0208 (PSNR 37.4 vs 39.5 dB): "
+    "glass_sphere_checker": "measured FLIP Whitted 0.0088 vs Cycles 64 0.0075 (PSNR 43.6 vs 45.2 dB) at this small "
+                            "size (met at make compare's 480 x 270: 0.0037 vs 0.0042)",
+    "textured_floor_spot_area": "measured FLIP Whitted 0.0274 vs Cycles 64 0.0208 (PSNR 36.0 vs 39.5 dB): "
                                 "anti-aliasing noise on the thin texture lines and shadow edges",
 }
 
