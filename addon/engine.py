@@ -1,5 +1,6 @@
 """The WHITTED RenderEngine: export the depsgraph, trace it, hand the tiles to Blender. Thin on purpose."""
 import math
+import os
 import sys
 import time
 import traceback
@@ -40,7 +41,6 @@ def _memory(reset_peak=False):
     render is the render's own. Only when WHITTED_MEASURE_MEMORY=1 (scripts/bench sets it): resetting a
     process statistic is not something a render engine should do to a user's Blender.
     """
-    import os
     if os.environ.get("WHITTED_MEASURE_MEMORY") != "1":
         return None, None
     try:

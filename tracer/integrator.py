@@ -33,6 +33,8 @@ TRANSPARENT_LAYERS = 16
 # Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
 SHARP_ALPHA2 = 5e-7
 BACKGROUND_DEPTH = 1e10
+# Columns of _Context.lobe_tables.
+LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
 
 
 # The Materials fields the shading reads.
@@ -142,43 +144,34 @@ class _Context:
         # contiguous array (one (n, columns) gather left every field a strided view, slow to work on).
         m = scene.materials
         self.material_columns = {name: np.ascontiguousarray(getattr(m, name), np.float32) for name in _MATERIAL_COLUMNS}
-        self.layer_albedo_grid, self.layer_albedo = self._layer_albedo_tables(m)
-        self._energy_tables(m)
+        self._lobe_tables(m)
         self._build_probe(mesh, m)
 
-    def _layer_albedo_tables(self, materials):
-        """(M, K) albedo of each material's rough dielectric layer on one cos_o grid (K,); rows of sharp or
-        uncoated materials are unused. Roughness and IOR are per material, so this is exact per row."""
-        alpha = materials.roughness.astype(np.float32) ** 2
-        rows = np.flatnonzero((materials.coat_weight > 0) & (alpha * alpha > SHARP_ALPHA2))
-        grid = optics.ggx_dielectric_albedo_grid()
-        tables = np.zeros((materials.count, len(grid)), np.float32)
-        for row in rows:    # one per material, not per ray; the tables are cached by (alpha, ior)
-            tables[row] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row], self.schlick)
-        return grid, tables
-
-    def _energy_tables(self, materials):
-        """Per material with a rough coat or metal lobe: E(cos_o) of its GGX lobe with F = 1 on the albedo
-        grid, (M, K), Schlick's edge term E5 likewise (a metal's albedo is F0 E + (1 - F0) E5), the average
-        E_avg (M,), and the coat's average Fresnel F_avg x Specular Tint (M, 3):
-        what multiscatter_factor needs to put back the light single scattering loses (Cycles' Principled
-        uses multiscatter GGX). Rows of other materials are unused."""
+    def _lobe_tables(self, materials):
+        """Per material with a rough dielectric layer or metal lobe, on one cos_o grid (K,): lobe_tables
+        (M, K, 3) holds the layer's directional albedo with its Fresnel (what it takes from the diffuse base,
+        Cycles' Principled layering), E(cos_o) of the GGX lobe with F = 1, and Schlick's edge term E5 (a
+        metal's albedo is F0 E + (1 - F0) E5); with the average E_avg (M,) and the layer's average Fresnel
+        F_avg x Specular Tint (M, 3), what multiscatter_factor needs to put back the light single scattering
+        loses (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused."""
         alpha = materials.roughness.astype(np.float32) ** 2
         lobed = (materials.coat_weight > 0) | (materials.metal_weight > 0)
         rows = np.flatnonzero(lobed & (alpha * alpha > SHARP_ALPHA2))
-        grid = optics.ggx_dielectric_albedo_grid()
-        self.energy = np.ones((materials.count, len(grid)), np.float32)
-        self.energy_edge = np.zeros((materials.count, len(grid)), np.float32)     # Schlick's E5, for metals
+        self.lobe_grid = grid = optics.ggx_dielectric_albedo_grid()
+        self.lobe_tables = np.zeros((materials.count, len(grid), 3), np.float32)
+        self.lobe_tables[:, :, LOBE_ENERGY] = 1.0
         self.energy_average = np.ones(materials.count, np.float32)
         self.coat_average_fresnel = np.zeros((materials.count, 3), np.float32)
-        for row in rows:    # one per material, not per ray; cached by alpha and IOR
-            self.energy[row] = optics.ggx_albedo(grid, alpha[row])
-            self.energy_edge[row] = optics.ggx_schlick_edge_albedo(grid, alpha[row])
+        for row in rows:    # one per material, not per ray; the tables are cached by alpha and IOR
+            self.lobe_tables[row, :, LOBE_ENERGY] = optics.ggx_albedo(grid, alpha[row])
+            self.lobe_tables[row, :, LOBE_EDGE] = optics.ggx_schlick_edge_albedo(grid, alpha[row])
             self.energy_average[row] = optics.ggx_average_albedo(float(alpha[row]))
             if materials.coat_weight[row] > 0:
+                self.lobe_tables[row, :, LOBE_LAYER] = optics.ggx_dielectric_albedo(
+                    grid, alpha[row], materials.coat_ior[row], self.schlick)
                 fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[row]), self.schlick)
                 self.coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[row], 0.0, 1.0)
-        self.multiscatter = bool(len(rows))
+        self.rough_lobes = bool(len(rows))
 
     def _build_probe(self, mesh, materials):
         """An Embree scene of the opaque triangles that come within a few ray offsets of a glass triangle,
@@ -642,17 +635,19 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     reflectance = mirror.copy()
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
-    coat_boost, metal_boost, metal_albedo = _multiscatter(ctx, rough, coat_weight, metal_weight, metal, material,
-                                                          cos_o)
+    layer_albedo, coat_boost, metal_boost, metal_albedo = _rough_lobes(ctx, rough, coat_weight, metal_weight,
+                                                                       metal, material, cos_o)
     if coat_boost is not None:
         f["coat_boost"], f["metal_boost"] = coat_boost, metal_boost
     coat = np.zeros(n, np.float32)
     coated = np.flatnonzero(coat_weight > 0)
     if len(coated):
         coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
-        # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
-        # base below gets the rest (Cycles' Principled layering).
-        _rough_layer_albedo(ctx, coat, coated[rough[coated]], cos_o, material, coat_weight)
+        if layer_albedo is not None:
+            # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
+            # base below gets the rest (Cycles' Principled layering).
+            rough_coated = coated[rough[coated]]
+            coat[rough_coated] = coat_weight[rough_coated] * layer_albedo[rough_coated]
         coat_reflectance = coat[coated, None] * specular_tint[coated]
         reflectance[coated] += coat_reflectance if coat_boost is None else coat_reflectance * coat_boost[coated]
     # what the dielectric layer takes from the base: its albedo, multiple scattering included
@@ -778,48 +773,43 @@ def _spawn(rays, index, origin, direction, throughput, depth, children):
 
 
 def _per_material_table(grid, tables, materials, cos):
-    """Values of each row's material table (tables (M, K) on grid (K,)) at cos (m,), interpolated linearly
-    (as np.interp), for many materials at once."""
+    """Each row's material table (tables (M, K, C) on grid (K,)) at cos (m,), interpolated linearly (as
+    np.interp), for many materials at once: (m, C)."""
     cos = np.clip(cos, grid[0], 1.0)
     cell = np.minimum(np.searchsorted(grid, cos, side="right") - 1, len(grid) - 2)
     fraction = ((cos - grid[cell]) / (grid[cell + 1] - grid[cell])).astype(np.float32)
-    table = tables.reshape(-1)
+    table = tables.reshape(-1, tables.shape[2])
     first = materials * len(grid) + cell
-    return np.take(table, first) * (1 - fraction) + np.take(table, first + 1) * fraction
+    return (scale_rows(np.take(table, first, axis=0), 1 - fraction)
+            + scale_rows(np.take(table, first + 1, axis=0), fraction))
 
 
-def _rough_layer_albedo(ctx, coat, rows, cos_o, material, coat_weight):
-    """coat[rows] = coat_weight x the directional albedo of the rough GGX layer at cos_o, interpolated in
-    the material's table (_Context.layer_albedo)."""
-    if not len(rows):
-        return
-    coat[rows] = coat_weight[rows] * _per_material_table(ctx.layer_albedo_grid, ctx.layer_albedo,
-                                                         np.take(material, rows), cos_o[rows])
-
-
-def _multiscatter(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
-    """(coat, metal) factors (n, 3) by which multiple scattering between microfacets brightens the rough
-    dielectric layer and metal lobes (Cycles' multiscatter GGX, optics.multiscatter_factor), 1 on sharp
-    lobes, and the rough metal lobes' single-scattering albedo (n, 3) (0 elsewhere); (None, None, None)
-    when no material has such a lobe."""
-    if not ctx.multiscatter:
-        return None, None, None
+def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
+    """What the rough dielectric layer and metal lobes of hits need, from _Context.lobe_tables at cos_o:
+    the layer's directional albedo (n,) (0 off rough layers); the (coat, metal) factors (n, 3) by which
+    multiple scattering between microfacets brightens them (Cycles' multiscatter GGX,
+    optics.multiscatter_factor), 1 on sharp lobes; and the rough metals' single-scattering albedo (n, 3)
+    (0 elsewhere). (None, None, None, None) when no material has such a lobe."""
+    if not ctx.rough_lobes:
+        return None, None, None, None
     rows = np.flatnonzero(rough & ((coat_weight > 0) | (metal_weight > 0)))
     n = len(cos_o)
+    layer_albedo = np.zeros(n, np.float32)
     coat_boost = np.ones((n, 3), np.float32)
     metal_boost = np.ones((n, 3), np.float32)
     metal_albedo = np.zeros((n, 3), np.float32)
     if len(rows):
         which = np.take(material, rows)
-        energy = _per_material_table(ctx.layer_albedo_grid, ctx.energy, which, cos_o[rows])
+        tables = _per_material_table(ctx.lobe_grid, ctx.lobe_tables, which, cos_o[rows])
+        energy, edge = tables[:, LOBE_ENERGY], tables[:, LOBE_EDGE]
+        layer_albedo[rows] = tables[:, LOBE_LAYER]
         average = np.take(ctx.energy_average, which)
         coat_boost[rows] = optics.multiscatter_factor(energy, average, np.take(ctx.coat_average_fresnel, which, axis=0))
         # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
         f0 = np.clip(np.take(metal, rows, axis=0), 0.0, 1.0)
         metal_boost[rows] = optics.multiscatter_factor(energy, average, f0 + (1.0 - f0) / 21.0)
-        edge = _per_material_table(ctx.layer_albedo_grid, ctx.energy_edge, which, cos_o[rows])
-        metal_albedo[rows] = f0 * energy[:, None] + (1.0 - f0) * edge[:, None]
-    return coat_boost, metal_boost, metal_albedo
+        metal_albedo[rows] = scale_rows(f0, energy) + scale_rows(1.0 - f0, edge)
+    return layer_albedo, coat_boost, metal_boost, metal_albedo
 
 
 def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coat_part, coat_color, coat_ior,
@@ -964,7 +954,7 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
     eta = np.where(hits.front[rows], ior, 1.0 / ior)
     fresnel = scale_rows(f["specular_color"], f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))
     metal = scale_rows(optics.fresnel_schlick(cos_lh, f["metal_color"]), f["metal_weight"])
-    if "coat_boost" in fields:      # multiple scattering put back (_multiscatter)
+    if "coat_boost" in fields:      # multiple scattering put back (_rough_lobes)
         fresnel *= np.take(fields["coat_boost"], rows, axis=0)
         metal *= np.take(fields["metal_boost"], rows, axis=0)
     fresnel += metal
@@ -1120,7 +1110,8 @@ def _needs_refining(sample_color, samples, threshold):
     mean itself (measured: HDRI monkey 0.0145 -> 0.0141 FLIP with 29 % refined instead of 65 %, 28 % faster).
     With fewer than 4 x 4 samples the single-sample test stays.
     """
-    mapped = _luminance(sample_color) / (1.0 + _luminance(sample_color))
+    luminance = _luminance(sample_color)
+    mapped = luminance / (1.0 + luminance)
     contrast = mapped.max(axis=1) - mapped.min(axis=1)
     if mapped.shape[1] < 16:
         # Halves of fewer than 8 samples estimate the error too poorly (at Samples 2 they refined more

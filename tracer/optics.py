@@ -180,25 +180,25 @@ def _ggx_albedo_quadrature(alpha, count, strata):
 
 @functools.lru_cache(maxsize=128)
 def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
-    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with dielectric Fresnel (eta None: F = 1)."""
+    """(cos_o grid (count,), albedo (count,)) of one GGX lobe with the dielectric Fresnel of eta."""
     cos_o, cos_oh, weight = _ggx_albedo_quadrature(alpha, count, strata)
-    fresnel = 1.0 if eta is None else (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(
-        cos_oh, np.float64(eta))
+    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(cos_oh, np.float64(eta))
     return cos_o, (fresnel * weight).mean(axis=1)
 
 
 @functools.lru_cache(maxsize=128)
-def _ggx_schlick_edge_table(alpha, count=ALBEDO_GRID_SIZE, strata=48):
-    """(cos_o grid, E5 (count,)): the albedo of a GGX lobe with "Fresnel" (1 - wo.h)^5, Schlick's edge term."""
+def _ggx_energy_tables(alpha, count=ALBEDO_GRID_SIZE, strata=48):
+    """(cos_o grid, E (count,), E5 (count,)) from one quadrature: the albedo of a GGX lobe with F = 1, and
+    with "Fresnel" (1 - wo.h)^5, Schlick's edge term."""
     cos_o, cos_oh, weight = _ggx_albedo_quadrature(alpha, count, strata)
-    return cos_o, ((1.0 - cos_oh) ** 5 * weight).mean(axis=1)
+    return cos_o, weight.mean(axis=1), ((1.0 - cos_oh) ** 5 * weight).mean(axis=1)
 
 
 def ggx_schlick_edge_albedo(cos_o, alpha):
     """E5(cos_o): with ggx_albedo E, a GGX lobe with Schlick's Fresnel of F0 has the albedo F0 E + (1 - F0) E5
     (Schlick is linear in F0), so one pair of tables serves every colour of a rough metal."""
-    grid, albedo = _ggx_schlick_edge_table(float(alpha))
-    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
+    grid, _, edge = _ggx_energy_tables(float(alpha))
+    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, edge).astype(np.float32)
 
 
 def ggx_dielectric_albedo(cos_o, alpha, eta, schlick=False):
@@ -215,14 +215,14 @@ def ggx_dielectric_albedo(cos_o, alpha, eta, schlick=False):
 def ggx_albedo(cos_o, alpha):
     """Directional albedo E(cos_o) of a GGX reflection lobe with F = 1: what single scattering keeps of
     the light from wo; the rest (1 - E) is light that bounces between microfacets more than once."""
-    grid, albedo = _ggx_dielectric_albedo_table(float(alpha), None, False)
+    grid, albedo, _ = _ggx_energy_tables(float(alpha))
     return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
 
 
 @functools.lru_cache(maxsize=128)
 def ggx_average_albedo(alpha):
     """E_avg = 2 * integral of E(mu) mu dmu over [0, 1]: the hemispherical average of ggx_albedo."""
-    grid, albedo = _ggx_dielectric_albedo_table(float(alpha), None, False)
+    grid, albedo, _ = _ggx_energy_tables(float(alpha))
     integrand = 2.0 * albedo * grid
     return float(np.sum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(grid)))
 

@@ -74,8 +74,8 @@ def joint(groups, strata, count, per_sample, purpose, keys):
     in every cell. With the samples on a grid of (Sc, Sr) and each one's points on (Pc, Pr), the grid has
     Pc Sc columns and Pr Sr rows, and sample (sx, sy) puts its point (kx, ky) into column kx Sc + sx, row
     ky Sr + sy: each sample's own points are spread over the whole square too (one per block of Sc x Sr
-    cells), so a single sample is already a fair estimate and the adaptive test (which compares samples)
-    is not set off by which corner of a light one sample happened to get. Which sample gets which cells
+    cells), so a single sample is already a fair estimate (below Samples 4 the adaptive test compares
+    single samples). Which sample gets which cells
     is rotated per pixel by whole columns and rows, so neighbouring pixels do not repeat the pattern. (A
     fractional, Cranley-Patterson shift wraps one column and one row of cells around the square's edges;
     on a light or a hemisphere, which do not wrap, their points then spread over the whole domain:
