@@ -68,6 +68,12 @@ def _exponent(small, large, key):
     return math.log(large["render_seconds"] / small["render_seconds"]) / math.log(large[key] / small[key])
 
 
+def _added_per_triangle(large, small, value, start):
+    """Bytes per triangle that record `large` added (its `value` minus its `start`, MB) more than `small` did."""
+    grown = (large[value] - large[start]) - (small[value] - small[start])
+    return grown * 2**20 / (large["triangles"] - small["triangles"])
+
+
 def targets(records):
     """The issue's targets, one line each, with the numbers and met / MISSED."""
     named = _by_name(records)
@@ -118,8 +124,7 @@ def targets(records):
         beyond = per_triangle - EMBREE_BVH_BYTES_PER_TRIANGLE
         # The same difference of what the render itself added (peak minus RSS before it): Blender's own mesh,
         # which exists before the render starts, drops out.
-        grown = ((full["peak_rss_mb"] - full["rss_before_render_mb"]) - (empty["peak_rss_mb"] - empty["rss_before_render_mb"]))
-        render_beyond = grown * 2**20 / (full["triangles"] - empty["triangles"]) - EMBREE_BVH_BYTES_PER_TRIANGLE
+        render_beyond = _added_per_triangle(full, empty, "peak_rss_mb", "rss_before_render_mb") - EMBREE_BVH_BYTES_PER_TRIANGLE
         lines.append(f"bytes/triangle beyond Embree's BVH: {beyond:.0f} (peak RSS {per_triangle:.0f} B/tri between "
                      f"glass_sphere_1m and glass_sphere_0, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}; includes Blender's "
                      f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}; "
@@ -129,22 +134,17 @@ def targets(records):
             # glass_sphere_0 has no glass sphere at all, so the difference above also holds the rays the glass
             # adds to every tile (independent of its triangles); glass_sphere_10k traces the same rays.
             small = named["glass_sphere_10k"]
-            grown = ((full["peak_rss_mb"] - full["rss_before_render_mb"])
-                     - (small["peak_rss_mb"] - small["rss_before_render_mb"]))
-            same_rays = grown * 2**20 / (full["triangles"] - small["triangles"]) - EMBREE_BVH_BYTES_PER_TRIANGLE
+            same_rays = (_added_per_triangle(full, small, "peak_rss_mb", "rss_before_render_mb")
+                         - EMBREE_BVH_BYTES_PER_TRIANGLE)
             lines.append(f"  the same against glass_sphere_10k (same glass sphere, same rays; what the render adds): "
                          f"{same_rays:.0f} bytes/triangle beyond Embree's BVH")
             if full.get("engine_peak_rss_mb") is not None and small.get("engine_peak_rss_mb") is not None:
                 # The engine's own numbers: from the moment its render() starts (Blender has evaluated its
                 # render copy of the scene, which Cycles makes too) to its own peak, export and trace.
-                def added(record, peak):
-                    return record[peak] - record["engine_rss_start_mb"]
-                triangles = full["triangles"] - small["triangles"]
-                engine = ((added(full, "engine_peak_rss_mb") - added(small, "engine_peak_rss_mb")) * 2**20 / triangles
-                          - EMBREE_BVH_BYTES_PER_TRIANGLE)
-                export = (added(full, "engine_export_peak_rss_mb") - added(small, "engine_export_peak_rss_mb")) * 2**20 / triangles
-                kept = ((full["engine_rss_exported_mb"] - full["engine_rss_start_mb"])
-                        - (small["engine_rss_exported_mb"] - small["engine_rss_start_mb"])) * 2**20 / triangles
+                start = "engine_rss_start_mb"
+                engine = _added_per_triangle(full, small, "engine_peak_rss_mb", start) - EMBREE_BVH_BYTES_PER_TRIANGLE
+                export = _added_per_triangle(full, small, "engine_export_peak_rss_mb", start)
+                kept = _added_per_triangle(full, small, "engine_rss_exported_mb", start)
                 lines.append(f"  what Whitted itself adds (its render's peak from when it starts, glass_sphere_1m minus "
                              f"glass_sphere_10k): {engine:.0f} bytes/triangle beyond Embree's BVH (target <= "
                              f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
