@@ -45,7 +45,11 @@ def _evaluate(mesh):
                           None)
         if normals is not None and len(normals):
             normals[0].vector[0]
-    last_export_stats["blender_evaluation_seconds"] += time.perf_counter() - started
+    _add_evaluation_seconds(time.perf_counter() - started)
+
+
+def _add_evaluation_seconds(seconds):
+    last_export_stats["blender_evaluation_seconds"] = last_export_stats.get("blender_evaluation_seconds", 0.0) + seconds
 
 
 def export_scene(depsgraph, report):
@@ -57,10 +61,7 @@ def export_scene(depsgraph, report):
     last_export_stats["blender_evaluation_seconds"] = 0.0
     camera = export_camera(depsgraph, report)
     table = MaterialTable(report)
-    try:
-        mesh = export_meshes(depsgraph, table, report)
-    finally:
-        _evaluated.clear()
+    mesh = export_meshes(depsgraph, table, report)
     lights = export_lights(depsgraph, report)
     world = export_world(depsgraph, report)
     return tracer.Scene(mesh=mesh, materials=table.materials(), camera=camera, lights=lights, world=world,
@@ -471,6 +472,13 @@ def export_meshes(depsgraph, table, report, cache=None, coordinates=None):
     bytes a triangle) are exported only when a texture reads them; coordinates={"uvs": True,
     "generated": True} exports them regardless.
     """
+    try:
+        return _export_meshes(depsgraph, table, report, cache, coordinates)
+    finally:
+        _evaluated.clear()      # mesh pointers are only meaningful within one export
+
+
+def _export_meshes(depsgraph, table, report, cache, coordinates):
     cache = MeshCache() if cache is None else cache
     batch = _Batch(cache)
     mesh_like = {}          # original object pointer -> (evaluated object, matrix) for the to_mesh fallback
@@ -528,8 +536,7 @@ def _mesh_of(obj):
     makes Blender build it: that time goes to last_export_stats["blender_evaluation_seconds"]."""
     started = time.perf_counter()
     data = obj.data
-    if "blender_evaluation_seconds" in last_export_stats:
-        last_export_stats["blender_evaluation_seconds"] += time.perf_counter() - started
+    _add_evaluation_seconds(time.perf_counter() - started)
     return data if obj.type == "MESH" and isinstance(data, bpy.types.Mesh) else None
 
 
