@@ -50,6 +50,7 @@ class Accelerator:
         self.empty = len(keep) == self.dropped
         del keep
         self._lock = threading.Lock()
+        self._local = threading.local()   # this thread's share of `seconds`
         self.seconds = 0.0
         self.build_seconds = 0.0
         self.rays = 0
@@ -70,9 +71,15 @@ class Accelerator:
         self.build_seconds = time.perf_counter() - start
 
     def _account(self, start, count):
+        seconds = time.perf_counter() - start
+        self._local.seconds = self.thread_seconds() + seconds
         with self._lock:
-            self.seconds += time.perf_counter() - start
+            self.seconds += seconds
             self.rays += count
+
+    def thread_seconds(self):
+        """Seconds the calling thread has spent in this accelerator's queries so far."""
+        return getattr(self._local, "seconds", 0.0)
 
     def intersect(self, origins, directions, tfar):
         """Closest hits. origins, directions (n, 3) float32; tfar (n,) float32.

@@ -1124,18 +1124,40 @@ def _needs_refining(sample_color, samples, threshold):
     return edge | (error > threshold / 8.0)
 
 
+# What a render counts: rays by kind, and where the tiles' time went (thread-seconds: each tile runs on one
+# thread) between the camera samples' pass and adaptive supersampling's, each with its time in Embree.
+_COUNTS = ("primary_rays", "shadow_rays", "secondary_rays", "refined_pixels", "adaptive_rays",
+           "adaptive_primary_rays", "base_thread_seconds", "base_embree_thread_seconds",
+           "adaptive_thread_seconds", "adaptive_embree_thread_seconds")
+
+
+def _new_counts():
+    return dict.fromkeys(_COUNTS, 0)
+
+
+def _embree_thread_seconds(ctx):
+    return ctx.accel.thread_seconds() + (ctx.probe.thread_seconds() if ctx.probe is not None else 0.0)
+
+
+def _ray_total(counts):
+    return counts["primary_rays"] + counts["shadow_rays"] + counts["secondary_rays"]
+
+
 def _render_tile(ctx, x0, y0, width, height, region):
     """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult."""
     settings = ctx.settings
     passes = settings.depth_pass or settings.normal_pass
     spp = settings.samples * settings.samples
     pixels = width * height
-    counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
+    counts = _new_counts()
     frame_width = ctx.scene.camera.width
     px, py, _, keys, groups = pixel_samples(x0, y0, width, height, settings.samples, settings.filter_width,
                                             frame_width)
     budget = _Budget(settings.light_samples, settings.env_samples, settings.glossy_samples, spp)
+    started, embree = time.perf_counter(), _embree_thread_seconds(ctx)
     color, coverage, depth, normal = _trace(ctx, px, py, keys, groups, counts, passes, budget)
+    counts["base_thread_seconds"] += time.perf_counter() - started
+    counts["base_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
     sample_color = color.reshape(pixels, spp, 3)
     total = sample_color.sum(axis=1)
     total_coverage = coverage.reshape(pixels, spp).sum(axis=1)
@@ -1159,7 +1181,12 @@ def _render_tile(ctx, x0, y0, width, height, region):
             # (an HDRI keeps two world rays, one per sampling technique, so the sun is still found)
             world = min(settings.env_samples, 1 if ctx.environment_sampler is None else 2)
             refined = _Budget(1, world, min(settings.glossy_samples, 1), extra)
+            started, embree, rays = time.perf_counter(), _embree_thread_seconds(ctx), _ray_total(counts)
             color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, groups, counts, False, refined)
+            counts["adaptive_thread_seconds"] += time.perf_counter() - started
+            counts["adaptive_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
+            counts["adaptive_rays"] += _ray_total(counts) - rays
+            counts["adaptive_primary_rays"] += len(rx)
             total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
             total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)
             weight[refine] += extra
@@ -1210,7 +1237,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     depth = np.full((height, width), BACKGROUND_DEPTH, np.float32) if settings.depth_pass and keep_image else None
     normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass and keep_image else None
     tiles = tiles_of(region, settings.tile_size)
-    counts = {"primary_rays": 0, "shadow_rays": 0, "secondary_rays": 0, "refined_pixels": 0}
+    counts = _new_counts()
     threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
     cancelled = False
     done = 0
@@ -1253,7 +1280,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
                 cancelled = True
                 ctx.cancel_event.set()
     stats = dict(counts)
-    stats["rays"] = counts["primary_rays"] + counts["shadow_rays"] + counts["secondary_rays"]
+    stats["rays"] = _ray_total(counts)
     stats["render_seconds"] = time.perf_counter() - started
     # Wall time inside embreex: building the BVH, plus the queries' thread-seconds spread over the
     # threads that ran them.

@@ -107,6 +107,10 @@ def main():
         "embree_seconds": stats["embree_seconds"],
         "embree_thread_seconds": stats["embree_thread_seconds"],   # the queries, summed over threads
         "embree_build_seconds": stats["embree_build_seconds"],     # building the BVH (in embree_seconds)
+        # the tiles' thread-seconds and their Embree share, camera samples' pass and adaptive supersampling's
+        **{key: stats.get(key) for key in ("base_thread_seconds", "base_embree_thread_seconds",
+                                           "adaptive_thread_seconds", "adaptive_embree_thread_seconds",
+                                           "adaptive_primary_rays", "adaptive_rays")},
         "export_seconds": stats["export_seconds"],
         # of it, Blender building what it builds lazily of the evaluated meshes (a Subdivision's result,
         # loop triangles, normals) on their first read

@@ -25,6 +25,7 @@ COLUMNS = [
     ("render s", lambda r: f"{r['render_seconds']:.2f}"),
     ("embree s", lambda r: f"{r['embree_seconds']:.2f}"),
     ("render/embree", lambda r: f"{ratio(r):.1f}"),
+    ("adaptive", lambda r: "-" if r.get("adaptive_thread_seconds") is None else f"{_adaptive_share(r):.0%}"),
     ("whitted s", lambda r: f"{r['whitted_wall_seconds']:.1f}"),
     ("cycles64 s", lambda r: "-" if r["cycles_seconds"] is None else f"{r['cycles_seconds']:.1f}"),
     ("peak MB", lambda r: f"{r['peak_rss_mb']:.0f}"),
@@ -46,6 +47,22 @@ def machine():
 
 def ratio(record):
     return record["render_seconds"] / max(record["embree_seconds"], 1e-9)
+
+
+def _pass_ratio(record, name):
+    """Thread-seconds of one pass of the tiles ('base' or 'adaptive') over its thread-seconds in Embree."""
+    return record[f"{name}_thread_seconds"] / max(record[f"{name}_embree_thread_seconds"], 1e-9)
+
+
+def _pass_split(record):
+    adaptive = f"{_pass_ratio(record, 'adaptive'):.1f}" if record["adaptive_thread_seconds"] else "-"
+    return (f"{_pass_ratio(record, 'base'):.1f} | {adaptive}, {_adaptive_share(record):.0%} of the time, "
+            f"{record['adaptive_primary_rays'] / max(record['primary_rays'], 1):.0%} of camera rays")
+
+
+def _adaptive_share(record):
+    tiles = record["base_thread_seconds"] + record["adaptive_thread_seconds"]
+    return record["adaptive_thread_seconds"] / max(tiles, 1e-9)
 
 
 def table(records, markdown=False):
@@ -87,6 +104,11 @@ def targets(records):
             value = ratio(named[name])
             lines.append(f"render/embree on {name}: {value:.1f} (target <= {TARGET_EMBREE_RATIO}, aim "
                          f"{AIM_EMBREE_RATIO}): {verdict(value <= TARGET_EMBREE_RATIO)}")
+    split = [r for r in records if r.get("adaptive_thread_seconds") is not None]
+    if split:
+        lines.append("  the tiles' thread-seconds over their Embree thread-seconds, camera samples' pass | adaptive "
+                     "supersampling's, and the adaptive pass's share of the tiles' time and of the camera rays:")
+        lines.extend(f"    {r['scene']}: {_pass_split(r)}" for r in split)
     others = [r for r in records if r["scene"] not in ("glass_sphere_1m", "glass_suzanne_1m")]
     if others:
         lines.append("render/embree elsewhere: " + ", ".join(f"{r['scene']} {ratio(r):.1f}" for r in others))

@@ -37,6 +37,14 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     # wall time in embreex: the BVH build plus the queries' thread-seconds shared among the threads
     assert 0 < record["embree_build_seconds"] < record["embree_seconds"]
     assert record["embree_seconds"] <= record["embree_build_seconds"] + record["embree_thread_seconds"] + 1e-9
+    # the tiles' time split between the camera samples' pass and adaptive supersampling's, Embree's share
+    # of each adding up to all the queries' thread-seconds
+    for name in ("base", "adaptive"):
+        assert 0 <= record[f"{name}_embree_thread_seconds"] <= record[f"{name}_thread_seconds"], (name, record)
+    assert math.isclose(record["base_embree_thread_seconds"] + record["adaptive_embree_thread_seconds"],
+                        record["embree_thread_seconds"], rel_tol=1e-6)
+    assert 0 <= record["adaptive_primary_rays"] < record["primary_rays"]
+    assert record["adaptive_primary_rays"] <= record["adaptive_rays"] < record["rays"]
     assert record["peak_rss_mb"] >= record["rss_before_render_mb"] > 50
     assert record["cycles_samples"] == 1
     for image in (record["whitted_image"], record["cycles_image"]):

@@ -58,6 +58,23 @@ def test_a_region_renders_the_same_pixels_as_the_full_frame_whatever_the_tiles()
     assert part.tobytes() == full[7:40, 13:61].tobytes()
 
 
+def test_stats_split_the_tiles_time_between_the_camera_samples_and_adaptive_supersampling():
+    scene = classic_scene(width=64, height=48)
+    stats = render(scene, Settings(samples=2, tile_size=16, threads=2)).stats
+    # every adaptive camera ray is also a primary ray, with the rays it spawns among all the rays
+    assert 0 < stats["adaptive_primary_rays"] == stats["refined_pixels"] * 8 * 8 < stats["primary_rays"]
+    assert stats["adaptive_primary_rays"] < stats["adaptive_rays"] < stats["rays"]
+    # each pass's Embree thread-seconds lie inside its own, and together are all the queries'
+    for name in ("base", "adaptive"):
+        assert 0 < stats[f"{name}_embree_thread_seconds"] < stats[f"{name}_thread_seconds"]
+    assert stats["base_embree_thread_seconds"] + stats["adaptive_embree_thread_seconds"] == pytest.approx(
+        stats["embree_thread_seconds"], rel=1e-9)
+    off = render(scene, Settings(samples=2, tile_size=16, adaptive_threshold=0)).stats
+    assert off["adaptive_primary_rays"] == off["adaptive_rays"] == off["refined_pixels"] == 0
+    assert off["adaptive_thread_seconds"] == off["adaptive_embree_thread_seconds"] == 0
+    assert off["primary_rays"] == 64 * 48 * 4
+
+
 def test_cancel_stops_promptly_and_keeps_finished_tiles():
     scene = classic_scene(width=640, height=480)
     tiles = []
