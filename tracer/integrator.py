@@ -73,13 +73,18 @@ class RenderResult:
 class _Rays:
     """A batch of rays, structure of arrays."""
     __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key", "group",
-                 "stratum")
+                 "stratum", "escape")
 
-    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key, group, stratum):
+    def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key, group, stratum,
+                 escape=None):
         self.origin = origin            # (n, 3) float32
         self.direction = direction      # (n, 3) float32 unit
         self.tmax = tmax                # (n,) float32
         self.throughput = throughput    # (n, 3) float32
+        # (n, 3) float32 or None (= throughput): the weight of the light the ray itself finds, the world
+        # where it escapes and the emission of the surface it hits; it differs from throughput on glossy rays
+        # of diffuse surfaces, whose light from other surfaces Cycles cuts (_closure_cut)
+        self.escape = escape
         self.pixel = pixel              # (n,) int32 pixel inside the tile
         self.depth = depth              # (n,) int32 specular bounces so far
         self.camera = camera            # (n,) bool: reached straight from the camera (alpha pass-through only)
@@ -96,16 +101,27 @@ class _Rays:
     def __len__(self):
         return len(self.pixel)
 
+    @property
+    def direct(self):
+        """The weight of the light the ray itself finds (escape, or throughput where that is the same)."""
+        return self.throughput if self.escape is None else self.escape
+
     def take(self, index):
         # np.take gathers rows of (n, 3) arrays several times faster than fancy indexing (numpy 1.26)
-        return _Rays(*(np.take(getattr(self, name), index, axis=0) for name in self.__slots__))
+        return _Rays(*(None if getattr(self, name) is None else np.take(getattr(self, name), index, axis=0)
+                       for name in self.__slots__))
 
     @staticmethod
     def concatenate(batches):
         batches = [b for b in batches if len(b)]
         if not batches:
             return None
-        return _Rays(*(np.concatenate([getattr(b, name) for b in batches]) for name in _Rays.__slots__))
+        parts = {name: [getattr(b, name) for b in batches] for name in _Rays.__slots__}
+        if all(e is None for e in parts["escape"]):
+            parts["escape"] = None
+        else:
+            parts["escape"] = [b.direct for b in batches]
+        return _Rays(*(None if value is None else np.concatenate(value) for value in parts.values()))
 
 
 class _Context:
@@ -679,11 +695,10 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     # The dielectric layer reflects what the diffuse base then does not get.
     diffuse = scale_rows(diffuse, alpha * np.maximum(1.0 - layer, 0.0))
 
-    radiance = np.zeros((n, 3), np.float32) if ctx.env_sampling else diffuse * ctx.ambient
+    if not ctx.env_sampling:
+        color.add(rays.pixel, diffuse * ctx.ambient * throughput)
     if ctx.has_emission:
-        radiance += alpha[:, None] * emission
-    if ctx.has_emission or not ctx.env_sampling:
-        color.add(rays.pixel, radiance * throughput)
+        color.add(rays.pixel, alpha[:, None] * emission * rays.direct)
 
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, f, color,
                   counts, budget)
@@ -713,7 +728,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
             metal_part = np.where(rough[:, None], metal_color * metal_albedo, 0.0)
         spawned.append(_glossy_rays(ctx, hits, np.flatnonzero(glossy), reflect_throughput, glossy_alpha,
                                     budget, coat_color * (coat / np.maximum(coat_weight, 1e-30))[:, None],
-                                    coat_color, coat_ior, metal_part, metal_color, metal))
+                                    coat_color, coat_ior, metal_part, metal_color, metal,
+                                    diffuse=diffuse, reflectance=reflectance))
     if len(glass):
         refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
         candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
@@ -757,19 +773,20 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         weight = throughput[through] * transparent[through]
         ok = _max3(weight) >= minimum
         through, weight = through[ok], weight[ok]
+        escape = None if rays.escape is None else rays.escape[through] * transparent[through]
         spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
                              weight, rays.pixel[through], rays.depth[through], rays.camera[through],
                              rays.cover[through] * (1.0 - alpha[through]),
-                             *rays.children(through, sampling.BRANCH_THROUGH)))
+                             *rays.children(through, sampling.BRANCH_THROUGH), escape))
     return _Rays.concatenate(spawned), hits, alpha
 
 
-def _spawn(rays, index, origin, direction, throughput, depth, children):
+def _spawn(rays, index, origin, direction, throughput, depth, children, escape=None):
     """New secondary rays (not camera rays) for rows `index` of a batch; children: rays.children(...)."""
     count = len(index)
     return _Rays(origin, direction.astype(np.float32), np.full(count, np.inf, np.float32),
                  throughput.astype(np.float32), rays.pixel[index], depth, np.zeros(count, bool),
-                 np.zeros(count, np.float32), *children)
+                 np.zeros(count, np.float32), *children, None if escape is None else escape.astype(np.float32))
 
 
 def _per_material_table(grid, tables, materials, cos):
@@ -813,14 +830,15 @@ def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
 
 
 def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coat_part, coat_color, coat_ior,
-                 metal_part=None, metal_color=None, metal_f0=None):
+                 metal_part=None, metal_color=None, metal_f0=None, diffuse=None, reflectance=None):
     """Distributed reflection over the GGX lobe: budget.glossy_samples rays at camera hits, one deeper down,
     their microfacet normals stratified jointly over the pixel's camera samples (sampling.joint).
 
     reflect_throughput (n, 3) holds every lobe at its reflectance towards the viewer; of it, coat_part is
     the dielectric layer's (coat_color x its albedo), which each ray replaces by coat_color x F(wo.h), and
     metal_part (if given) a rough metal's (metal_color x its albedo), replaced by metal_color x Schlick's
-    F(wo.h) with F0 metal_f0.
+    F(wo.h) with F0 metal_f0. diffuse, reflectance (n, 3): the hits' diffuse albedo and specular
+    reflectance, for the light Cycles' closure selection lets through these rays (_closure_cut).
     """
     rays = hits.rays
     samples = budget.glossy_samples
@@ -857,8 +875,50 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     if metal_part is not None:
         lobes += metal_color[rows] * optics.fresnel_schlick(cos_oh, np.take(metal_f0, rows, axis=0)) - metal_part[rows]
     throughput = lobes * weight[:, None]
+    escape = None
+    if diffuse is not None:
+        cut = _closure_cut(diffuse[rows], reflectance[rows], rays.throughput[rows], np.maximum(cos_i[keep], 1e-6),
+                           cos_h[keep], cos_o[keep], np.maximum(cos_oh, 1e-6), a2[keep], share[keep])
+        if cut is not None:
+            factor, bleed, cut_rows = cut
+            escape = throughput.copy()
+            throughput[cut_rows] = throughput[cut_rows] * factor[:, None] + bleed
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
-                  tuple(child[keep] for child in children))
+                  tuple(child[keep] for child in children), escape)
+
+
+def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, cos_oh, a2, share):
+    """What Cycles' one-closure-per-bounce sampling with Diffuse Bounces 0 leaves of the light that glossy
+    rays of diffuse-and-glossy surfaces (a Principled base under a rough specular layer) bring from other
+    surfaces. At such a hit Cycles picks the glossy closure with probability p_g (its share of the closures'
+    albedo) or the diffuse one, draws the bounce from the picked closure and weighs it by both BSDFs over
+    p_g pdf_g + p_d pdf_d; the diffuse-picked paths then stop at the bounce limit. In expectation the glossy
+    rays' light from surfaces comes in weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d), and the diffuse BSDF
+    adds f_d cos w_g along them (the floor next to an object takes its colour), w_g = p_g pdf_g / (p_g pdf_g
+    + p_d pdf_d) with Cycles' pdfs (pdf_g of its visible-normal sampling). Whitted's glossy rays are drawn
+    by D(h) cos(h) instead, so that part is divided by that pdf. The world and emitters the rays reach
+    directly are Cycles' direct light, uncut (_Rays.escape).
+
+    Rows (m,) of the glossy rays with their hit's diffuse albedo (m, 3) and specular reflectance (m, 3)
+    (both already x alpha), the hit's throughput (m, 3), and the ray's cos_i, cos_h, cos_o, |wo.h|,
+    alpha^2 and share (1 / rays per hit). Returns (w_g (k,), the diffuse part (k, 3), rows (k,)) for the
+    rays of surfaces with both closures, or None when there are none.
+    """
+    albedo_d, albedo_g = diffuse.mean(axis=1), reflectance.mean(axis=1)
+    rows = np.flatnonzero((albedo_d > 0) & (albedo_g > 0))
+    if not len(rows):
+        return None
+    p_g = albedo_g[rows] / (albedo_g[rows] + albedo_d[rows])
+    a2, cos_h, cos_o, cos_i, cos_oh = a2[rows], cos_h[rows], cos_o[rows], cos_i[rows], cos_oh[rows]
+    distribution = a2 / (np.pi * (cos_h * cos_h * (a2 - 1.0) + 1.0) ** 2)
+    # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o), and Whitted's own
+    pdf_g = distribution / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
+    pdf_drawn = distribution * cos_h / (4.0 * cos_oh)
+    pdf_d = cos_i / np.pi
+    factor = p_g * pdf_g / np.maximum(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
+    bleed = diffuse[rows] * throughput[rows] * (pdf_d * factor / np.maximum(pdf_drawn, 1e-30)
+                                                * share[rows]).astype(np.float32)[:, None]
+    return factor.astype(np.float32), bleed.astype(np.float32), rows
 
 
 def _transmittance(ctx, origins, directions, distances):
@@ -1069,7 +1129,7 @@ def _trace(ctx, px, py, keys, groups, counts, passes, budget):
         missed = triangle < 0
         escaped = np.flatnonzero(missed)
         if len(escaped):
-            light = world_radiance(scene.world, rays.direction[escaped]) * rays.throughput[escaped]
+            light = world_radiance(scene.world, rays.direction[escaped]) * rays.direct[escaped]
             camera = rays.camera[escaped]
             if settings.film_transparent:
                 light[camera] = 0

@@ -8,6 +8,7 @@ On failure the three images and the FLIP heatmap are written to out/test-artifac
 import pathlib
 import sys
 
+import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -112,3 +113,69 @@ def test_whitted_is_closer_to_cycles_than_cycles_64(renders, name):
     if images["flip_whitted"] > images["flip_low"]:
         path = write_artifacts(name, images)
         pytest.fail(f"{numbers(name, images)}; images: {path}")
+
+
+# -- Cycles' closure selection on diffuse-and-glossy surfaces -------------------------------------------
+
+def _wall_scene(sky):
+    """A rough Principled floor (red base under its specular layer, roughness 0.4) before a white wall,
+    64 x 48: in a black world with the wall lit by a low sun from the camera's side (the floor gets little
+    direct light), or under a blue sky and no light."""
+    import bpy
+    import scenes
+
+    scene = scenes._new_scene(64, 48)
+
+    def principled(nodes, links):
+        node = nodes.new("ShaderNodeBsdfPrincipled")
+        node.inputs["Base Color"].default_value = (0.8, 0.25, 0.1, 1)
+        node.inputs["Roughness"].default_value = 0.4
+        return node
+
+    scenes.floor(scenes._material("Floor", principled), size=10.0)
+    bpy.ops.mesh.primitive_plane_add(size=1.0, location=(0, 1.5, 1.0), rotation=(1.5708, 0, 0))
+    wall = bpy.context.active_object
+    wall.scale = (4.0, 2.0, 1.0)
+    wall.data.materials.append(scenes.diffuse("Wall", (0.8, 0.8, 0.8)))
+    if sky:
+        scenes.world_color(scene, (0.3, 0.5, 0.9))
+    else:
+        scenes.light(scene, "SUN", (0, -5, 1), 3.0, target=(0, 0, 0.8))
+        scenes.world_color(scene, (0, 0, 0))
+    scenes.camera(scene, (0, -4, 1.0), (0, 0.5, 0.3), lens=35.0)
+    return scene
+
+
+@pytest.mark.parametrize("sky", [False, True], ids=["sunlit wall", "sky"])
+def test_glossy_rays_of_a_diffuse_floor_carry_what_cycles_closure_selection_leaves(whitted, tmp_path, monkeypatch,
+                                                                                   sky):
+    # With Diffuse Bounces 0, Cycles picks one closure per bounce: the floor's light from the wall comes
+    # only through glossy-picked bounces, weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d) and carrying the
+    # diffuse BSDF too (integrator._closure_cut); the sky the glossy rays reach is direct light, all of it
+    # (_Rays.escape). The floor in the lower half of the frame (the wall's reflection) is compared channel by
+    # channel with Cycles at 1024 samples. Measured: within 0.3 % in both; the plain glossy reflection
+    # is off by up to 6.5 % (sunlit wall), cutting the sky's light too by up to 5.1 % (sky).
+    import bpy
+    import engines
+    import importlib
+
+    integrator = importlib.import_module("bl_ext.user_default.whitted.tracer.integrator")
+    scene = _wall_scene(sky)
+
+    def floor_mean(name):
+        engines.render_exr(bpy, scene, tmp_path / f"{name}.exr")
+        return engines.read_exr(tmp_path / f"{name}.exr")[24:, :, :3].mean(axis=(0, 1))
+
+    engines.use_cycles(scene, 1024)
+    reference = floor_mean("cycles")
+    engines.use_whitted(scene)
+    ratio = floor_mean("whitted") / reference
+    with monkeypatch.context() as patch:
+        if sky:     # the sky's light weighed like light from surfaces
+            patch.setattr(integrator._Rays, "direct", property(lambda rays: rays.throughput))
+        else:       # the glossy rays' light from surfaces weighed in full, as without the cut
+            patch.setattr(integrator, "_closure_cut", lambda *arguments: None)
+        plain = floor_mean("plain") / reference
+    print(f"Whitted / Cycles {ratio.round(4)}, plain {plain.round(4)}")
+    np.testing.assert_allclose(ratio, 1.0, atol=0.015)
+    assert np.max(np.abs(plain - 1.0)) > 0.04
