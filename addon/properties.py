@@ -38,7 +38,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         description="Soft shadows: N gives N x N shadow rays per camera sample towards each light with a size "
                     "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together. "
                     "Lights of radius or angle 0 cast hard shadows with one ray",
-        default=2, min=1, soft_max=8, max=32)
+        default=3, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",
         description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles. "

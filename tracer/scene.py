@@ -457,7 +457,7 @@ class Settings:
     normal_pass: bool = False
     film_transparent: bool = False
     border: tuple = (0.0, 0.0, 1.0, 1.0)  # (min_x, min_y, max_x, max_y) fractions, as Blender's border
-    light_samples: int = 2          # N: N x N shadow rays per camera sample to each light with a size (soft)
+    light_samples: int = 3          # N: N x N shadow rays per camera sample to each light with a size (soft)
     env_samples: int = 16           # occluded world-light rays per diffuse hit and camera sample; 0 = classic
     #                                 unoccluded ambient term
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
