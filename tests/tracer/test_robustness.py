@@ -75,6 +75,25 @@ def test_stats_split_the_tiles_time_between_the_camera_samples_and_adaptive_supe
     assert off["primary_rays"] == 64 * 48 * 4
 
 
+def test_rays_keep_their_escape_weight_through_take_and_concatenate():
+    from tracer.integrator import _Rays
+
+    def batch(n, escape):
+        keys = np.arange(n, dtype=np.uint32)
+        return _Rays(np.zeros((n, 3), np.float32), np.tile(np.float32([0, 0, 1]), (n, 1)),
+                     np.full(n, np.inf, np.float32), np.full((n, 3), 0.5, np.float32), np.arange(n, dtype=np.int32),
+                     np.zeros(n, np.int32), np.zeros(n, bool), np.zeros(n, np.float32), keys, keys,
+                     np.zeros(n, np.int32), escape)
+
+    plain, cut = batch(2, None), batch(3, np.full((3, 3), 0.9, np.float32))
+    assert plain.direct is plain.throughput and plain.take([1]).escape is None
+    assert _Rays.concatenate([plain, batch(1, None)]).escape is None
+    both = _Rays.concatenate([plain, cut])
+    # a batch without its own escape weight escapes with its throughput
+    np.testing.assert_allclose(both.direct[:, 0], [0.5, 0.5, 0.9, 0.9, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(both.take([4, 0]).direct[:, 0], [0.9, 0.5], rtol=1e-6)
+
+
 def test_cancel_stops_promptly_and_keeps_finished_tiles():
     scene = classic_scene(width=640, height=480)
     tiles = []
