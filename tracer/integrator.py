@@ -124,6 +124,43 @@ class _Rays:
         return _Rays(*(None if value is None else np.concatenate(value) for value in parts.values()))
 
 
+class _Emitters:
+    """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): corners,
+    edges, unit normals, areas, emitted radiance (x alpha), and the cumulative distribution by power
+    (area x luminance) the samples pick them by. Emission textures are not looked up here (their
+    triangles light with the material's plain emission colour)."""
+
+    def __init__(self, origin, edge_u, edge_v, radiance):
+        cross = np.cross(edge_u.astype(np.float64), edge_v.astype(np.float64))
+        double_area = np.linalg.norm(cross, axis=1)
+        self.origin, self.edge_u, self.edge_v = origin, edge_u, edge_v
+        self.normal = (cross / np.maximum(double_area, 1e-30)[:, None]).astype(np.float32)
+        self.area = (0.5 * double_area).astype(np.float32)
+        self.radiance = radiance.astype(np.float32)
+        power = self.area * np.maximum(_luminance(self.radiance), 0.0)
+        self.cdf = np.cumsum(power, dtype=np.float64)
+        self.cdf /= self.cdf[-1]
+        self.probability = (power / power.sum()).astype(np.float32)
+
+    @classmethod
+    def of(cls, scene):
+        """The scene's emitting triangles, or None when none emits (or all have zero area)."""
+        materials, mesh = scene.materials, scene.mesh
+        radiance = materials.emission * materials.alpha[:, None]
+        emitting = np.flatnonzero(_luminance(radiance) > 0)
+        triangles = np.flatnonzero(np.isin(mesh.material_index, emitting))
+        if not len(triangles):
+            return None
+        corners = mesh.vertices[mesh.triangles[triangles]].astype(np.float32)
+        edge_u, edge_v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+        area = 0.5 * np.linalg.norm(np.cross(edge_u, edge_v), axis=1)
+        keep = np.isfinite(area) & (area > 0)
+        if not np.any(keep):
+            return None
+        return cls(corners[keep, 0], edge_u[keep], edge_v[keep],
+                   radiance[mesh.material_index[triangles[keep]]])
+
+
 class _Context:
     """Everything tiles share, computed once per render."""
 
@@ -152,6 +189,7 @@ class _Context:
         self.camera_position = scene.camera.matrix[:3, 3].astype(np.float32)
         self.cancel_event = threading.Event()
         self.has_emission = bool(np.any(scene.materials.emission > 0))
+        self.emitters = _Emitters.of(scene) if self.has_emission else None
         self.has_alpha = bool(np.any(scene.materials.transparent_color > 0))
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
         self.environment_sampler = EnvironmentSampler(scene.world, world_image) \
@@ -702,6 +740,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, f, color,
                   counts, budget)
+    if ctx.emitters is not None:
+        _emitter_light(ctx, hits, diffuse, color, counts, budget)
     if ctx.env_sampling:
         _world_light(ctx, hits, diffuse, color, counts, budget)
 
@@ -1000,6 +1040,53 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, 
         lit = np.flatnonzero(_max3(visible) > 0 if visible.shape[1] == 3 else visible[:, 0] > 0)
         color.add(np.concatenate(pixels)[lit], _shadowed(np.take(np.concatenate(contributions), lit, axis=0),
                                                          np.take(visible, lit, axis=0)))
+
+
+def _emitter_light(ctx, hits, diffuse, color, counts, budget):
+    """Diffuse light from emissive triangles (both sides emit), behind shadow rays: N x N points per hit
+    and camera sample (Light Samples), jointly stratified over the pixel, the triangle picked by power and
+    the point uniformly on it. Only the diffuse closure takes it: glossy and mirror rays that hit an emitter
+    see its emission themselves (each lobe counted once, as Cycles' direct light sums to)."""
+    emitters, rays = ctx.emitters, hits.rays
+    receiving = np.flatnonzero(_max3(diffuse) > 0)
+    if not len(receiving):
+        return
+    per_hit = budget.light_samples * budget.light_samples
+    uv = sampling.joint(rays.group[receiving], rays.stratum[receiving], budget.strata, per_hit, sampling.EMITTER,
+                        rays.key[receiving])
+    rows = np.repeat(receiving, per_hit)
+    # the first coordinate picks the triangle by power and, rescaled inside its interval, places the point
+    u = uv[:, 0].astype(np.float64)
+    chosen = np.minimum(np.searchsorted(emitters.cdf, u, side="right"), len(emitters.cdf) - 1)
+    low = np.where(chosen > 0, emitters.cdf[np.maximum(chosen - 1, 0)], 0.0)
+    within = np.clip((u - low) / np.maximum(emitters.cdf[chosen] - low, 1e-300), 0.0, 1.0).astype(np.float32)
+    root = np.sqrt(within)
+    point = (np.take(emitters.origin, chosen, axis=0) + scale_rows(np.take(emitters.edge_u, chosen, axis=0),
+                                                                    root * (1.0 - uv[:, 1]))
+             + scale_rows(np.take(emitters.edge_v, chosen, axis=0), root * uv[:, 1]))
+    to_point = point - np.take(hits.position, rows, axis=0)
+    distance = np.sqrt(optics.dot(to_point, to_point))
+    direction = scale_rows(to_point, 1.0 / np.maximum(distance, 1e-30))
+    cos_s = optics.dot(np.take(hits.smooth_normal, rows, axis=0), direction)
+    cos_l = np.abs(optics.dot(np.take(emitters.normal, chosen, axis=0), direction))
+    lit = np.flatnonzero((cos_s > 0) & (cos_l > 1e-6) & (distance > 0))
+    if not len(lit):
+        return
+    rows, chosen, direction, distance = rows[lit], chosen[lit], direction[lit], distance[lit]
+    # radiance x cos_s cos_l / (distance^2 pdf_area), pdf_area = probability / area, shared by the points
+    weight = (cos_s[lit] * cos_l[lit] * np.take(emitters.area, chosen) / np.take(emitters.probability, chosen)
+              / np.maximum(distance * distance, 1e-30) / (np.pi * per_hit)).astype(np.float32)
+    contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0)
+                              * np.take(emitters.radiance, chosen, axis=0), weight)
+    if not ctx.settings.shadows:
+        color.add(rays.pixel[rows], contribution)
+        return
+    ctx.check_cancel()
+    # the shadow ray stops short of the emitter's own surface
+    reach = (distance * (1 - 1e-4) - 2 * hits.offset[rows]).astype(np.float32)
+    visible = _transmittance(ctx, hits.shadow_origins(rows, direction), direction, reach)
+    counts["shadow_rays"] += len(rows)
+    color.add(rays.pixel[rows], _shadowed(contribution, visible))
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):

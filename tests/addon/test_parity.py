@@ -119,10 +119,11 @@ def test_whitted_is_closer_to_cycles_than_cycles_64(renders, name):
 
 # -- Cycles' closure selection on diffuse-and-glossy surfaces -------------------------------------------
 
-def _wall_scene(sky):
+def _wall_scene(lighting):
     """A rough Principled floor (red base under its specular layer, roughness 0.4) before a white wall,
-    64 x 48: in a black world with the wall lit by a low sun from the camera's side (the floor gets little
-    direct light), or under a blue sky and no light."""
+    64 x 48, lit three ways: "sunlit", the wall lit by a low sun from the camera's side in a black world
+    (the floor gets little direct light); "sky", a blue sky and no light; "emitting", the wall an Emission
+    shader in a black world."""
     import bpy
     import scenes
 
@@ -134,35 +135,43 @@ def _wall_scene(sky):
         node.inputs["Roughness"].default_value = 0.4
         return node
 
+    def emission(nodes, links):
+        node = nodes.new("ShaderNodeEmission")
+        node.inputs["Strength"].default_value = 1.0
+        return node
+
     scenes.floor(scenes._material("Floor", principled), size=10.0)
     bpy.ops.mesh.primitive_plane_add(size=1.0, location=(0, 1.5, 1.0), rotation=(1.5708, 0, 0))
     wall = bpy.context.active_object
     wall.scale = (4.0, 2.0, 1.0)
-    wall.data.materials.append(scenes.diffuse("Wall", (0.8, 0.8, 0.8)))
-    if sky:
+    wall.data.materials.append(scenes._material("Panel", emission) if lighting == "emitting"
+                               else scenes.diffuse("Wall", (0.8, 0.8, 0.8)))
+    if lighting == "sky":
         scenes.world_color(scene, (0.3, 0.5, 0.9))
     else:
-        scenes.light(scene, "SUN", (0, -5, 1), 3.0, target=(0, 0, 0.8))
+        if lighting == "sunlit":
+            scenes.light(scene, "SUN", (0, -5, 1), 3.0, target=(0, 0, 0.8))
         scenes.world_color(scene, (0, 0, 0))
     scenes.camera(scene, (0, -4, 1.0), (0, 0.5, 0.3), lens=35.0)
     return scene
 
 
-@pytest.mark.parametrize("sky", [False, True], ids=["sunlit wall", "sky"])
-def test_glossy_rays_of_a_diffuse_floor_carry_what_cycles_closure_selection_leaves(whitted, tmp_path, monkeypatch,
-                                                                                   sky):
-    # With Diffuse Bounces 0, Cycles picks one closure per bounce: the floor's light from the wall comes
-    # only through glossy-picked bounces, weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d) and carrying the
-    # diffuse BSDF too (integrator._closure_cut); the sky the glossy rays reach is direct light, all of it
-    # (_Rays.escape). The floor in the lower half of the frame (the wall's reflection) is compared channel by
-    # channel with Cycles at 1024 samples. Measured: within 0.3 % in both; the plain glossy reflection
-    # is off by up to 6.5 % (sunlit wall), cutting the sky's light too by up to 5.1 % (sky).
+@pytest.mark.parametrize("lighting", ["sunlit", "sky", "emitting"])
+def test_a_rough_layered_floor_before_a_wall_matches_cycles(whitted, tmp_path, monkeypatch, lighting):
+    # With Diffuse Bounces 0, Cycles picks one closure per bounce: the floor's light from the sunlit wall
+    # comes only through glossy-picked bounces, weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d) and carrying
+    # the diffuse BSDF too (integrator._closure_cut); the sky the glossy rays reach is direct light, all of
+    # it (_Rays.escape); an emitting wall is a light to the floor's diffuse base (integrator._emitter_light)
+    # and seen by its glossy rays. The floor in the lower half of the frame is compared channel by channel
+    # with Cycles at 1024 samples. Measured: within 0.3 % in all three. Without the part
+    # under test the floor is off by up to 6.5 % (sunlit: no cut), 5.1 % (sky: the sky's light cut too),
+    # 33 % (emitting: the panel lights nothing).
     import bpy
     import engines
     import importlib
 
     integrator = importlib.import_module("bl_ext.user_default.whitted.tracer.integrator")
-    scene = _wall_scene(sky)
+    scene = _wall_scene(lighting)
 
     def floor_mean(name):
         engines.render_exr(bpy, scene, tmp_path / f"{name}.exr")
@@ -173,11 +182,13 @@ def test_glossy_rays_of_a_diffuse_floor_carry_what_cycles_closure_selection_leav
     engines.use_whitted(scene)
     ratio = floor_mean("whitted") / reference
     with monkeypatch.context() as patch:
-        if sky:     # the sky's light weighed like light from surfaces
+        if lighting == "sky":
             patch.setattr(integrator._Rays, "direct", property(lambda rays: rays.throughput))
-        else:       # the glossy rays' light from surfaces weighed in full, as without the cut
+        elif lighting == "sunlit":
             patch.setattr(integrator, "_closure_cut", lambda *arguments: None)
-        plain = floor_mean("plain") / reference
-    print(f"Whitted / Cycles {ratio.round(4)}, plain {plain.round(4)}")
+        else:
+            patch.setattr(integrator, "_emitter_light", lambda *arguments: None)
+        without = floor_mean("without") / reference
+    print(f"{lighting}: Whitted / Cycles {ratio.round(4)}, without the part under test {without.round(4)}")
     np.testing.assert_allclose(ratio, 1.0, atol=0.015)
-    assert np.max(np.abs(plain - 1.0)) > 0.04
+    assert np.max(np.abs(without - 1.0)) > 0.04

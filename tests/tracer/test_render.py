@@ -258,6 +258,33 @@ def test_area_light_irradiance_matches_the_view_factor():
     assert render(up, settings()).combined[0, 0, 0] == 0
 
 
+def test_an_emissive_rectangle_lights_the_floor_by_its_view_factor():
+    # A 2 x 1 m rectangle of emitted radiance 3 (both sides emit), 1 m above a white floor, no lights: the
+    # floor under its centre reflects L F (F its view factor), as under an area light of that radiance.
+    radiance, half_u, half_v, height = 3.0, 1.0, 0.5, 1.0
+    for facing in (1, -1):      # towards the floor or away: the same
+        scene = floor_scene([])
+        scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)),
+                           quad((0, 0, height), (half_u, 0, 0), (0, facing * half_v, 0), material=1))
+        scene.materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                          material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3)])
+        value = render(scene, settings(samples=2, light_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
+        assert value == pytest.approx(rectangle_irradiance(radiance, half_u, half_v, height) / np.pi, rel=5e-3)
+    # two panels of different radiance: each lights by its own view factor (picked by power, in proportion)
+    scene = floor_scene([])
+    scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)),
+                       quad((0, 0, height), (half_u, 0, 0), (0, half_v, 0), material=1),
+                       quad((0, 0, 2 * height), (half_u, 0, 0), (0, half_v, 0), material=2))
+    scene.materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                      material_row(emission=(radiance,) * 3, alpha=0.5),
+                                      material_row(emission=(10.0,) * 3)])
+    value = render(scene, settings(samples=2, light_samples=16, adaptive_threshold=0, shadows=False)).combined[0, 0, 0]
+    # shadows off: the upper panel is not hidden by the lower one; alpha 0.5 halves what the lower one emits
+    expected = (rectangle_irradiance(radiance * 0.5, half_u, half_v, height)
+                + rectangle_irradiance(10.0, half_u, half_v, 2 * height)) / np.pi
+    assert value == pytest.approx(expected, rel=5e-3)
+
+
 def test_disk_area_light_uses_pi_over_four_of_its_square():
     power, size, height = 100.0, 1.0, 20.0
     disk = floor_scene([light_row(kind="AREA", shape=1, position=(0, 0, height), strength=power, size_u=size,
