@@ -125,12 +125,13 @@ class _Rays:
 
 
 class _Emitters:
-    """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): corners,
-    edges, unit normals, areas, emitted radiance (x alpha), and the cumulative distribution by power
-    (area x luminance) the samples pick them by. Emission textures are not looked up here (their
-    triangles light with the material's plain emission colour)."""
+    """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): their rows
+    in the mesh, corners, edges, unit normals, areas, emitted radiance (x alpha; an emission texture
+    multiplies it where a point is drawn, `texture`, -1 none), and the cumulative distribution by power
+    (area x luminance of the untextured radiance) the samples pick them by."""
 
-    def __init__(self, origin, edge_u, edge_v, radiance):
+    def __init__(self, triangle, origin, edge_u, edge_v, radiance, texture):
+        self.triangle, self.texture = triangle, texture
         cross = np.cross(edge_u.astype(np.float64), edge_v.astype(np.float64))
         double_area = np.linalg.norm(cross, axis=1)
         self.origin, self.edge_u, self.edge_v = origin, edge_u, edge_v
@@ -157,8 +158,11 @@ class _Emitters:
         keep = np.isfinite(area) & (area > 0)
         if not np.any(keep):
             return None
-        return cls(corners[keep, 0], edge_u[keep], edge_v[keep],
-                   radiance[mesh.material_index[triangles[keep]]])
+        triangles = triangles[keep]
+        material = mesh.material_index[triangles]
+        textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
+        texture = np.where(textured[material], materials.texture[material], -1).astype(np.int32)
+        return cls(triangles, corners[keep, 0], edge_u[keep], edge_v[keep], radiance[material], texture)
 
 
 class _Context:
@@ -1076,8 +1080,20 @@ def _emitter_light(ctx, hits, diffuse, color, counts, budget):
     # radiance x cos_s cos_l / (distance^2 pdf_area), pdf_area = probability / area, shared by the points
     weight = (cos_s[lit] * cos_l[lit] * np.take(emitters.area, chosen) / np.take(emitters.probability, chosen)
               / np.maximum(distance * distance, 1e-30) / (np.pi * per_hit)).astype(np.float32)
-    contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0)
-                              * np.take(emitters.radiance, chosen, axis=0), weight)
+    radiance = np.take(emitters.radiance, chosen, axis=0)
+    textured = np.flatnonzero(np.take(emitters.texture, chosen) >= 0)
+    if len(textured):
+        # the emission texture at the drawn point: the corners' UVs / Generated coordinates at its weights
+        mesh = ctx.scene.mesh
+        at = root[lit][textured], uv[lit, 1][textured]
+        weights = np.stack([1.0 - at[0], at[0] * (1.0 - at[1]), at[0] * at[1]], axis=1).astype(np.float32)
+        triangle = np.take(emitters.triangle, chosen[textured])
+        coordinates = [np.zeros((len(textured), d), np.float32) if not len(values)
+                       else _interpolate(values, triangle, weights) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
+        radiance[textured] *= sample_textures(ctx.scene.textures, np.take(emitters.texture, chosen[textured]),
+                                              *coordinates)[:, :3]
+    contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance,
+                              weight)
     if not ctx.settings.shadows:
         color.add(rays.pixel[rows], contribution)
         return

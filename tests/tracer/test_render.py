@@ -285,6 +285,35 @@ def test_an_emissive_rectangle_lights_the_floor_by_its_view_factor():
     assert value == pytest.approx(expected, rel=5e-3)
 
 
+def test_an_emission_texture_shapes_the_light_it_casts():
+    # The panel above with its emission multiplied by a black-and-white checker on its UVs: the floor gets
+    # the textured panel's view-factor integral, L / pi x sum of texture x cos cos / d^2 dA over a fine grid
+    # of the panel (the checker's own values there), at a point under the panel's centre (a fine 40 x 40
+    # checker: half the light) and under the centre of one quarter (2 x 2 checks: that point sees its own
+    # quarter's colour most), which a misplaced texture would miss by 20 %.
+    from tracer import Textures, checker_texture
+    from tracer.scene import COORDS_UV, TEX_EMISSION
+    from tracer.textures import sample_textures
+    radiance, half_u, half_v, height = 3.0, 1.0, 0.5, 1.0
+    for scale, point in ((40.0, (0.0, 0.0)), (2.0, (-0.5, -0.25))):
+        scene = floor_scene([], center=(*point, 0))
+        scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)),
+                           quad((0, 0, height), (half_u, 0, 0), (0, half_v, 0), material=1))
+        scene.materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                          material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3,
+                                                       texture=0, texture_mask=TEX_EMISSION)])
+        scene.textures = Textures.build([checker_texture((1, 1, 1), (0, 0, 0), scale=scale, coordinates=COORDS_UV)])
+        value = render(scene, settings(samples=4, light_samples=32, adaptive_threshold=0)).combined[0, 0, 0]
+        n = 1000
+        u, v = np.meshgrid((np.arange(2 * n) + 0.5) / (2 * n), (np.arange(n) + 0.5) / n)
+        uv = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float32)
+        texture = sample_textures(scene.textures, np.zeros(len(uv), np.int32), uv, np.zeros((len(uv), 3), np.float32))
+        x, y = (2 * uv[:, 0] - 1) * half_u - point[0], (2 * uv[:, 1] - 1) * half_v - point[1]
+        kernel = height * height / (x * x + y * y + height * height) ** 2
+        expected = radiance * np.sum(texture[:, 0] * kernel) * (4 * half_u * half_v / len(uv)) / np.pi
+        assert value == pytest.approx(expected, rel=0.01)
+
+
 def test_disk_area_light_uses_pi_over_four_of_its_square():
     power, size, height = 100.0, 1.0, 20.0
     disk = floor_scene([light_row(kind="AREA", shape=1, position=(0, 0, height), strength=power, size_u=size,
