@@ -3,9 +3,9 @@
 For each tile: generate camera rays -> intersect -> escaped rays take the world -> shade the hits
 (emission, world light, shadow rays to every light and to emissive triangles) -> spawn reflection /
 refraction / pass-through rays -> repeat until max_depth or the throughput is below min_contribution;
-then refine the pixels whose samples disagree (adaptive supersampling). Tiles run on a thread pool (embreex and most numpy
-kernels release the GIL); random numbers are hashes of per-sample keys (sampling.py), so the image is
-the same bits whatever the thread count, tile size or render region.
+then refine the pixels whose samples disagree (adaptive supersampling). Tiles run on a thread pool
+(embreex and most numpy kernels release the GIL); random numbers are hashes of per-sample keys
+(sampling.py), so the image is the same bits whatever the thread count, tile size or render region.
 """
 from __future__ import annotations
 
