@@ -73,10 +73,10 @@ class RenderResult:
 class _Rays:
     """A batch of rays, structure of arrays."""
     __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key", "group",
-                 "stratum", "escape")
+                 "stratum", "escape", "sampled")
 
     def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key, group, stratum,
-                 escape=None):
+                 escape=None, sampled=None):
         self.origin = origin            # (n, 3) float32
         self.direction = direction      # (n, 3) float32 unit
         self.tmax = tmax                # (n,) float32
@@ -85,6 +85,9 @@ class _Rays:
         # where it escapes and the emission of the surface it hits; it differs from throughput on glossy rays
         # of diffuse surfaces, whose light from other surfaces Cycles cuts (_closure_cut)
         self.escape = escape
+        # (n,) float32 or None (= 0): for glossy rays, their count per hit x the pdf they were drawn with,
+        # for the multiple importance sampling of the emitters they hit (_emission_weight)
+        self.sampled = sampled
         self.pixel = pixel              # (n,) int32 pixel inside the tile
         self.depth = depth              # (n,) int32 specular bounces so far
         self.camera = camera            # (n,) bool: reached straight from the camera (alpha pass-through only)
@@ -121,6 +124,10 @@ class _Rays:
             parts["escape"] = None
         else:
             parts["escape"] = [b.direct for b in batches]
+        if all(e is None for e in parts["sampled"]):
+            parts["sampled"] = None
+        else:
+            parts["sampled"] = [np.zeros(len(b), np.float32) if b.sampled is None else b.sampled for b in batches]
         return _Rays(*(None if value is None else np.concatenate(value) for value in parts.values()))
 
 
@@ -142,6 +149,7 @@ class _Emitters:
         self.cdf = np.cumsum(power, dtype=np.float64)
         self.cdf /= self.cdf[-1]
         self.probability = (power / power.sum()).astype(np.float32)
+        self.total_power = float(power.sum())
 
     @classmethod
     def of(cls, scene):
@@ -162,7 +170,10 @@ class _Emitters:
         material = mesh.material_index[triangles]
         textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
         texture = np.where(textured[material], materials.texture[material], -1).astype(np.int32)
-        return cls(triangles, corners[keep, 0], edge_u[keep], edge_v[keep], radiance[material], texture)
+        emitters = cls(triangles, corners[keep, 0], edge_u[keep], edge_v[keep], radiance[material], texture)
+        # the area density a point on a material's triangles is drawn with: luminance / total power
+        emitters.area_pdf = (np.maximum(_luminance(radiance), 0.0) / emitters.total_power).astype(np.float32)
+        return emitters
 
 
 class _Context:
@@ -740,12 +751,16 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     if not ctx.env_sampling:
         color.add(rays.pixel, diffuse * ctx.ambient * throughput)
     if ctx.has_emission:
-        color.add(rays.pixel, alpha[:, None] * emission * rays.direct)
+        seen = alpha[:, None] * emission * rays.direct
+        if rays.sampled is not None and ctx.emitters is not None:
+            seen = scale_rows(seen, _emission_weight(ctx, hits, budget))
+        color.add(rays.pixel, seen)
 
     _direct_light(ctx, hits, diffuse, reflectance, rough & (_max3(reflectance) > 0), glossy_alpha, f, color,
                   counts, budget)
     if ctx.emitters is not None:
-        _emitter_light(ctx, hits, diffuse, color, counts, budget)
+        _emitter_light(ctx, hits, diffuse, rough & (_max3(reflectance) > 0), glossy_alpha, f, color, counts,
+                       budget)
     if ctx.env_sampling:
         _world_light(ctx, hits, diffuse, color, counts, budget)
 
@@ -825,12 +840,13 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     return _Rays.concatenate(spawned), hits, alpha
 
 
-def _spawn(rays, index, origin, direction, throughput, depth, children, escape=None):
+def _spawn(rays, index, origin, direction, throughput, depth, children, escape=None, sampled=None):
     """New secondary rays (not camera rays) for rows `index` of a batch; children: rays.children(...)."""
     count = len(index)
     return _Rays(origin, direction.astype(np.float32), np.full(count, np.inf, np.float32),
                  throughput.astype(np.float32), rays.pixel[index], depth, np.zeros(count, bool),
-                 np.zeros(count, np.float32), *children, None if escape is None else escape.astype(np.float32))
+                 np.zeros(count, np.float32), *children, None if escape is None else escape.astype(np.float32),
+                 sampled)
 
 
 def _per_material_table(grid, tables, materials, cos):
@@ -927,8 +943,14 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
             factor, bleed, cut_rows = cut
             escape = throughput.copy()
             throughput[cut_rows] = throughput[cut_rows] * factor[:, None] + bleed
+    sampled = None
+    if ctx.emitters is not None:
+        # count per hit x the pdf the direction was drawn with (D(h) cos h / (4 |wo.h|)), for _emission_weight
+        a2k, cos_hk = a2[keep], cos_h[keep]
+        distribution = a2k / (np.pi * np.square(cos_hk * cos_hk * (a2k - 1.0) + 1.0))
+        sampled = (distribution * cos_hk / (4.0 * np.maximum(cos_oh, 1e-6)) / share[keep]).astype(np.float32)
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
-                  tuple(child[keep] for child in children), escape)
+                  tuple(child[keep] for child in children), escape, sampled)
 
 
 def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, cos_oh, a2, share):
@@ -1046,13 +1068,40 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, 
                                                          np.take(visible, lit, axis=0)))
 
 
-def _emitter_light(ctx, hits, diffuse, color, counts, budget):
-    """Diffuse light from emissive triangles (both sides emit), behind shadow rays: N x N points per hit
-    and camera sample (Light Samples), jointly stratified over the pixel, the triangle picked by power and
-    the point uniformly on it. Only the diffuse closure takes it: glossy and mirror rays that hit an emitter
-    see its emission themselves (each lobe counted once, as Cycles' direct light sums to)."""
+def _glossy_count(budget, depth):
+    """Glossy rays per hit at these depths (n,): budget.glossy_samples at camera hits, one deeper down."""
+    return np.where(depth == 0, budget.glossy_samples, min(budget.glossy_samples, 1)).astype(np.float32)
+
+
+def _emission_weight(ctx, hits, budget):
+    """(n,) multiple importance sampling weights of the emission that glossy rays find: the balance
+    heuristic n_g pdf_g / (n_g pdf_g + n_l pdf_l) against the emitter shadow rays of the hit they left
+    (_emitter_light, n_l = Light Samples^2 drawing with pdf_l = area pdf x t^2 / cos_l); 1 for other rays."""
+    rays = hits.rays
+    weight = np.ones(len(rays), np.float32)
+    glossy = np.flatnonzero(rays.sampled > 0)
+    area_pdf = np.take(ctx.emitters.area_pdf, hits.material[glossy])
+    glossy = glossy[area_pdf > 0]
+    if not len(glossy):
+        return weight
+    to_hit = np.take(hits.position, glossy, axis=0) - np.take(rays.origin, glossy, axis=0)
+    cos_l = np.abs(optics.dot(np.take(rays.direction, glossy, axis=0), np.take(hits.geometric, glossy, axis=0)))
+    light_pdf = (np.take(ctx.emitters.area_pdf, hits.material[glossy]) * optics.dot(to_hit, to_hit)
+                 / np.maximum(cos_l, 1e-6))
+    sampled = rays.sampled[glossy]
+    weight[glossy] = sampled / (sampled + budget.light_samples * budget.light_samples * light_pdf)
+    return weight
+
+
+def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, counts, budget):
+    """Light from emissive triangles (both sides emit), behind shadow rays: N x N points per hit and camera
+    sample (Light Samples), jointly stratified over the pixel, the triangle picked by power and the point
+    uniformly on it. Diffuse surfaces take it all; rough lobes, whose glossy rays see emitters too, take it
+    by multiple importance sampling with those rays (balance heuristic; _emission_weight is the other
+    half), so that a small bright emitter is not left to the few glossy rays."""
     emitters, rays = ctx.emitters, hits.rays
-    receiving = np.flatnonzero(_max3(diffuse) > 0)
+    sampled_glossy = ctx.settings.glossy_samples > 0
+    receiving = np.flatnonzero((_max3(diffuse) > 0) | (rough & sampled_glossy))
     if not len(receiving):
         return
     per_hit = budget.light_samples * budget.light_samples
@@ -1078,8 +1127,24 @@ def _emitter_light(ctx, hits, diffuse, color, counts, budget):
         return
     rows, chosen, direction, distance = rows[lit], chosen[lit], direction[lit], distance[lit]
     # radiance x cos_s cos_l / (distance^2 pdf_area), pdf_area = probability / area, shared by the points
-    weight = (cos_s[lit] * cos_l[lit] * np.take(emitters.area, chosen) / np.take(emitters.probability, chosen)
-              / np.maximum(distance * distance, 1e-30) / (np.pi * per_hit)).astype(np.float32)
+    area_pdf = np.take(emitters.probability, chosen) / np.take(emitters.area, chosen)
+    weight = (cos_s[lit] * cos_l[lit] / area_pdf / np.maximum(distance * distance, 1e-30) / per_hit
+              ).astype(np.float32)
+    response = np.take(diffuse, rows, axis=0) * np.float32(1 / np.pi)
+    glossy = np.flatnonzero(rough[rows] & sampled_glossy)
+    if len(glossy):
+        # the rough lobes' share, weighed against the glossy rays that could have found the same point
+        at = rows[glossy]
+        half = optics.normalize(np.take(hits.wo, at, axis=0) + direction[glossy])
+        cos_h = np.clip(optics.dot(np.take(hits.shading, at, axis=0), half), 1e-6, 1.0)
+        cos_oh = np.maximum(np.abs(optics.dot(np.take(hits.wo, at, axis=0), half)), 1e-6)
+        a2 = np.square(np.take(glossy_alpha, at))
+        distribution = a2 / (np.pi * np.square(cos_h * cos_h * (a2 - 1.0) + 1.0))
+        glossy_pdf = _glossy_count(budget, rays.depth[at]) * distribution * cos_h / (4.0 * cos_oh)
+        light_pdf = per_hit * area_pdf[glossy] * distance[glossy] ** 2 / np.maximum(cos_l[lit][glossy], 1e-6)
+        share = (light_pdf / (light_pdf + glossy_pdf)).astype(np.float32)
+        response[glossy] += scale_rows(_highlight(ctx, hits, at, direction[glossy], cos_s[lit][glossy], glossy_alpha,
+                                                  fields), share)
     radiance = np.take(emitters.radiance, chosen, axis=0)
     textured = np.flatnonzero(np.take(emitters.texture, chosen) >= 0)
     if len(textured):
@@ -1092,8 +1157,7 @@ def _emitter_light(ctx, hits, diffuse, color, counts, budget):
                        else _interpolate(values, triangle, weights) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
         radiance[textured] *= sample_textures(ctx.scene.textures, np.take(emitters.texture, chosen[textured]),
                                               *coordinates)[:, :3]
-    contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance,
-                              weight)
+    contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * radiance, weight)
     if not ctx.settings.shadows:
         color.add(rays.pixel[rows], contribution)
         return

@@ -161,11 +161,11 @@ def test_a_rough_layered_floor_before_a_wall_matches_cycles(whitted, tmp_path, m
     # With Diffuse Bounces 0, Cycles picks one closure per bounce: the floor's light from the sunlit wall
     # comes only through glossy-picked bounces, weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d) and carrying
     # the diffuse BSDF too (integrator._closure_cut); the sky the glossy rays reach is direct light, all of
-    # it (_Rays.escape); an emitting wall is a light to the floor's diffuse base (integrator._emitter_light)
-    # and seen by its glossy rays. The floor in the lower half of the frame is compared channel by channel
+    # it (_Rays.escape); an emitting wall is a light to the floor's diffuse base and, by multiple importance
+    # sampling with its glossy rays, to its specular layer (integrator._emitter_light). The floor in the lower half of the frame is compared channel by channel
     # with Cycles at 1024 samples. Measured: within 0.3 % in all three. Without the part
     # under test the floor is off by up to 6.5 % (sunlit: no cut), 5.1 % (sky: the sky's light cut too),
-    # 33 % (emitting: the panel lights nothing).
+    # 46 % (emitting: no shadow rays to the panel, only the glossy rays' weighted share of it).
     import bpy
     import engines
     import importlib

@@ -314,6 +314,37 @@ def test_an_emission_texture_shapes_the_light_it_casts():
         assert value == pytest.approx(expected, rel=0.01)
 
 
+def test_a_rough_metal_reflects_an_emitter_once_whichever_rays_find_it(monkeypatch):
+    # A rough white metal floor (roughness 0.5) under a 2 x 2 m emissive panel 1 m up, seen straight down.
+    # Its glossy rays and the emitter shadow rays both find the panel, weighed by multiple importance
+    # sampling (balance heuristic); each alone, with many samples, must give the same, and the two weighed
+    # together too: once, not twice or partly.
+    from tracer import integrator
+    radiance = 2.0
+    scene = floor_scene([])
+    scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), quad((0, 0, 1), (1, 0, 0), (0, 1, 0), material=1))
+    scene.materials = Materials.make([
+        material_row(diffuse_color=(0, 0, 0), metal_weight=1.0, metal_color=(1, 1, 1), roughness=0.5),
+        material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3)])
+
+    def value(samples=4, **overrides):
+        return render(scene, settings(samples=samples, adaptive_threshold=0, **overrides)).combined[0, 0, 0]
+
+    # at the default Light and Glossy Samples one pixel's estimate spreads by about 2.6 %: 64 camera samples
+    both = value(samples=8, light_samples=3, glossy_samples=4)
+    with monkeypatch.context() as patch:     # the glossy rays alone
+        patch.setattr(integrator, "_emission_weight", lambda ctx, hits, budget: np.ones(len(hits.rays), np.float32))
+        patch.setattr(integrator, "_glossy_count", lambda budget, depth: np.full(len(depth), np.inf, np.float32))
+        by_glossy_rays = value(light_samples=1, glossy_samples=64)
+    with monkeypatch.context() as patch:     # the shadow rays alone
+        patch.setattr(integrator, "_emission_weight", lambda ctx, hits, budget: np.zeros(len(hits.rays), np.float32))
+        patch.setattr(integrator, "_glossy_count", lambda budget, depth: np.zeros(len(depth), np.float32))
+        by_shadow_rays = value(light_samples=32, glossy_samples=4)
+    assert by_glossy_rays == pytest.approx(by_shadow_rays, rel=0.01)
+    assert both == pytest.approx(by_shadow_rays, rel=0.01)
+    assert 0.3 * radiance < both < radiance     # the panel covers part of the lobe
+
+
 def test_disk_area_light_uses_pi_over_four_of_its_square():
     power, size, height = 100.0, 1.0, 20.0
     disk = floor_scene([light_row(kind="AREA", shape=1, position=(0, 0, height), strength=power, size_u=size,
