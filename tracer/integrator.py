@@ -833,10 +833,13 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         ok = _max3(weight) >= minimum
         through, weight = through[ok], weight[ok]
         escape = None if rays.escape is None else rays.escape[through] * transparent[through]
+        # a glossy ray keeps its pdf through alpha (the emitter it then finds is weighed by the distance
+        # from the alpha surface on: a little more than its share, not all of it)
+        sampled = None if rays.sampled is None else rays.sampled[through]
         spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
                              weight, rays.pixel[through], rays.depth[through], rays.camera[through],
                              rays.cover[through] * (1.0 - alpha[through]),
-                             *rays.children(through, sampling.BRANCH_THROUGH), escape))
+                             *rays.children(through, sampling.BRANCH_THROUGH), escape, sampled))
     return _Rays.concatenate(spawned), hits, alpha
 
 
