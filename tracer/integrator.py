@@ -1084,13 +1084,12 @@ def _emission_weight(ctx, hits, budget):
     weight = np.ones(len(rays), np.float32)
     glossy = np.flatnonzero(rays.sampled > 0)
     area_pdf = np.take(ctx.emitters.area_pdf, hits.material[glossy])
-    glossy = glossy[area_pdf > 0]
+    glossy, area_pdf = glossy[area_pdf > 0], area_pdf[area_pdf > 0]
     if not len(glossy):
         return weight
     to_hit = np.take(hits.position, glossy, axis=0) - np.take(rays.origin, glossy, axis=0)
     cos_l = np.abs(optics.dot(np.take(rays.direction, glossy, axis=0), np.take(hits.geometric, glossy, axis=0)))
-    light_pdf = (np.take(ctx.emitters.area_pdf, hits.material[glossy]) * optics.dot(to_hit, to_hit)
-                 / np.maximum(cos_l, 1e-6))
+    light_pdf = area_pdf * optics.dot(to_hit, to_hit) / np.maximum(cos_l, 1e-6)
     sampled = rays.sampled[glossy]
     weight[glossy] = sampled / (sampled + budget.light_samples * budget.light_samples * light_pdf)
     return weight
@@ -1128,11 +1127,11 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     lit = np.flatnonzero((cos_s > 0) & (cos_l > 1e-6) & (distance > 0))
     if not len(lit):
         return
-    rows, chosen, direction, distance = rows[lit], chosen[lit], direction[lit], distance[lit]
+    rows, chosen, direction, distance, cos_s, cos_l = (a[lit] for a in (rows, chosen, direction, distance, cos_s,
+                                                                         cos_l))
     # radiance x cos_s cos_l / (distance^2 pdf_area), pdf_area = probability / area, shared by the points
     area_pdf = np.take(emitters.probability, chosen) / np.take(emitters.area, chosen)
-    weight = (cos_s[lit] * cos_l[lit] / area_pdf / np.maximum(distance * distance, 1e-30) / per_hit
-              ).astype(np.float32)
+    weight = (cos_s * cos_l / area_pdf / np.maximum(distance * distance, 1e-30) / per_hit).astype(np.float32)
     response = np.take(diffuse, rows, axis=0) * np.float32(1 / np.pi)
     glossy = np.flatnonzero(rough[rows] & sampled_glossy)
     if len(glossy):
@@ -1144,20 +1143,20 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
         a2 = np.square(np.take(glossy_alpha, at))
         distribution = a2 / (np.pi * np.square(cos_h * cos_h * (a2 - 1.0) + 1.0))
         glossy_pdf = _glossy_count(budget, rays.depth[at]) * distribution * cos_h / (4.0 * cos_oh)
-        light_pdf = per_hit * area_pdf[glossy] * distance[glossy] ** 2 / np.maximum(cos_l[lit][glossy], 1e-6)
+        light_pdf = per_hit * area_pdf[glossy] * distance[glossy] ** 2 / np.maximum(cos_l[glossy], 1e-6)
         share = (light_pdf / (light_pdf + glossy_pdf)).astype(np.float32)
-        response[glossy] += scale_rows(_highlight(ctx, hits, at, direction[glossy], cos_s[lit][glossy], glossy_alpha,
-                                                  fields), share)
+        highlight = _highlight(ctx, hits, at, direction[glossy], cos_s[glossy], glossy_alpha, fields)
+        response[glossy] += scale_rows(highlight, share)
     radiance = np.take(emitters.radiance, chosen, axis=0)
     textured = np.flatnonzero(np.take(emitters.texture, chosen) >= 0)
     if len(textured):
         # the emission texture at the drawn point: the corners' UVs / Generated coordinates at its weights
         mesh = ctx.scene.mesh
-        at = root[lit][textured], uv[lit, 1][textured]
-        weights = np.stack([1.0 - at[0], at[0] * (1.0 - at[1]), at[0] * at[1]], axis=1).astype(np.float32)
+        s, t = root[lit][textured], uv[lit, 1][textured]
+        weights = np.stack([1.0 - s, s * (1.0 - t), s * t], axis=1).astype(np.float32)
         triangle = np.take(emitters.triangle, chosen[textured])
-        coordinates = [np.zeros((len(textured), d), np.float32) if not len(values)
-                       else _interpolate(values, triangle, weights) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
+        coordinates = [_interpolate(values, triangle, weights) if len(values) else
+                       np.zeros((len(textured), d), np.float32) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
         radiance[textured] *= sample_textures(ctx.scene.textures, np.take(emitters.texture, chosen[textured]),
                                               *coordinates)[:, :3]
     contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * radiance, weight)
