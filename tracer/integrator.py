@@ -1106,6 +1106,11 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     receiving = np.flatnonzero((_max3(diffuse) > 0) | (rough & sampled_glossy))
     if not len(receiving):
         return
+    # The diffuse lobe's other half: cosine-distributed rays that find emitters (not behind alpha surfaces,
+    # where shadow rays alone serve), so that a large or close emitter is not left to points drawn by area.
+    cosine_rays = not ctx.has_alpha and ctx.settings.shadows
+    if cosine_rays:
+        _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget)
     per_hit = budget.light_samples * budget.light_samples
     uv = sampling.joint(rays.group[receiving], rays.stratum[receiving], budget.strata, per_hit, sampling.EMITTER,
                         rays.key[receiving])
@@ -1133,6 +1138,10 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     area_pdf = np.take(emitters.probability, chosen) / np.take(emitters.area, chosen)
     weight = (cos_s * cos_l / area_pdf / np.maximum(distance * distance, 1e-30) / per_hit).astype(np.float32)
     response = np.take(diffuse, rows, axis=0) * np.float32(1 / np.pi)
+    if cosine_rays:
+        # balance heuristic against the cosine rays (as many per hit): pdf_l / (pdf_l + cos_s / pi)
+        light_pdf = area_pdf * distance * distance / np.maximum(cos_l, 1e-6)
+        response = scale_rows(response, (light_pdf / (light_pdf + cos_s / np.pi)).astype(np.float32))
     glossy = np.flatnonzero(rough[rows] & sampled_glossy)
     if len(glossy):
         # the rough lobes' share, weighed against the glossy rays that could have found the same point
@@ -1169,6 +1178,50 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     visible = _transmittance(ctx, hits.shadow_origins(rows, direction), direction, reach)
     counts["shadow_rays"] += len(rows)
     color.add(rays.pixel[rows], _shadowed(contribution, visible))
+
+
+def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
+    """The cosine-sampled half of the diffuse lobe's light from emitters: Light Samples^2 rays per diffuse
+    hit and camera sample (jointly stratified), traced to their closest hit; where that emits, its
+    emission (its texture looked up there) x albedo, weighed by the balance heuristic cos / pi /
+    (cos / pi + pdf_l) against _emitter_light's shadow rays (pdf_l = area pdf x t^2 / cos_l)."""
+    emitters, rays = ctx.emitters, hits.rays
+    receiving = np.flatnonzero(_max3(diffuse) > 0)
+    if not len(receiving):
+        return
+    per_hit = budget.light_samples * budget.light_samples
+    uv = sampling.joint(rays.group[receiving], rays.stratum[receiving], budget.strata, per_hit,
+                        sampling.EMITTER_COSINE, rays.key[receiving])
+    directions = _cosine_directions(hits.smooth_normal[receiving], uv, per_hit)
+    rows = np.repeat(receiving, per_hit)
+    ctx.check_cancel()
+    triangle, t, u, v, raw_normal = ctx.accel.intersect(hits.shadow_origins(rows, directions), directions,
+                                                        np.full(len(rows), np.inf, np.float32))
+    counts["shadow_rays"] += len(rows)
+    material = np.take(ctx.scene.mesh.material_index, np.maximum(triangle, 0))
+    area_pdf = np.where(triangle >= 0, np.take(emitters.area_pdf, material), 0.0)
+    found = np.flatnonzero(area_pdf > 0)
+    if not len(found):
+        return
+    rows, directions, t, triangle, material = rows[found], directions[found], t[found], triangle[found], material[found]
+    cos_l = np.abs(optics.dot(directions, optics.normalize(raw_normal[found])))
+    cos_s = np.maximum(optics.dot(np.take(hits.smooth_normal, rows, axis=0), directions), 0.0)
+    light_pdf = area_pdf[found] * t * t / np.maximum(cos_l, 1e-6)
+    weight = (cos_s / np.pi / np.maximum(cos_s / np.pi + light_pdf, 1e-30) / per_hit).astype(np.float32)
+    materials = ctx.materials
+    radiance = np.take(materials.emission, material, axis=0) * np.take(materials.alpha, material)[:, None]
+    textured = np.flatnonzero((np.take(materials.texture, material) >= 0)
+                              & ((np.take(materials.texture_mask, material) & TEX_EMISSION) != 0))
+    if len(textured):
+        mesh = ctx.scene.mesh
+        hit_u, hit_v = u[found][textured], v[found][textured]
+        weights = np.stack([1.0 - hit_u - hit_v, hit_u, hit_v], axis=1).astype(np.float32)
+        coordinates = [_interpolate(values, triangle[textured], weights) if len(values) else
+                       np.zeros((len(textured), d), np.float32) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
+        radiance[textured] *= sample_textures(ctx.scene.textures, np.take(materials.texture, material[textured]),
+                                              *coordinates)[:, :3]
+    light = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance, weight)
+    color.add(rays.pixel[rows], light)
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):

@@ -7,7 +7,7 @@ renders the same whatever the tile size, thread count or border region around it
 import numpy as np
 
 # Purposes: one stream each, so no two uses of a ray's key coincide.
-FILM_X, FILM_Y, LIGHT, WORLD, WORLD_IMAGE, GLOSSY, REFRACT, LENS, EMITTER = range(1, 10)
+FILM_X, FILM_Y, LIGHT, WORLD, WORLD_IMAGE, GLOSSY, REFRACT, LENS, EMITTER, EMITTER_COSINE = range(1, 11)
 # Branch numbers for child keys.
 BRANCH_REFLECT, BRANCH_REFRACT, BRANCH_THROUGH, BRANCH_CHANNEL, BRANCH_GLOSSY = range(1, 6)
 ADAPTIVE = 0x9E3779B9

@@ -285,6 +285,20 @@ def test_an_emissive_rectangle_lights_the_floor_by_its_view_factor():
     assert value == pytest.approx(expected, rel=5e-3)
 
 
+def test_an_emissive_ceiling_as_wide_as_the_sky_lights_the_floor_with_its_radiance():
+    # 2 km across, 1 m up: a white floor under it reflects its radiance L (the sky it hides is 0.05 % of
+    # the floor's cosine-weighted hemisphere). Points drawn by area are almost all far away and nearly
+    # edge-on (that estimate alone came out at 0.04 L); the cosine rays weighed against them find it
+    # at the default Light Samples.
+    radiance = 2.0
+    scene = floor_scene([], pixels=4, scale=0.4)
+    scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), quad((0, 0, 1), (1000, 0, 0), (0, 1000, 0), material=1))
+    scene.materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                      material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3)])
+    image = render(scene, settings(samples=4, adaptive_threshold=0)).combined[..., 0]
+    close(image, radiance, rtol=0.01)
+
+
 def test_an_emission_texture_shapes_the_light_it_casts():
     # The panel above with its emission multiplied by a black-and-white checker on its UVs: the floor gets
     # the textured panel's view-factor integral, L / pi x sum of texture x cos cos / d^2 dA over a fine grid
