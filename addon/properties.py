@@ -36,8 +36,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     light_samples: IntProperty(
         name="Light Samples",
         description="Soft shadows: N gives N x N shadow rays per camera sample towards each light with a size "
-                    "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together. "
-                    "Lights of radius or angle 0 cast hard shadows with one ray",
+                    "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together, "
+                    "and N x N towards the scene's emissive surfaces. Lights of radius or angle 0 cast hard "
+                    "shadows with one ray",
         default=3, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",
