@@ -74,6 +74,8 @@ class _Rays:
     """A batch of rays, structure of arrays."""
     __slots__ = ("origin", "direction", "tmax", "throughput", "pixel", "depth", "camera", "cover", "key", "group",
                  "stratum", "escape", "sampled")
+    # what the optional (None-able) fields mean when left out
+    _DEFAULTS = {"escape": lambda rays: rays.throughput, "sampled": lambda rays: np.zeros(len(rays), np.float32)}
 
     def __init__(self, origin, direction, tmax, throughput, pixel, depth, camera, cover, key, group, stratum,
                  escape=None, sampled=None):
@@ -120,60 +122,56 @@ class _Rays:
         if not batches:
             return None
         parts = {name: [getattr(b, name) for b in batches] for name in _Rays.__slots__}
-        if all(e is None for e in parts["escape"]):
-            parts["escape"] = None
-        else:
-            parts["escape"] = [b.direct for b in batches]
-        if all(e is None for e in parts["sampled"]):
-            parts["sampled"] = None
-        else:
-            parts["sampled"] = [np.zeros(len(b), np.float32) if b.sampled is None else b.sampled for b in batches]
+        # an optional field stays None where every batch leaves it out, else each batch's default fills in
+        for name, default in _Rays._DEFAULTS.items():
+            if all(value is None for value in parts[name]):
+                parts[name] = None
+            else:
+                parts[name] = [default(b) if value is None else value for b, value in zip(batches, parts[name])]
         return _Rays(*(None if value is None else np.concatenate(value) for value in parts.values()))
 
 
 class _Emitters:
     """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): their rows
-    in the mesh, corners, edges, unit normals, areas, emitted radiance (x alpha; an emission texture
-    multiplies it where a point is drawn, `texture`, -1 none), and the cumulative distribution by power
-    (area x luminance of the untextured radiance) the samples pick them by."""
+    in the mesh and materials, corners, edges, unit normals, areas, emitted radiance (x alpha), and the
+    cumulative distribution by power (area x luminance of the untextured radiance) the samples pick them
+    by. Per material (M,): the area density a point is drawn with, luminance / total power (0 where nothing
+    emits), and the emission texture (-1 none), which multiplies the radiance where a point is drawn."""
 
-    def __init__(self, triangle, origin, edge_u, edge_v, radiance, texture):
-        self.triangle, self.texture = triangle, texture
-        cross = np.cross(edge_u.astype(np.float64), edge_v.astype(np.float64))
+    def __init__(self, triangle, material, corners, materials):
+        self.triangle, self.material = triangle, material
+        self.origin = corners[:, 0]
+        self.edge_u, self.edge_v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+        cross = np.cross(self.edge_u.astype(np.float64), self.edge_v.astype(np.float64))
         double_area = np.linalg.norm(cross, axis=1)
-        self.origin, self.edge_u, self.edge_v = origin, edge_u, edge_v
         self.normal = (cross / np.maximum(double_area, 1e-30)[:, None]).astype(np.float32)
         self.area = (0.5 * double_area).astype(np.float32)
-        self.radiance = radiance.astype(np.float32)
-        power = self.area * np.maximum(_luminance(self.radiance), 0.0)
+        luminance = np.maximum(_luminance(_Emitters.radiance_of(materials)), 0.0)
+        self.radiance = _Emitters.radiance_of(materials)[material]
+        power = self.area * luminance[material]
         self.cdf = np.cumsum(power, dtype=np.float64)
         self.cdf /= self.cdf[-1]
-        self.probability = (power / power.sum()).astype(np.float32)
-        self.total_power = float(power.sum())
+        self.area_pdf = (luminance / power.sum()).astype(np.float32)
+        textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
+        self.texture = np.where(textured, materials.texture, -1).astype(np.int32)
+
+    @staticmethod
+    def radiance_of(materials):
+        """(M, 3) float32 radiance each material emits (its emission x alpha)."""
+        return (materials.emission * materials.alpha[:, None]).astype(np.float32)
 
     @classmethod
     def of(cls, scene):
         """The scene's emitting triangles, or None when none emits (or all have zero area)."""
         materials, mesh = scene.materials, scene.mesh
-        radiance = materials.emission * materials.alpha[:, None]
-        emitting = np.flatnonzero(_luminance(radiance) > 0)
+        emitting = np.flatnonzero(_luminance(cls.radiance_of(materials)) > 0)
         triangles = np.flatnonzero(np.isin(mesh.material_index, emitting))
-        if not len(triangles):
-            return None
         corners = mesh.vertices[mesh.triangles[triangles]].astype(np.float32)
-        edge_u, edge_v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
-        area = 0.5 * np.linalg.norm(np.cross(edge_u, edge_v), axis=1)
+        area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
         keep = np.isfinite(area) & (area > 0)
         if not np.any(keep):
             return None
-        triangles = triangles[keep]
-        material = mesh.material_index[triangles]
-        textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
-        texture = np.where(textured[material], materials.texture[material], -1).astype(np.int32)
-        emitters = cls(triangles, corners[keep, 0], edge_u[keep], edge_v[keep], radiance[material], texture)
-        # the area density a point on a material's triangles is drawn with: luminance / total power
-        emitters.area_pdf = (np.maximum(_luminance(radiance), 0.0) / emitters.total_power).astype(np.float32)
-        return emitters
+        return cls(triangles[keep], mesh.material_index[triangles[keep]], corners[keep], materials)
 
 
 class _Context:
@@ -457,12 +455,23 @@ def _dielectric_fresnel(ctx, cos_theta, eta):
     return optics.fresnel_dielectric(cos_theta, eta)
 
 
+def _ggx_distribution(cos_n_h, a2):
+    """GGX (Trowbridge-Reitz) D(h) at cos(n, h) (n,), a2 = alpha^2."""
+    denominator = cos_n_h * cos_n_h * (a2 - 1.0) + 1.0
+    return a2 / (np.pi * denominator * denominator)
+
+
+def _drawn_pdf(cos_n_h, cos_o_h, a2):
+    """Solid-angle pdf of a glossy ray's direction, drawn by D(h) cos(n, h) (_sample_ggx_normal) and
+    reflected: D cos(n, h) / (4 |wo.h|)."""
+    return _ggx_distribution(cos_n_h, a2) * cos_n_h / (4.0 * cos_o_h)
+
+
 def _ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
     """GGX (Trowbridge-Reitz) D * G2 / (4 cos_i cos_o) with the height-correlated Smith G2 (Cycles'); all (n,)."""
     a2 = alpha * alpha
-    denominator = cos_n_h * cos_n_h * (a2 - 1.0) + 1.0
-    distribution = a2 / (np.pi * denominator * denominator)
-    return distribution * optics.ggx_masking_shadowing(cos_n_i, cos_n_o, a2) / (4.0 * cos_n_i * cos_n_o)
+    shadowing = optics.ggx_masking_shadowing(cos_n_i, cos_n_o, a2)
+    return _ggx_distribution(cos_n_h, a2) * shadowing / (4.0 * cos_n_i * cos_n_o)
 
 
 def _lift_above(direction, normal, minimum=0.01):
@@ -474,6 +483,16 @@ def _lift_above(direction, normal, minimum=0.01):
         direction = direction.copy()
         direction[bad] = optics.normalize(fixed)
     return direction
+
+
+def _texture_rgb(ctx, texture, triangle, weights):
+    """(n, 3) colour of texture rows `texture` (n,) at points of triangles (n,) with barycentric weights
+    (n, 3): their UVs and Generated coordinates interpolated (zeros where the mesh has none)."""
+    mesh = ctx.scene.mesh
+    uv, generated = (_interpolate(values, triangle, weights) if len(values) else
+                     np.zeros((len(triangle), width), np.float32)
+                     for values, width in ((mesh.uvs, 2), (mesh.generated, 3)))
+    return sample_textures(ctx.scene.textures, texture, uv, generated)[:, :3]
 
 
 def _interpolate(corner_values, triangle, weights):
@@ -668,7 +687,6 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     Returns (spawned rays or None, the _Hits, alpha (n,): the coverage each hit gives its camera sample).
     """
     settings = ctx.settings
-    mesh = ctx.scene.mesh
     hits = _Hits(ctx, rays, triangle, t, u, v, raw_normal)
     n = len(rays)
     throughput = rays.throughput
@@ -685,14 +703,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         texture = ctx.materials.texture[material]
         rows = np.flatnonzero(texture >= 0)
         if len(rows):
-            uv = np.zeros((len(rows), 2), np.float32)
-            generated = np.zeros((len(rows), 3), np.float32)
-            weights = np.take(hits.weights, rows, axis=0)
-            if len(mesh.uvs):
-                uv = _interpolate(mesh.uvs, np.take(triangle, rows), weights)
-            if len(mesh.generated):
-                generated = _interpolate(mesh.generated, np.take(triangle, rows), weights)
-            rgb = sample_textures(ctx.scene.textures, texture[rows], uv, generated)[:, :3]
+            rgb = _texture_rgb(ctx, texture[rows], np.take(triangle, rows), np.take(hits.weights, rows, axis=0))
             mask = ctx.materials.texture_mask[material[rows]]
             for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
                                 (TEX_TRANSMISSION, tint), (TEX_EMISSION, emission)):
@@ -938,25 +949,24 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     if metal_part is not None:
         lobes += metal_color[rows] * optics.fresnel_schlick(cos_oh, np.take(metal_f0, rows, axis=0)) - metal_part[rows]
     throughput = lobes * weight[:, None]
-    escape = None
+    escape = sampled = None
+    if diffuse is not None or ctx.emitters is not None:
+        drawn = _drawn_pdf(cos_h[keep], np.maximum(cos_oh, 1e-6), a2[keep])
     if diffuse is not None:
         cut = _closure_cut(diffuse[rows], reflectance[rows], rays.throughput[rows], np.maximum(cos_i[keep], 1e-6),
-                           cos_h[keep], cos_o[keep], np.maximum(cos_oh, 1e-6), a2[keep], share[keep])
+                           cos_h[keep], cos_o[keep], drawn, a2[keep], share[keep])
         if cut is not None:
             factor, bleed, cut_rows = cut
             escape = throughput.copy()
             throughput[cut_rows] = throughput[cut_rows] * factor[:, None] + bleed
-    sampled = None
     if ctx.emitters is not None:
-        # count per hit x the pdf the direction was drawn with (D(h) cos h / (4 |wo.h|)), for _emission_weight
-        a2k, cos_hk = a2[keep], cos_h[keep]
-        distribution = a2k / (np.pi * np.square(cos_hk * cos_hk * (a2k - 1.0) + 1.0))
-        sampled = (distribution * cos_hk / (4.0 * np.maximum(cos_oh, 1e-6)) / share[keep]).astype(np.float32)
+        # count per hit x the pdf the direction was drawn with, for _emission_weight
+        sampled = (drawn / share[keep]).astype(np.float32)
     return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
                   tuple(child[keep] for child in children), escape, sampled)
 
 
-def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, cos_oh, a2, share):
+def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2, share):
     """What Cycles' one-closure-per-bounce sampling with Diffuse Bounces 0 leaves of the light that glossy
     rays of diffuse-and-glossy surfaces (a Principled base under a rough specular layer) bring from other
     surfaces. At such a hit Cycles picks the glossy closure with probability p_g (its share of the closures'
@@ -969,20 +979,18 @@ def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, cos_oh, 
     directly are Cycles' direct light, uncut (_Rays.escape).
 
     Rows (m,) of the glossy rays with their hit's diffuse albedo (m, 3) and specular reflectance (m, 3)
-    (both already x alpha), the hit's throughput (m, 3), and the ray's cos_i, cos_h, cos_o, |wo.h|,
-    alpha^2 and share (1 / rays per hit). Returns (w_g (k,), the diffuse part (k, 3), rows (k,)) for the
-    rays of surfaces with both closures, or None when there are none.
+    (both already x alpha), the hit's throughput (m, 3), and the ray's cos_i, cos_h, cos_o, the pdf it was
+    drawn with (_drawn_pdf), alpha^2 and share (1 / rays per hit). Returns (w_g (k,), the diffuse part
+    (k, 3), rows (k,)) for the rays of surfaces with both closures, or None when there are none.
     """
     albedo_d, albedo_g = diffuse.mean(axis=1), reflectance.mean(axis=1)
     rows = np.flatnonzero((albedo_d > 0) & (albedo_g > 0))
     if not len(rows):
         return None
     p_g = albedo_g[rows] / (albedo_g[rows] + albedo_d[rows])
-    a2, cos_h, cos_o, cos_i, cos_oh = a2[rows], cos_h[rows], cos_o[rows], cos_i[rows], cos_oh[rows]
-    distribution = a2 / (np.pi * (cos_h * cos_h * (a2 - 1.0) + 1.0) ** 2)
-    # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o), and Whitted's own
-    pdf_g = distribution / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
-    pdf_drawn = distribution * cos_h / (4.0 * cos_oh)
+    a2, cos_h, cos_o, cos_i, pdf_drawn = a2[rows], cos_h[rows], cos_o[rows], cos_i[rows], drawn[rows]
+    # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o)
+    pdf_g = _ggx_distribution(cos_h, a2) / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
     pdf_d = cos_i / np.pi
     factor = p_g * pdf_g / np.maximum(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
     bleed = diffuse[rows] * throughput[rows] * (pdf_d * factor / np.maximum(pdf_drawn, 1e-30)
@@ -1134,13 +1142,14 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
         return
     rows, chosen, direction, distance, cos_s, cos_l = (a[lit] for a in (rows, chosen, direction, distance, cos_s,
                                                                          cos_l))
-    # radiance x cos_s cos_l / (distance^2 pdf_area), pdf_area = probability / area, shared by the points
-    area_pdf = np.take(emitters.probability, chosen) / np.take(emitters.area, chosen)
+    material = np.take(emitters.material, chosen)
+    area_pdf = np.take(emitters.area_pdf, material)
+    # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l, the same in solid angle
     weight = (cos_s * cos_l / area_pdf / np.maximum(distance * distance, 1e-30) / per_hit).astype(np.float32)
+    light_pdf = area_pdf * distance * distance / np.maximum(cos_l, 1e-6)
     response = np.take(diffuse, rows, axis=0) * np.float32(1 / np.pi)
     if cosine_rays:
         # balance heuristic against the cosine rays (as many per hit): pdf_l / (pdf_l + cos_s / pi)
-        light_pdf = area_pdf * distance * distance / np.maximum(cos_l, 1e-6)
         response = scale_rows(response, (light_pdf / (light_pdf + cos_s / np.pi)).astype(np.float32))
     glossy = np.flatnonzero(rough[rows] & sampled_glossy)
     if len(glossy):
@@ -1150,24 +1159,20 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
         cos_h = np.clip(optics.dot(np.take(hits.shading, at, axis=0), half), 1e-6, 1.0)
         cos_oh = np.maximum(np.abs(optics.dot(np.take(hits.wo, at, axis=0), half)), 1e-6)
         a2 = np.square(np.take(glossy_alpha, at))
-        distribution = a2 / (np.pi * np.square(cos_h * cos_h * (a2 - 1.0) + 1.0))
-        glossy_pdf = _glossy_count(budget, rays.depth[at]) * distribution * cos_h / (4.0 * cos_oh)
-        light_pdf = per_hit * area_pdf[glossy] * distance[glossy] ** 2 / np.maximum(cos_l[glossy], 1e-6)
-        share = (light_pdf / (light_pdf + glossy_pdf)).astype(np.float32)
+        glossy_pdf = _glossy_count(budget, rays.depth[at]) * _drawn_pdf(cos_h, cos_oh, a2)
+        shadow_pdf = per_hit * light_pdf[glossy]
+        share = (shadow_pdf / (shadow_pdf + glossy_pdf)).astype(np.float32)
         highlight = _highlight(ctx, hits, at, direction[glossy], cos_s[glossy], glossy_alpha, fields)
         response[glossy] += scale_rows(highlight, share)
     radiance = np.take(emitters.radiance, chosen, axis=0)
-    textured = np.flatnonzero(np.take(emitters.texture, chosen) >= 0)
+    texture = np.take(emitters.texture, material)
+    textured = np.flatnonzero(texture >= 0)
     if len(textured):
-        # the emission texture at the drawn point: the corners' UVs / Generated coordinates at its weights
-        mesh = ctx.scene.mesh
+        # the emission texture at the drawn point, by its barycentric weights
         s, t = root[lit][textured], uv[lit, 1][textured]
         weights = np.stack([1.0 - s, s * (1.0 - t), s * t], axis=1).astype(np.float32)
-        triangle = np.take(emitters.triangle, chosen[textured])
-        coordinates = [_interpolate(values, triangle, weights) if len(values) else
-                       np.zeros((len(textured), d), np.float32) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
-        radiance[textured] *= sample_textures(ctx.scene.textures, np.take(emitters.texture, chosen[textured]),
-                                              *coordinates)[:, :3]
+        radiance[textured] *= _texture_rgb(ctx, texture[textured], np.take(emitters.triangle, chosen[textured]),
+                                           weights)
     contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * radiance, weight)
     if not ctx.settings.shadows:
         color.add(rays.pixel[rows], contribution)
@@ -1208,18 +1213,13 @@ def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
     cos_s = np.maximum(optics.dot(np.take(hits.smooth_normal, rows, axis=0), directions), 0.0)
     light_pdf = area_pdf[found] * t * t / np.maximum(cos_l, 1e-6)
     weight = (cos_s / np.pi / np.maximum(cos_s / np.pi + light_pdf, 1e-30) / per_hit).astype(np.float32)
-    materials = ctx.materials
-    radiance = np.take(materials.emission, material, axis=0) * np.take(materials.alpha, material)[:, None]
-    textured = np.flatnonzero((np.take(materials.texture, material) >= 0)
-                              & ((np.take(materials.texture_mask, material) & TEX_EMISSION) != 0))
+    radiance = np.take(_Emitters.radiance_of(ctx.materials), material, axis=0)
+    texture = np.take(emitters.texture, material)
+    textured = np.flatnonzero(texture >= 0)
     if len(textured):
-        mesh = ctx.scene.mesh
         hit_u, hit_v = u[found][textured], v[found][textured]
         weights = np.stack([1.0 - hit_u - hit_v, hit_u, hit_v], axis=1).astype(np.float32)
-        coordinates = [_interpolate(values, triangle[textured], weights) if len(values) else
-                       np.zeros((len(textured), d), np.float32) for values, d in ((mesh.uvs, 2), (mesh.generated, 3))]
-        radiance[textured] *= sample_textures(ctx.scene.textures, np.take(materials.texture, material[textured]),
-                                              *coordinates)[:, :3]
+        radiance[textured] *= _texture_rgb(ctx, texture[textured], triangle[textured], weights)
     light = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance, weight)
     color.add(rays.pixel[rows], light)
 
