@@ -38,8 +38,9 @@ def _evaluate(mesh):
     _evaluated.add(key)
     started = time.perf_counter()
     if len(mesh.vertices):
-        if len(mesh.loops) != 3 * len(mesh.polygons) and len(mesh.loop_triangles):
-            mesh.loop_triangles[0].loops[0]
+        if len(mesh.loops) != 3 * len(mesh.polygons) and len(mesh.loop_triangle_polygons):
+            # the triangles' polygons, not the triangles: those of quads are split here (_split_quads)
+            mesh.loop_triangle_polygons[0].value
         domain = getattr(mesh, "normals_domain", "CORNER")
         normals = getattr(mesh, {"POINT": "vertex_normals", "FACE": "polygon_normals"}.get(domain, "corner_normals"),
                           None)
@@ -154,9 +155,11 @@ def read_mesh(mesh, texspace_mesh=None, rows=None):
         data.triangles = corner_vertices.reshape(-1, 3)
     else:
         triangle_count = len(mesh.loop_triangles)
-        data.corners = _read(mesh.loop_triangles, "loops", triangle_count, np.int32, 3)
         data.triangle_polygons = _read(mesh.loop_triangle_polygons, "value", triangle_count, np.int32)
-        data.triangles = np.take(corner_vertices, data.corners, out=None if rows is None else rows.triangles)
+        data.corners = _split_quads(data.positions, corner_vertices, data.triangle_polygons, polygon_count)
+        if data.corners is None:    # n-gons: Blender's own triangulation (ear clipping, beautified)
+            data.corners = _read(mesh.loop_triangles, "loops", triangle_count, np.int32, 3)
+        data.triangles = np.take(corner_vertices, data.corners, out=None if rows is None else rows.triangles, mode="clip")
     del corner_vertices
 
     # Blender 4.1+ corner normals follow normals_domain, sharp faces/edges and custom normals; when the
@@ -190,6 +193,49 @@ def read_mesh(mesh, texspace_mesh=None, rows=None):
     data._generated = None
     data.in_rows = rows is not None
     return data
+
+
+def _split_quads(positions, corner_vertices, triangle_polygons, polygon_count):
+    """The corners (T, 3) int32 of Blender's loop triangles of a mesh of triangles and quads, or None when it
+    has larger polygons.
+
+    Reading mesh.loop_triangles goes through an RNA getter per triangle (0.11 s per million triangles);
+    its polygons (loop_triangle_polygons) are one array. Polygon p's triangles are consecutive from
+    triangle (its first corner) - 2p, so triangle t of polygon p starts at corner t + 2p (t + 2p - 1 for a
+    quad's second). Blender splits a quad (corners 0..3) into (0, 1, 2) and (0, 2, 3), or into (0, 1, 3) and
+    (1, 2, 3) where the 0-2 diagonal folds it (is_quad_flip_v3_first_third_fast:
+    ((p1 - p0) x (p2 - p0)) . ((p3 - p0) x (p2 - p0)) > 0, in float32 as here).
+    """
+    count = len(triangle_polygons)
+    if polygon_count == 0 or count == 0 or count > 2 * polygon_count:
+        return None
+    second = np.zeros(count, bool)          # a quad's second triangle
+    np.equal(triangle_polygons[1:], triangle_polygons[:-1], out=second[1:])
+    if count - np.count_nonzero(second) != polygon_count or (second[1:] & second[:-1]).any():
+        return None                         # a polygon of 3 or more triangles: an n-gon
+    start = np.arange(count, dtype=np.int32)
+    start += triangle_polygons
+    start += triangle_polygons
+    start -= second
+    corners = np.empty((count, 3), np.int32)
+    corners[:, 0] = start
+    np.add(start, 1, out=corners[:, 1])
+    corners[:, 1] += second
+    np.add(corners[:, 1], 1, out=corners[:, 2])
+    quads = np.flatnonzero(second)          # each quad by its second triangle
+    if len(quads):
+        first = np.take(start, quads)       # the quad's corner 0
+        p0, p1, p2, p3 = (np.take(positions, np.take(corner_vertices, first + k, mode="clip"), axis=0, mode="clip")
+                          for k in range(4))
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (np.ascontiguousarray((p - p0).T) for p in (p1, p2, p3))
+        # (a x b) . (c x b) with a, b, c = p1 - p0, p2 - p0, p3 - p0
+        folded = ((ay * bz - az * by) * (cy * bz - cz * by) + (az * bx - ax * bz) * (cz * bx - cx * bz)
+                  + (ax * by - ay * bx) * (cx * by - cy * bx)) > 0
+        if folded.any():
+            second_rows, first = quads[folded], first[folded]
+            corners[second_rows - 1, 2] = first + 3
+            corners[second_rows] = np.stack([first + 1, first + 2, first + 3], axis=1)
+    return corners
 
 
 def texture_space(owner):

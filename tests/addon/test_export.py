@@ -308,6 +308,50 @@ def test_compact_reads_equal_blenders_per_triangle_data(export, fresh_file, shap
     assert list(names) == list(np.array(["First", "Second", "Third"])[triangle_slots])
 
 
+@pytest.mark.parametrize("shape", ["uv_sphere", "folded_quads", "triangles_and_a_pentagon"])
+def test_quads_are_split_as_blender_splits_them(export, fresh_file, shape):
+    """Meshes of triangles and quads are triangulated by the export (_split_quads), n-gons by Blender: the
+    triangles must be Blender's loop triangles, diagonal for diagonal. A UV sphere (quads, triangle fans at
+    the poles); random quads, about half of which fold along their 0-2 diagonal and so are split 1-3; and
+    triangles beside one pentagon (fewer triangles than two per polygon, yet an n-gon: Blender's)."""
+    if shape == "triangles_and_a_pentagon":
+        angles = np.linspace(0, 2 * np.pi, 6)[:-1]
+        ring = np.stack([np.cos(angles), np.sin(angles), np.zeros(5)], axis=1)
+        points = np.concatenate([ring, ring[:3] + (0, 0, 1), ring[:3] + (0, 0, 2)])
+        data = bpy.data.meshes.new("Pentagon")
+        data.from_pydata(points.tolist(), [], [(0, 1, 2, 3, 4), (5, 6, 7), (8, 9, 10), (5, 7, 9), (6, 8, 10)])
+        obj = bpy.data.objects.new("Pentagon", data)
+        bpy.context.collection.objects.link(obj)
+        assert len(data.loop_triangles) <= 2 * len(data.polygons)
+    elif shape == "uv_sphere":
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
+        obj = bpy.context.object
+        bpy.ops.object.shade_smooth()
+    else:
+        rng = np.random.default_rng(7)
+        corners = rng.uniform(-1, 1, (400, 4, 3))
+        data = bpy.data.meshes.new("Folded")
+        data.from_pydata(corners.reshape(-1, 3).tolist(), [], np.arange(1600).reshape(400, 4).tolist())
+        obj = bpy.data.objects.new("Folded", data)
+        bpy.context.collection.objects.link(obj)
+        d12, d13, d14 = (corners[:, k] - corners[:, 0] for k in (1, 2, 3))
+        folded = np.einsum("nd,nd->n", np.cross(d12, d13), np.cross(d14, d13)) > 0
+        assert 100 < folded.sum() < 300
+    evaluated = obj.evaluated_get(depsgraph()).data
+    sizes = np.bincount(np.array([len(p.vertices) for p in evaluated.polygons]))
+    assert {"uv_sphere": (sizes[3] > 0 and sizes[4] > 0 and len(sizes) == 5), "folded_quads": len(sizes) == 5,
+            "triangles_and_a_pentagon": len(sizes) == 6}[shape]
+    mesh, _, _ = meshes(export)
+    vertices, normals, _, _ = per_triangle_rna(evaluated) if evaluated.uv_layers else (None,) * 4
+    if vertices is None:
+        vertices = np.empty(3 * len(evaluated.loop_triangles), np.int32)
+        evaluated.loop_triangles.foreach_get("vertices", vertices)
+        vertices = vertices.reshape(-1, 3)
+    assert np.array_equal(mesh.triangles, vertices)
+    if normals is not None:
+        assert np.array_equal(mesh.normals, normals)
+
+
 @pytest.mark.parametrize("instances", [1, 3])
 def test_a_mesh_that_cannot_be_read_is_left_out_with_a_warning(export, fresh_file, monkeypatch, instances):
     """One placement is read straight into the merged arrays, several through the cache: either way the
