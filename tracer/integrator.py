@@ -534,30 +534,36 @@ def _sample_ggx_normal(normal, alpha, samples):
 def _cosine_directions(normal, samples, repeat=1):
     """Cosine-distributed unit directions (n * repeat, 3) about unit normals (n, 3); `repeat`
     consecutive samples (n * repeat, 2) per normal."""
-    radius = np.sqrt(samples[:, 0])
-    phi = np.float32(2.0 * np.pi) * samples[:, 1]
-    z = np.sqrt(np.maximum(1.0 - samples[:, 0], 0.0))
-    return _to_world(normal, radius * np.cos(phi), radius * np.sin(phi), z, repeat)
+    u, v = samples[:, 0], samples[:, 1]
+    local = np.empty((len(u), 3), np.float32)
+    radius = np.sqrt(u)
+    phi = np.multiply(v, np.float32(2.0 * np.pi), dtype=np.float32)
+    np.multiply(radius, np.cos(phi), out=local[:, 0])
+    np.multiply(radius, np.sin(phi, out=phi), out=local[:, 1])
+    np.sqrt(np.maximum(np.subtract(np.float32(1), u, out=radius), 0.0, out=radius), out=local[:, 2])
+    return _local_to_world(normal, local, repeat)
 
 
 def _to_world(normal, x, y, z, repeat=1):
     """Directions (n * repeat, 3) float32 with coordinates x, y, z (n * repeat,) in the frame of unit
-    normals (n, 3) (lights.orthonormal_basis's tangent, bitangent, normal), `repeat` per normal.
+    normals (n, 3) (lights.orthonormal_basis's tangent, bitangent, normal), `repeat` per normal."""
+    local = np.empty((len(normal) * repeat, 3), np.float32)
+    local[:, 0], local[:, 1], local[:, 2] = x, y, z
+    return _local_to_world(normal, local, repeat)
 
-    Computed one output coordinate at a time on (n, repeat) arrays: numpy's (n, 1) x (n, 3) broadcasts
-    are several times slower than that.
-    """
+
+def _local_to_world(normal, local, repeat=1):
+    """_to_world of local coordinates (n * repeat, 3) float32: one batched (repeat, 3) x (3, 3) product per
+    normal (numpy's matmul over a stack of small matrices: twice as fast as per-column arithmetic)."""
     nx, ny, nz = (normal[:, d].astype(np.float32) for d in range(3))
     sign = np.where(nz >= 0, np.float32(1), np.float32(-1))
     a = np.float32(-1) / (sign + nz)
     b = nx * ny * a
-    tangent = (1 + sign * nx * nx * a, sign * b, -sign * nx)
-    bitangent = (b, sign + ny * ny * a, -ny)
-    x, y, z = (np.asarray(c, np.float32).reshape(-1, repeat) for c in (x, y, z))
-    out = np.empty((len(normal), repeat, 3), np.float32)
-    for d, (t, bt, n) in enumerate(zip(tangent, bitangent, (nx, ny, nz))):
-        out[:, :, d] = x * t[:, None] + y * bt[:, None] + z * n[:, None]
-    return out.reshape(-1, 3)
+    frame = np.empty((len(normal), 3, 3), np.float32)      # rows: tangent, bitangent, normal
+    frame[:, 0, 0], frame[:, 0, 1], frame[:, 0, 2] = 1 + sign * nx * nx * a, sign * b, -sign * nx
+    frame[:, 1, 0], frame[:, 1, 1], frame[:, 1, 2] = b, sign + ny * ny * a, -ny
+    frame[:, 2, 0], frame[:, 2, 1], frame[:, 2, 2] = nx, ny, nz
+    return np.matmul(local.reshape(len(normal), repeat, 3), frame).reshape(-1, 3)
 
 
 class _Hits:

@@ -80,25 +80,46 @@ def joint(groups, strata, count, per_sample, purpose, keys):
     fractional, Cranley-Patterson shift wraps one column and one row of cells around the square's edges;
     on a light or a hemisphere, which do not wrap, their points then spread over the whole domain:
     measured, three to four times the noise of exact stratification.) Returns (n * per_sample, 2) float32,
-    the points of one row adjacent.
+    the points of one row adjacent, each coordinate stored contiguously (a transposed (2, m) array).
     """
-    sample_columns, sample_rows = grid_shape(count)
-    point_columns, point_rows = grid_shape(per_sample)
-    columns, rows = point_columns * sample_columns, point_rows * sample_rows
-    # the grid cell of sample s's k-th point, as (column, row) tables of (count, per_sample)
-    s, k = np.arange(count)[:, None], np.arange(per_sample)[None, :]
-    cell_column = (k % point_columns) * sample_columns + s % sample_columns
-    cell_row = (k // point_columns) * sample_rows + s // sample_columns
+    columns, rows, column_table, row_table = _joint_tables(count, per_sample)
     strata = np.asarray(strata, np.intp)
-    # the rotation is the pixel's (one per group), the same for all its points
-    shift_u = (_draw(groups, purpose, 0, 2) % np.uint32(columns)).astype(np.intp)[:, None]
-    shift_v = (_draw(groups, purpose, 0, 3) % np.uint32(rows)).astype(np.intp)[:, None]
-    column = ((np.take(cell_column, strata, axis=0) + shift_u) % columns).astype(np.float32)
-    row = ((np.take(cell_row, strata, axis=0) + shift_v) % rows).astype(np.float32)
+    # the rotation is the pixel's (one per group), the same for all its points: a row of the tables
+    shift_u = (_draw(groups, purpose, 0, 2) % np.uint32(columns)).astype(np.intp)
+    shift_v = (_draw(groups, purpose, 0, 3) % np.uint32(rows)).astype(np.intp)
+    # planar: the two coordinates are each contiguous (callers read them as columns)
+    points = np.empty((2, len(strata), per_sample), np.float32)
+    np.take(column_table, shift_u * count + strata, axis=0, out=points[0], mode="clip")
+    np.take(row_table, shift_v * count + strata, axis=0, out=points[1], mode="clip")
     # one hash per point jitters it inside its cell: its high and low 16 bits are the two coordinates
     jitter = _draw(np.asarray(keys, np.uint32)[:, None], purpose, np.arange(per_sample, dtype=np.uint32), 0)
-    scale = np.float32(1.0 / (1 << 16))
-    points = np.empty((len(strata), per_sample, 2), np.float32)
-    points[:, :, 0] = (column + (jitter >> np.uint32(16)).astype(np.float32) * scale) * np.float32(1 / columns)
-    points[:, :, 1] = (row + (jitter & np.uint32(0xFFFF)).astype(np.float32) * scale) * np.float32(1 / rows)
-    return points.reshape(-1, 2)
+    scale = 1.0 / (1 << 16)
+    points[0] += np.multiply(jitter >> np.uint32(16), np.float32(scale / columns), dtype=np.float32)
+    points[1] += np.multiply(np.bitwise_and(jitter, np.uint32(0xFFFF), out=jitter), np.float32(scale / rows),
+                             dtype=np.float32)
+    return points.reshape(2, -1).T
+
+
+_JOINT_TABLES = {}
+
+
+def _joint_tables(count, per_sample):
+    """(columns, rows, column table, row table) of joint()'s grid for `count` samples of `per_sample` points:
+    row shift * count + s of the column table (columns * count, per_sample) float32 holds the left edges
+    ((column + shift) % columns) / columns of sample s's cells rotated by `shift` columns; likewise rows."""
+    key = (count, per_sample)
+    tables = _JOINT_TABLES.get(key)
+    if tables is None:
+        sample_columns, sample_rows = grid_shape(count)
+        point_columns, point_rows = grid_shape(per_sample)
+        columns, rows = point_columns * sample_columns, point_rows * sample_rows
+        # the grid cell of sample s's k-th point, as (column, row) tables of (count, per_sample)
+        s, k = np.arange(count)[:, None], np.arange(per_sample)[None, :]
+        cell_column = (k % point_columns) * sample_columns + s % sample_columns
+        cell_row = (k // point_columns) * sample_rows + s // sample_columns
+        column_table = ((cell_column[None] + np.arange(columns)[:, None, None]) % columns) / columns
+        row_table = ((cell_row[None] + np.arange(rows)[:, None, None]) % rows) / rows
+        tables = (columns, rows, column_table.reshape(-1, per_sample).astype(np.float32),
+                  row_table.reshape(-1, per_sample).astype(np.float32))
+        _JOINT_TABLES[key] = tables
+    return tables
