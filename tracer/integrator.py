@@ -1288,16 +1288,22 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         return
     directions = np.empty((len(receiving), samples, 3), np.float32)
     directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
+    # the image coordinates of every direction, for pdf and radiance: mapped for the cosine rays, known
+    # for those drawn from the image
+    image_u, image_v = np.empty((2, len(receiving), samples), np.float32)
+    image_u[:, :by_cosine], image_v[:, :by_cosine] = (c.reshape(-1, by_cosine) for c in world_uv(ctx.scene.world, cosine))
     if by_image:
         uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
-        directions[:, by_cosine:] = sampler.sample(uv, with_pdf=False)[0].reshape(-1, by_image, 3)
+        drawn, drawn_u, drawn_v = sampler.sample_uv(uv)
+        directions[:, by_cosine:] = drawn.reshape(-1, by_image, 3)
+        image_u[:, by_cosine:], image_v[:, by_cosine:] = drawn_u.reshape(-1, by_image), drawn_v.reshape(-1, by_image)
     directions = directions.reshape(-1, 3)
     cos = optics.dot(directions, hits.smooth_normal[rows])
     above = np.flatnonzero(cos > 0)
     rows, directions, cos = rows[above], np.take(directions, above, axis=0), cos[above]
     if not len(rows):
         return
-    lookup = world_uv(ctx.scene.world, directions)   # one equirectangular mapping for pdf and radiance
+    lookup = np.take(image_u, above), np.take(image_v, above)
     density = by_cosine * cos / np.pi
     if by_image:
         density = density + by_image * sampler.pdf(directions, lookup)

@@ -129,17 +129,27 @@ def equirectangular_uv(directions):
     u = 0.5 - atan2(d.y, d.x) / (2 pi): +X looks at the image's centre column, -Y at u = 0.75, as
     measured in Cycles (FACTS.md's atan2(d.y, -d.x) / (2 pi) + 0.5 is turned 180 degrees).
     v = atan2(d.z, hypot(d.x, d.y)) / pi + 0.5, image rows from the bottom.
+    In float32 (numpy's float32 arctan2 and sqrt are SIMD, float64 hypot 15 ns a value): u and v
+    come back float32, within 1e-7 of float64's: under 1e-3 of a texel of an 8K image.
     """
-    d = np.asarray(directions, np.float64)
-    u = 0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi)
-    v = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])) / np.pi + 0.5
+    d = np.asarray(directions, np.float32)
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    u = np.float32(0.5) - np.arctan2(y, x) * np.float32(0.5 / np.pi)
+    v = np.arctan2(z, np.sqrt(x * x + y * y)) * np.float32(1 / np.pi) + np.float32(0.5)
     return u, v
 
 
 def world_uv(world, directions):
     """(u, v) of the world image seen along world directions (n, 3): world_radiance's and
     EnvironmentSampler.pdf's lookups, for callers that need both."""
-    return equirectangular_uv(np.asarray(directions) @ world.rotation.T)
+    return equirectangular_uv(_rotated(directions, world.rotation))
+
+
+def _rotated(directions, rotation):
+    """directions (n, 3) @ rotation.T in float32; the identity (no Mapping node) costs nothing."""
+    if np.array_equal(rotation, np.eye(3)):
+        return directions
+    return np.asarray(directions, np.float32) @ np.asarray(rotation, np.float32).T
 
 
 def world_radiance(world, directions, uv=None):
@@ -153,13 +163,21 @@ def world_radiance(world, directions, uv=None):
     u, v = world_uv(world, directions) if uv is None else uv
     height, width = world.image.shape[:2]
     # Wrap around horizontally; the poles clamp.
-    x = u * width - 0.5
-    y = np.clip(v * height - 0.5, 0, height - 1)
-    x0 = np.floor(x).astype(np.int64)
-    y0 = np.floor(y).astype(np.int64)
-    i0, i1 = np.mod(x0, width), np.mod(x0 + 1, width)
-    row0, row1 = y0 * width, np.minimum(y0 + 1, height - 1) * width
-    color = _bilinear(world.image.reshape(-1, 3), row0, row1, i0, i1, x - x0, y - y0)
+    x = np.asarray(u, np.float32) * np.float32(width) - np.float32(0.5)
+    y = np.clip(np.asarray(v, np.float32) * np.float32(height) - np.float32(0.5), 0, height - 1)
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    # u in [0, 1] (give or take rounding): x0 in [-1, width], wrapped without an integer modulo
+    i0 = x0.astype(np.intp)
+    i0 += width * (i0 < 0)
+    i0 -= width * (i0 >= width)
+    i1 = i0 + 1
+    i1 -= width * (i1 >= width)
+    row0 = y0.astype(np.intp)
+    row1 = np.minimum(row0 + 1, height - 1)
+    row0 *= width
+    row1 *= width
+    color = _bilinear(world.image.reshape(-1, 3), row0, row1, i0, i1, fx, fy)
     if world.image_srgb:
         color = decode_srgb(color)
     color *= np.float32(world.strength)
@@ -183,9 +201,48 @@ def world_average(world, linear_image=None):
 
 def equirectangular_direction(u, v):
     """Inverse of equirectangular_uv: unit world directions (n, 3) for image coordinates u, v (n,)."""
-    phi = (0.5 - np.asarray(u, np.float64)) * 2 * np.pi
-    elevation = (np.asarray(v, np.float64) - 0.5) * np.pi
-    return np.stack([np.cos(phi) * np.cos(elevation), np.sin(phi) * np.cos(elevation), np.sin(elevation)], axis=1)
+    phi = (np.float32(0.5) - np.asarray(u, np.float32)) * np.float32(2 * np.pi)
+    elevation = (np.asarray(v, np.float32) - np.float32(0.5)) * np.float32(np.pi)
+    cos_elevation = np.cos(elevation)
+    directions = np.empty((len(phi), 3), np.float32)     # float32 trigonometry: SIMD, float64's is not
+    np.multiply(np.cos(phi), cos_elevation, out=directions[:, 0])
+    np.multiply(np.sin(phi), cos_elevation, out=directions[:, 1])
+    np.sin(elevation, out=directions[:, 2])
+    return directions
+
+
+class InverseCdf:
+    """searchsorted(cdf, x, side="right") - 1 for a non-decreasing cdf over [low, high), by a guide table.
+
+    numpy's searchsorted runs a binary search per key: 50-130 ns each on tables of 257 to 131 k entries.
+    The guide holds, for `bins` equal cells of [low, high), the answers at both ends of each cell (widened
+    by a little against rounding), so a key's answer is known to lie between two of them; where they are
+    one apart (most cells, with bins a few times the table's length), one more comparison settles it, and
+    the keys of the few wider cells fall back to searchsorted. Exactly searchsorted's results.
+    """
+
+    def __init__(self, cdf, low=0.0, high=1.0, bins=None):
+        self.cdf = np.asarray(cdf, np.float64)
+        self.low, self.bins = float(low), int(bins or 4 * len(self.cdf))
+        self.scale = self.bins / (float(high) - self.low)
+        edges = self.low + np.arange(self.bins + 1) / self.scale
+        margin = 1e-9 * max(1.0, abs(float(high)), abs(self.low))
+        self.first = (np.searchsorted(self.cdf, edges[:-1] - margin, side="right") - 1).astype(np.int32)
+        self.last = (np.searchsorted(self.cdf, edges[1:] + margin, side="right") - 1).astype(np.int32)
+        self.top = len(self.cdf) - 1
+
+    def __call__(self, x):
+        x = np.asarray(x, np.float64)
+        cell = np.clip(((x - self.low) * self.scale).astype(np.intp), 0, self.bins - 1)
+        first = np.take(self.first, cell)
+        last = np.take(self.last, cell)
+        index = np.maximum(first, 0)
+        index += np.take(self.cdf, np.minimum(index + 1, self.top)) <= x
+        wide = np.flatnonzero(last - first > 1)
+        if len(wide):
+            index[wide] = np.searchsorted(self.cdf, x[wide], side="right") - 1
+        # below the table (first < 0 with cdf[0] > x) searchsorted says -1 too
+        return np.where(np.take(self.cdf, index) <= x, index, -1) if first.min(initial=0) < 0 else index
 
 
 class EnvironmentSampler:
@@ -216,15 +273,25 @@ class EnvironmentSampler:
         self.column_cdf /= self.column_cdf[:, -1:]
         self.flat_column_cdf = (self.column_cdf + np.arange(self.height)[:, None]).ravel()
         self.texel_probability = weight / weight.sum()
+        # pdf() per texel before the cos(elevation) of the direction: probability / (its solid angle / cos)
+        self._texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
+                               ).astype(np.float32).ravel()
+        self._rows = InverseCdf(self.row_cdf)
+        self._columns = InverseCdf(self.flat_column_cdf, 0.0, float(self.height))
 
     def sample(self, samples, with_pdf=True):
         """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)
         (None without with_pdf, for callers that evaluate pdf() on a larger set anyway)."""
-        row = np.clip(np.searchsorted(self.row_cdf, samples[:, 0], side="right") - 1, 0, self.height - 1)
+        directions, u, v = self.sample_uv(samples)
+        return directions, self.pdf(directions, (u, v)) if with_pdf else None
+
+    def sample_uv(self, samples):
+        """sample()'s directions (n, 3) float32 and the image coordinates u, v (n,) float32 they were drawn
+        at, for world_radiance and pdf (their world_uv, without mapping the directions back)."""
+        row = np.clip(self._rows(samples[:, 0]), 0, self.height - 1)
         # invert the chosen row's CDF with one search in all rows' CDFs laid end to end, row r shifted
         # into [r, r + 1] (built once): O(n log texels), not an (n, width) copy of the rows
-        column = (np.searchsorted(self.flat_column_cdf, row + samples[:, 1], side="right") - 1
-                  - row * (self.width + 1))
+        column = self._columns(row + samples[:, 1]) - row * (self.width + 1)
         column = np.clip(column, 0, self.width - 1)
         # a uniform point inside the chosen texel (reuse the leftover precision of the samples)
         low = self.column_cdf[row, column]
@@ -232,16 +299,20 @@ class EnvironmentSampler:
         inside_u = np.clip((samples[:, 1] - low) / np.maximum(high - low, 1e-30), 0, 1)
         low_r, high_r = self.row_cdf[row], self.row_cdf[row + 1]
         inside_v = np.clip((samples[:, 0] - low_r) / np.maximum(high_r - low_r, 1e-30), 0, 1)
-        u = (column + inside_u) / self.width
-        v = (row + inside_v) / self.height
-        directions = equirectangular_direction(u, v) @ self.rotation
-        return directions.astype(np.float32), self.pdf(directions) if with_pdf else None
+        u = ((column + inside_u) / self.width).astype(np.float32)
+        v = ((row + inside_v) / self.height).astype(np.float32)
+        directions = equirectangular_direction(u, v)
+        if not np.array_equal(self.rotation, np.eye(3)):
+            directions = directions @ self.rotation.astype(np.float32)
+        return directions, u, v
 
     def pdf(self, directions, uv=None):
         """Solid-angle density (n,) of sample() for world directions (n, 3); uv: their world_uv if known."""
-        u, v = equirectangular_uv(np.asarray(directions, np.float64) @ self.rotation.T) if uv is None else uv
-        column = np.clip((u * self.width).astype(np.int64), 0, self.width - 1)
-        row = np.clip((v * self.height).astype(np.int64), 0, self.height - 1)
-        elevation = (v - 0.5) * np.pi
-        solid_angle = (2 * np.pi / self.width) * (np.pi / self.height) * np.maximum(np.cos(elevation), 1e-8)
-        return self.texel_probability[row, column] / solid_angle
+        u, v = equirectangular_uv(_rotated(directions, self.rotation)) if uv is None else uv
+        u, v = np.asarray(u, np.float32), np.asarray(v, np.float32)
+        column = np.clip((u * np.float32(self.width)).astype(np.intp), 0, self.width - 1)
+        texel = np.clip((v * np.float32(self.height)).astype(np.intp), 0, self.height - 1)
+        texel *= self.width
+        texel += column
+        cos_elevation = np.cos((v - np.float32(0.5)) * np.float32(np.pi))
+        return np.take(self._texel_density, texel) / np.maximum(cos_elevation, np.float32(1e-8))
