@@ -566,6 +566,14 @@ def _local_to_world(normal, local, repeat=1):
     return np.matmul(local.reshape(len(normal), repeat, 3), frame).reshape(-1, 3)
 
 
+def _gather(values, index):
+    """values[index] for an integer index array (np.take: rows of (n, 3) arrays gather at 1.5 ns each,
+    numpy 1.26's fancy indexing takes 8-9 ns); boolean masks keep ordinary indexing."""
+    if index.dtype == np.bool_:
+        return values[index]
+    return np.take(values, index, axis=0)
+
+
 class _Hits:
     """Shading state of a batch of hits, structure of arrays (all rows of the batch)."""
 
@@ -592,10 +600,10 @@ class _Hits:
         unusable = np.flatnonzero(cos_o <= 1e-6)
         if len(unusable):
             self.smooth_normal = shading.copy()
-            missing = unusable[optics.dot(shading[unusable], shading[unusable]) == 0]
-            self.smooth_normal[missing] = self.geometric[missing]
-            shading[unusable] = self.geometric[unusable]
-            cos_o[unusable] = optics.dot(self.wo[unusable], self.geometric[unusable])
+            missing = unusable[optics.dot(_gather(shading, unusable), _gather(shading, unusable)) == 0]
+            self.smooth_normal[missing] = _gather(self.geometric, missing)
+            shading[unusable] = _gather(self.geometric, unusable)
+            cos_o[unusable] = optics.dot(_gather(self.wo, unusable), _gather(self.geometric, unusable))
         self.shading = shading
         self.cos_o = np.clip(cos_o, 0.0, 1.0)
         self.triangle = triangle
@@ -628,12 +636,12 @@ class _Hits:
 
     def _patch_offset(self, rows):
         """smooth_offset of hits `rows`."""
-        triangle = self.triangle[rows]
+        triangle = _gather(self.triangle, rows)
         corners = self._mesh.vertices[self._mesh.triangles[triangle]]
-        side = np.where(self.front[rows], np.float32(1), np.float32(-1))[:, None, None]
+        side = np.where(_gather(self.front, rows), np.float32(1), np.float32(-1))[:, None, None]
         normals = self._mesh.normals[triangle] * side
-        w = self.weights[rows]
-        position = self.position[rows]
+        w = _gather(self.weights, rows)
+        position = _gather(self.position, rows)
         height = np.zeros(len(w), np.float32)
         for i, j in ((0, 1), (1, 2), (2, 0)):
             height += w[:, i] * w[:, j] * 0.5 * optics.dot(corners[:, j] - corners[:, i], normals[:, j] - normals[:, i])
@@ -647,7 +655,7 @@ class _Hits:
                                                        + reach, 0))
         height = np.maximum(envelope, 0.5 * height)
         normal = np.einsum("nc,ncd->nd", w, normals)
-        consistent = (optics.dot(normal, self.geometric[rows]) > 0) & np.isfinite(height)
+        consistent = (optics.dot(normal, _gather(self.geometric, rows)) > 0) & np.isfinite(height)
         return normal * np.where(consistent, height, 0)[:, None]
 
     def shadow_origins(self, rows, directions, cutoff=0.1):
@@ -660,16 +668,16 @@ class _Hits:
         origins = np.take(self.lifted, rows, axis=0)
         # flat faces, and facets of dense meshes whose smooth surface is within the offset anyway, have
         # nothing to offset: most rays stop here
-        curved = np.flatnonzero(self.curved[rows])
+        curved = np.flatnonzero(_gather(self.curved, rows))
         if not len(curved):
             return origins
-        cos_geometric = optics.dot(self.geometric[rows[curved]], directions[curved])
-        cos_shading = optics.dot(self.smooth_normal[rows[curved]], directions[curved])
+        cos_geometric = optics.dot(self.geometric[_gather(rows, curved)], _gather(directions, curved))
+        cos_shading = optics.dot(self.smooth_normal[_gather(rows, curved)], _gather(directions, curved))
         amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
                           np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
         near = np.flatnonzero(amount > 0)
         if len(near):
-            origins[curved[near]] += self.smooth_offset[rows[curved[near]]] * amount[near, None]
+            origins[_gather(curved, near)] += self.smooth_offset[rows[_gather(curved, near)]] * amount[near, None]
         return origins
 
     @property
@@ -709,13 +717,14 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         texture = ctx.materials.texture[material]
         rows = np.flatnonzero(texture >= 0)
         if len(rows):
-            rgb = _texture_rgb(ctx, texture[rows], np.take(triangle, rows), np.take(hits.weights, rows, axis=0))
-            mask = ctx.materials.texture_mask[material[rows]]
+            rgb = _texture_rgb(ctx, _gather(texture, rows), np.take(triangle, rows),
+                               np.take(hits.weights, rows, axis=0))
+            mask = ctx.materials.texture_mask[_gather(material, rows)]
             for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
                                 (TEX_TRANSMISSION, tint), (TEX_EMISSION, emission)):
                 chosen = np.flatnonzero(mask & bit)
                 if len(chosen):
-                    target[rows[chosen]] *= np.take(rgb, chosen, axis=0)
+                    target[_gather(rows, chosen)] *= np.take(rgb, chosen, axis=0)
 
     # Reflectance of every specular lobe together: they all share the one mirror direction.
     reflectance = mirror.copy()
@@ -728,35 +737,39 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     coat = np.zeros(n, np.float32)
     coated = np.flatnonzero(coat_weight > 0)
     if len(coated):
-        coat[coated] = coat_weight[coated] * _dielectric_fresnel(ctx, cos_o[coated], coat_ior[coated])
+        coat[coated] = _gather(coat_weight, coated) * _dielectric_fresnel(ctx, _gather(cos_o, coated),
+                                                                          _gather(coat_ior, coated))
         if layer_albedo is not None:
             # A rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse
             # base below gets the rest (Cycles' Principled layering).
-            rough_coated = coated[rough[coated]]
-            coat[rough_coated] = coat_weight[rough_coated] * layer_albedo[rough_coated]
-        coat_reflectance = coat[coated, None] * specular_tint[coated]
-        reflectance[coated] += coat_reflectance if coat_boost is None else coat_reflectance * coat_boost[coated]
+            rough_coated = coated[_gather(rough, coated)]
+            coat[rough_coated] = _gather(coat_weight, rough_coated) * _gather(layer_albedo, rough_coated)
+        coat_reflectance = coat[coated, None] * _gather(specular_tint, coated)
+        if coat_boost is not None:
+            coat_reflectance *= _gather(coat_boost, coated)
+        reflectance[coated] += coat_reflectance
     # what the dielectric layer takes from the base: its albedo, multiple scattering included
     layer = coat if coat_boost is None else coat * _max3(coat_boost)
     metallic = np.flatnonzero(metal_weight > 0)
     if len(metallic):
         # sharp: Schlick's F(cos_o); rough: the lobe's albedo (as the layer's), multiple scattering included
-        metal_fresnel = optics.fresnel_schlick(cos_o[metallic], metal[metallic])
+        metal_fresnel = optics.fresnel_schlick(_gather(cos_o, metallic), _gather(metal, metallic))
         if metal_albedo is not None:
-            metal_fresnel = np.where(rough[metallic, None], metal_albedo[metallic] * metal_boost[metallic],
+            metal_fresnel = np.where(rough[metallic, None],
+                                     _gather(metal_albedo, metallic) * _gather(metal_boost, metallic),
                                      metal_fresnel)
         reflectance[metallic] += metal_fresnel * metal_weight[metallic, None]
     glass = np.flatnonzero(transmission > 0)
     if len(glass):
         # Entering or leaving is the side of the face the ray arrives on; eta inverts on the way out.
-        eta = np.where(front[glass, None], ior[glass], 1.0 / ior[glass])
+        eta = np.where(front[glass, None], _gather(ior, glass), 1.0 / _gather(ior, glass))
         glass_fresnel = np.empty((len(glass), 3), np.float32)
-        glass_fresnel[:] = _dielectric_fresnel(ctx, cos_o[glass], eta[:, 0])[:, None]
+        glass_fresnel[:] = _dielectric_fresnel(ctx, _gather(cos_o, glass), eta[:, 0])[:, None]
         dispersive = np.flatnonzero((eta[:, 1] != eta[:, 0]) | (eta[:, 2] != eta[:, 0]))
         for channel in (1, 2) if len(dispersive) else ():
-            glass_fresnel[dispersive, channel] = _dielectric_fresnel(ctx, cos_o[glass[dispersive]],
+            glass_fresnel[dispersive, channel] = _dielectric_fresnel(ctx, cos_o[_gather(glass, dispersive)],
                                                                      eta[dispersive, channel])
-        glass_tint = transmission[glass, None] * tint[glass]
+        glass_tint = transmission[glass, None] * _gather(tint, glass)
         # The Refraction BSDF has no reflection lobe and refracts everything (glass_reflection 0).
         glass_fresnel *= glass_reflection[glass, None]
         reflectance[glass] += glass_tint * glass_fresnel
@@ -790,8 +803,10 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     glossy = reflecting & rough if settings.glossy_samples else np.zeros(n, bool)
     keep = np.flatnonzero(reflecting & ~glossy)
     if len(keep):
-        direction_r = _lift_above(optics.reflect(hits.wo[keep], hits.shading[keep]), hits.geometric[keep])
-        spawned.append(_spawn(rays, keep, hits.lifted[keep], direction_r, reflect_throughput[keep], rays.depth[keep] + 1,
+        direction_r = _lift_above(optics.reflect(_gather(hits.wo, keep), _gather(hits.shading, keep)),
+                                  _gather(hits.geometric, keep))
+        spawned.append(_spawn(rays, keep, _gather(hits.lifted, keep), direction_r, _gather(reflect_throughput, keep),
+                              _gather(rays.depth, keep) + 1,
                               rays.children(keep, sampling.BRANCH_REFLECT)))
     if np.any(glossy):
         # the layer's part apart: its Fresnel is taken per microfacet normal, the other lobes' at cos_o
@@ -807,8 +822,8 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
                                     coat_color, coat_ior, metal_part, metal_color, metal,
                                     diffuse=diffuse, reflectance=reflectance))
     if len(glass):
-        refract_weight = throughput[glass] * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
-        candidates = deeper[glass] & (_max3(refract_weight) >= minimum)
+        refract_weight = _gather(throughput, glass) * (alpha[glass, None] * glass_tint) * (1.0 - glass_fresnel)
+        candidates = _gather(deeper, glass) & (_max3(refract_weight) >= minimum)
         dispersive_row = np.zeros(len(glass), bool)
         dispersive_row[dispersive] = True
         # Where the IOR differs per channel, each channel refracts on its own ray.
@@ -818,44 +833,47 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
         for local, channel in groups:
             if not len(local):
                 continue
-            weight = refract_weight[local]
+            weight = _gather(refract_weight, local)
             if channel is not None:
                 single = np.zeros_like(weight)
                 single[:, channel] = weight[:, channel]
                 weight = single
-            index = glass[local]
-            normal = hits.shading[index]
-            rough_glass = rough[index] & (settings.glossy_samples > 0)
+            index = _gather(glass, local)
+            normal = _gather(hits.shading, index)
+            rough_glass = _gather(rough, index) & (settings.glossy_samples > 0)
             if np.any(rough_glass):
                 # Rough glass: refract about a microfacet normal drawn from the GGX lobe.
                 local_rough = np.flatnonzero(rough_glass)
                 normal = normal.copy()
-                keys = rays.key[index[local_rough]]
+                keys = rays.key[_gather(index, local_rough)]
                 uv = np.stack([sampling.uniform(keys, sampling.REFRACT, 0, d) for d in (0, 1)], axis=1)
-                normal[local_rough] = _sample_ggx_normal(normal[local_rough], glossy_alpha[index[local_rough]], uv)
-                flipped = optics.dot(hits.wo[index], normal) <= 0
-                normal[flipped] = hits.shading[index[flipped]]
-            direction_t, _, total_internal = optics.refract(hits.wo[index], normal, eta[local, channel or 0])
+                at = _gather(index, local_rough)
+                normal[local_rough] = _sample_ggx_normal(_gather(normal, local_rough), _gather(glossy_alpha, at), uv)
+                flipped = optics.dot(_gather(hits.wo, index), normal) <= 0
+                normal[flipped] = hits.shading[_gather(index, flipped)]
+            direction_t, _, total_internal = optics.refract(_gather(hits.wo, index), normal, eta[local, channel or 0])
             ok = np.flatnonzero(~total_internal & (_max3(weight) >= minimum))
-            index, weight, direction_t = index[ok], weight[ok], direction_t[ok]
+            index, weight, direction_t = _gather(index, ok), _gather(weight, ok), _gather(direction_t, ok)
             if not len(index):
                 continue
-            direction_t = _lift_above(direction_t, -hits.geometric[index])
+            direction_t = _lift_above(direction_t, -_gather(hits.geometric, index))
             branch = sampling.BRANCH_REFRACT if channel is None else sampling.BRANCH_CHANNEL
-            spawned.append(_spawn(rays, index, hits.below[index], direction_t, weight, rays.depth[index] + 1,
+            spawned.append(_spawn(rays, index, _gather(hits.below, index), direction_t, weight,
+                                  _gather(rays.depth, index) + 1,
                                   rays.children(index, branch, channel or 0)))
     through = np.flatnonzero(_max3(transparent) > 0)
     if len(through):
-        weight = throughput[through] * transparent[through]
+        weight = _gather(throughput, through) * _gather(transparent, through)
         ok = _max3(weight) >= minimum
-        through, weight = through[ok], weight[ok]
-        escape = None if rays.escape is None else rays.escape[through] * transparent[through]
+        through, weight = _gather(through, ok), _gather(weight, ok)
+        escape = None if rays.escape is None else _gather(rays.escape, through) * _gather(transparent, through)
         # a glossy ray keeps its pdf through alpha (the emitter it then finds is weighed by the distance
         # from the alpha surface on: a little more than its share, not all of it)
-        sampled = None if rays.sampled is None else rays.sampled[through]
-        spawned.append(_Rays(hits.below[through], rays.direction[through], np.full(len(through), np.inf, np.float32),
-                             weight, rays.pixel[through], rays.depth[through], rays.camera[through],
-                             rays.cover[through] * (1.0 - alpha[through]),
+        sampled = None if rays.sampled is None else _gather(rays.sampled, through)
+        spawned.append(_Rays(_gather(hits.below, through), _gather(rays.direction, through),
+                             np.full(len(through), np.inf, np.float32), weight, _gather(rays.pixel, through),
+                             _gather(rays.depth, through), _gather(rays.camera, through),
+                             _gather(rays.cover, through) * (1.0 - _gather(alpha, through)),
                              *rays.children(through, sampling.BRANCH_THROUGH), escape, sampled))
     return _Rays.concatenate(spawned), hits, alpha
 
@@ -864,7 +882,7 @@ def _spawn(rays, index, origin, direction, throughput, depth, children, escape=N
     """New secondary rays (not camera rays) for rows `index` of a batch; children: rays.children(...)."""
     count = len(index)
     return _Rays(origin, direction.astype(np.float32), np.full(count, np.inf, np.float32),
-                 throughput.astype(np.float32), rays.pixel[index], depth, np.zeros(count, bool),
+                 throughput.astype(np.float32), _gather(rays.pixel, index), depth, np.zeros(count, bool),
                  np.zeros(count, np.float32), *children, None if escape is None else escape.astype(np.float32),
                  sampled)
 
@@ -897,7 +915,7 @@ def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
     metal_albedo = np.zeros((n, 3), np.float32)
     if len(rows):
         which = np.take(material, rows)
-        tables = _per_material_table(ctx.lobe_grid, ctx.lobe_tables, which, cos_o[rows])
+        tables = _per_material_table(ctx.lobe_grid, ctx.lobe_tables, which, _gather(cos_o, rows))
         energy, edge = tables[:, LOBE_ENERGY], tables[:, LOBE_EDGE]
         layer_albedo[rows] = tables[:, LOBE_LAYER]
         average = np.take(ctx.energy_average, which)
@@ -923,12 +941,12 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     rays = hits.rays
     samples = budget.glossy_samples
     # camera hits first, then the deeper ones: sampling.joint hands out each row's points adjacent
-    index = np.concatenate([index[rays.depth[index] == 0], index[rays.depth[index] > 0]])
-    primary = int(np.count_nonzero(rays.depth[index] == 0))
+    index = np.concatenate([index[_gather(rays.depth, index) == 0], index[_gather(rays.depth, index) > 0]])
+    primary = int(np.count_nonzero(_gather(rays.depth, index) == 0))
     count = np.where(np.arange(len(index)) < primary, samples, 1)
     rows = np.repeat(index, count)
     share = np.repeat(1.0 / count, count).astype(np.float32)
-    a = glossy_alpha[rows]
+    a = _gather(glossy_alpha, rows)
     # the k-th glossy child of each ray gets its own key
     first = np.repeat(np.cumsum(count) - count, count)
     children = rays.children(rows, sampling.BRANCH_GLOSSY, np.arange(len(rows)) - first)
@@ -937,39 +955,42 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
         if len(part):
             uv[offset:offset + len(part) * per_sample] = sampling.joint(
                 rays.group[part], rays.stratum[part], budget.strata, per_sample, sampling.GLOSSY, rays.key[part])
-    normal = _sample_ggx_normal(hits.shading[rows], a, uv)
-    wo = hits.wo[rows]
+    normal = _sample_ggx_normal(_gather(hits.shading, rows), a, uv)
+    wo = _gather(hits.wo, rows)
     direction = optics.reflect(wo, normal)
-    cos_i = optics.dot(direction, hits.shading[rows])
+    cos_i = optics.dot(direction, _gather(hits.shading, rows))
     cos_oh = np.abs(optics.dot(wo, normal))
-    cos_h = np.maximum(optics.dot(normal, hits.shading[rows]), 1e-6)
-    cos_o = np.maximum(hits.cos_o[rows], 1e-6)
+    cos_h = np.maximum(optics.dot(normal, _gather(hits.shading, rows)), 1e-6)
+    cos_o = np.maximum(_gather(hits.cos_o, rows), 1e-6)
     a2 = a * a
-    valid = (cos_i > 0) & (optics.dot(direction, hits.geometric[rows]) > 0)
+    valid = (cos_i > 0) & (optics.dot(direction, _gather(hits.geometric, rows)) > 0)
     # Sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h).
     weight = optics.ggx_masking_shadowing(np.maximum(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
     keep = np.flatnonzero(valid)
-    rows, weight, cos_oh = rows[keep], weight[keep], cos_oh[keep]
-    fresnel = _dielectric_fresnel(ctx, cos_oh, coat_ior[rows])[:, None]
-    lobes = reflect_throughput[rows] - coat_part[rows] + coat_color[rows] * fresnel
+    rows, weight, cos_oh = _gather(rows, keep), _gather(weight, keep), _gather(cos_oh, keep)
+    fresnel = _dielectric_fresnel(ctx, cos_oh, _gather(coat_ior, rows))[:, None]
+    lobes = _gather(reflect_throughput, rows) - _gather(coat_part, rows) + _gather(coat_color, rows) * fresnel
     if metal_part is not None:
-        lobes += metal_color[rows] * optics.fresnel_schlick(cos_oh, np.take(metal_f0, rows, axis=0)) - metal_part[rows]
+        lobes += (_gather(metal_color, rows) * optics.fresnel_schlick(cos_oh, np.take(metal_f0, rows, axis=0))
+                  - _gather(metal_part, rows))
     throughput = lobes * weight[:, None]
     escape = sampled = None
     if diffuse is not None or ctx.emitters is not None:
-        drawn = _drawn_pdf(cos_h[keep], np.maximum(cos_oh, 1e-6), a2[keep])
+        drawn = _drawn_pdf(_gather(cos_h, keep), np.maximum(cos_oh, 1e-6), _gather(a2, keep))
     if diffuse is not None:
-        cut = _closure_cut(diffuse[rows], reflectance[rows], rays.throughput[rows], np.maximum(cos_i[keep], 1e-6),
-                           cos_h[keep], cos_o[keep], drawn, a2[keep], share[keep])
+        cut = _closure_cut(_gather(diffuse, rows), _gather(reflectance, rows), _gather(rays.throughput, rows),
+                           np.maximum(_gather(cos_i, keep), 1e-6), _gather(cos_h, keep), _gather(cos_o, keep), drawn,
+                           _gather(a2, keep), _gather(share, keep))
         if cut is not None:
             factor, bleed, cut_rows = cut
             escape = throughput.copy()
             throughput[cut_rows] = throughput[cut_rows] * factor[:, None] + bleed
     if ctx.emitters is not None:
         # count per hit x the pdf the direction was drawn with, for _emission_weight
-        sampled = (drawn / share[keep]).astype(np.float32)
-    return _spawn(rays, rows, hits.lifted[rows], direction[keep], throughput, rays.depth[rows] + 1,
-                  tuple(child[keep] for child in children), escape, sampled)
+        sampled = (drawn / _gather(share, keep)).astype(np.float32)
+    return _spawn(rays, rows, _gather(hits.lifted, rows), _gather(direction, keep), throughput,
+                  _gather(rays.depth, rows) + 1,
+                  tuple(_gather(child, keep) for child in children), escape, sampled)
 
 
 def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2, share):
@@ -993,14 +1014,14 @@ def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a
     rows = np.flatnonzero((albedo_d > 0) & (albedo_g > 0))
     if not len(rows):
         return None
-    p_g = albedo_g[rows] / (albedo_g[rows] + albedo_d[rows])
-    a2, cos_h, cos_o, cos_i, pdf_drawn = a2[rows], cos_h[rows], cos_o[rows], cos_i[rows], drawn[rows]
+    p_g = _gather(albedo_g, rows) / (_gather(albedo_g, rows) + _gather(albedo_d, rows))
+    a2, cos_h, cos_o, cos_i, pdf_drawn = (_gather(values, rows) for values in (a2, cos_h, cos_o, cos_i, drawn))
     # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o)
     pdf_g = _ggx_distribution(cos_h, a2) / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
     pdf_d = cos_i / np.pi
     factor = p_g * pdf_g / np.maximum(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
-    bleed = diffuse[rows] * throughput[rows] * (pdf_d * factor / np.maximum(pdf_drawn, 1e-30)
-                                                * share[rows]).astype(np.float32)[:, None]
+    bleed = _gather(diffuse, rows) * _gather(throughput, rows) * (pdf_d * factor / np.maximum(pdf_drawn, 1e-30)
+                                                * _gather(share, rows)).astype(np.float32)[:, None]
     return factor.astype(np.float32), bleed.astype(np.float32), rows
 
 
@@ -1047,34 +1068,38 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, 
     for light in range(lights.count):
         if is_soft(lights, light) and per_axis * per_axis * budget.strata > 1:
             repeat = per_axis * per_axis
-            samples = sampling.joint(rays.group[responsive], rays.stratum[responsive], budget.strata, repeat,
-                                     sampling.LIGHT + 16 * light, rays.key[responsive])
+            samples = sampling.joint(_gather(rays.group, responsive), _gather(rays.stratum, responsive),
+                                     budget.strata, repeat, sampling.LIGHT + 16 * light,
+                                     _gather(rays.key, responsive))
             rows = np.repeat(responsive, repeat)
         else:
             repeat, samples, rows = 1, None, responsive
         share = np.float32(1.0 / repeat)
-        to_light, distance, irradiance = illuminate(lights, light, hits.position[responsive], samples, repeat)
-        cos_s = optics.dot(hits.smooth_normal[rows], to_light)
+        to_light, distance, irradiance = illuminate(lights, light, _gather(hits.position, responsive), samples, repeat)
+        cos_s = optics.dot(_gather(hits.smooth_normal, rows), to_light)
         # Like Cycles, only the shading normal decides what faces the light; the shadow ray (from the smooth
         # surface) decides what reaches it.
         lit = np.flatnonzero((cos_s > 0) & (_max3(irradiance) > 0))
         if not len(lit):
             continue
-        rows, to_light, cos_s = rows[lit], to_light[lit], cos_s[lit]
-        response = diffuse[rows] * np.float32(1 / np.pi)
-        glossy = np.flatnonzero(rough[rows])
+        rows, to_light, cos_s = _gather(rows, lit), _gather(to_light, lit), _gather(cos_s, lit)
+        response = _gather(diffuse, rows) * np.float32(1 / np.pi)
+        glossy = np.flatnonzero(_gather(rough, rows))
         if len(glossy):
-            response[glossy] += _highlight(ctx, hits, rows[glossy], to_light[glossy], cos_s[glossy], glossy_alpha, fields)
-        contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * irradiance[lit], cos_s * share)
+            response[glossy] += _highlight(ctx, hits, _gather(rows, glossy), _gather(to_light, glossy),
+                                           _gather(cos_s, glossy), glossy_alpha, fields)
+        contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * _gather(irradiance, lit),
+                                  cos_s * share)
         if not ctx.settings.shadows:
-            color.add(rays.pixel[rows], contribution)
+            color.add(_gather(rays.pixel, rows), contribution)
             continue
         origins.append(hits.shadow_origins(rows, to_light))
         directions.append(to_light)
-        finite = np.isfinite(distance[lit])
-        distances.append(np.where(finite, distance[lit] * (1 - 1e-4) - hits.offset[rows], 1e30).astype(np.float32))
+        finite = np.isfinite(_gather(distance, lit))
+        reach = _gather(distance, lit) * (1 - 1e-4) - _gather(hits.offset, rows)
+        distances.append(np.where(finite, reach, 1e30).astype(np.float32))
         contributions.append(contribution)
-        pixels.append(rays.pixel[rows])
+        pixels.append(_gather(rays.pixel, rows))
     if origins:
         ctx.check_cancel()
         origins = np.concatenate(origins)
@@ -1097,14 +1122,14 @@ def _emission_weight(ctx, hits, budget):
     rays = hits.rays
     weight = np.ones(len(rays), np.float32)
     glossy = np.flatnonzero(rays.sampled > 0)
-    area_pdf = np.take(ctx.emitters.area_pdf, hits.material[glossy])
+    area_pdf = np.take(ctx.emitters.area_pdf, _gather(hits.material, glossy))
     glossy, area_pdf = glossy[area_pdf > 0], area_pdf[area_pdf > 0]
     if not len(glossy):
         return weight
     to_hit = np.take(hits.position, glossy, axis=0) - np.take(rays.origin, glossy, axis=0)
     cos_l = np.abs(optics.dot(np.take(rays.direction, glossy, axis=0), np.take(hits.geometric, glossy, axis=0)))
     light_pdf = area_pdf * optics.dot(to_hit, to_hit) / np.maximum(cos_l, 1e-6)
-    sampled = rays.sampled[glossy]
+    sampled = _gather(rays.sampled, glossy)
     weight[glossy] = sampled / (sampled + budget.light_samples * budget.light_samples * light_pdf)
     return weight
 
@@ -1126,14 +1151,14 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     if cosine_rays:
         _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget)
     per_hit = budget.light_samples * budget.light_samples
-    uv = sampling.joint(rays.group[receiving], rays.stratum[receiving], budget.strata, per_hit, sampling.EMITTER,
-                        rays.key[receiving])
+    uv = sampling.joint(_gather(rays.group, receiving), _gather(rays.stratum, receiving), budget.strata, per_hit,
+                        sampling.EMITTER, _gather(rays.key, receiving))
     rows = np.repeat(receiving, per_hit)
     # the first coordinate picks the triangle by power and, rescaled inside its interval, places the point
     u = uv[:, 0].astype(np.float64)
     chosen = np.minimum(np.searchsorted(emitters.cdf, u, side="right"), len(emitters.cdf) - 1)
     low = np.where(chosen > 0, emitters.cdf[np.maximum(chosen - 1, 0)], 0.0)
-    within = np.clip((u - low) / np.maximum(emitters.cdf[chosen] - low, 1e-300), 0.0, 1.0).astype(np.float32)
+    within = np.clip((u - low) / np.maximum(_gather(emitters.cdf, chosen) - low, 1e-300), 0.0, 1.0).astype(np.float32)
     root = np.sqrt(within)
     point = (np.take(emitters.origin, chosen, axis=0) + scale_rows(np.take(emitters.edge_u, chosen, axis=0),
                                                                     root * (1.0 - uv[:, 1]))
@@ -1146,8 +1171,8 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     lit = np.flatnonzero((cos_s > 0) & (cos_l > 1e-6) & (distance > 0))
     if not len(lit):
         return
-    rows, chosen, direction, distance, cos_s, cos_l = (a[lit] for a in (rows, chosen, direction, distance, cos_s,
-                                                                         cos_l))
+    rows, chosen, direction, distance, cos_s, cos_l = (_gather(a, lit) for a in (rows, chosen, direction, distance,
+                                                                                 cos_s, cos_l))
     material = np.take(emitters.material, chosen)
     area_pdf = np.take(emitters.area_pdf, material)
     # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l, the same in solid angle
@@ -1157,38 +1182,38 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
     if cosine_rays:
         # balance heuristic against the cosine rays (as many per hit): pdf_l / (pdf_l + cos_s / pi)
         response = scale_rows(response, (light_pdf / (light_pdf + cos_s / np.pi)).astype(np.float32))
-    glossy = np.flatnonzero(rough[rows] & sampled_glossy)
+    glossy = np.flatnonzero(_gather(rough, rows) & sampled_glossy)
     if len(glossy):
         # the rough lobes' share, weighed against the glossy rays that could have found the same point
-        at = rows[glossy]
-        half = optics.normalize(np.take(hits.wo, at, axis=0) + direction[glossy])
+        at = _gather(rows, glossy)
+        half = optics.normalize(np.take(hits.wo, at, axis=0) + _gather(direction, glossy))
         cos_h = np.clip(optics.dot(np.take(hits.shading, at, axis=0), half), 1e-6, 1.0)
         cos_oh = np.maximum(np.abs(optics.dot(np.take(hits.wo, at, axis=0), half)), 1e-6)
         a2 = np.square(np.take(glossy_alpha, at))
         glossy_pdf = _glossy_count(budget, rays.depth[at]) * _drawn_pdf(cos_h, cos_oh, a2)
-        shadow_pdf = per_hit * light_pdf[glossy]
+        shadow_pdf = per_hit * _gather(light_pdf, glossy)
         share = (shadow_pdf / (shadow_pdf + glossy_pdf)).astype(np.float32)
-        highlight = _highlight(ctx, hits, at, direction[glossy], cos_s[glossy], glossy_alpha, fields)
+        highlight = _highlight(ctx, hits, at, _gather(direction, glossy), _gather(cos_s, glossy), glossy_alpha, fields)
         response[glossy] += scale_rows(highlight, share)
     radiance = np.take(emitters.radiance, chosen, axis=0)
     texture = np.take(emitters.texture, material)
     textured = np.flatnonzero(texture >= 0)
     if len(textured):
         # the emission texture at the drawn point, by its barycentric weights
-        s, t = root[lit][textured], uv[lit, 1][textured]
+        s, t = _gather(root, lit)[textured], uv[lit, 1][textured]
         weights = np.stack([1.0 - s, s * (1.0 - t), s * t], axis=1).astype(np.float32)
         radiance[textured] *= _texture_rgb(ctx, texture[textured], np.take(emitters.triangle, chosen[textured]),
                                            weights)
     contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * radiance, weight)
     if not ctx.settings.shadows:
-        color.add(rays.pixel[rows], contribution)
+        color.add(_gather(rays.pixel, rows), contribution)
         return
     ctx.check_cancel()
     # the shadow ray stops short of the emitter's own surface
-    reach = (distance * (1 - 1e-4) - 2 * hits.offset[rows]).astype(np.float32)
+    reach = (distance * (1 - 1e-4) - 2 * _gather(hits.offset, rows)).astype(np.float32)
     visible = _transmittance(ctx, hits.shadow_origins(rows, direction), direction, reach)
     counts["shadow_rays"] += len(rows)
-    color.add(rays.pixel[rows], _shadowed(contribution, visible))
+    color.add(_gather(rays.pixel, rows), _shadowed(contribution, visible))
 
 
 def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
@@ -1201,9 +1226,9 @@ def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
     if not len(receiving):
         return
     per_hit = budget.light_samples * budget.light_samples
-    uv = sampling.joint(rays.group[receiving], rays.stratum[receiving], budget.strata, per_hit,
-                        sampling.EMITTER_COSINE, rays.key[receiving])
-    directions = _cosine_directions(hits.smooth_normal[receiving], uv, per_hit)
+    uv = sampling.joint(_gather(rays.group, receiving), _gather(rays.stratum, receiving), budget.strata, per_hit,
+                        sampling.EMITTER_COSINE, _gather(rays.key, receiving))
+    directions = _cosine_directions(_gather(hits.smooth_normal, receiving), uv, per_hit)
     rows = np.repeat(receiving, per_hit)
     ctx.check_cancel()
     triangle, t, u, v, raw_normal = ctx.accel.intersect(hits.shadow_origins(rows, directions), directions,
@@ -1227,19 +1252,19 @@ def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
         weights = np.stack([1.0 - hit_u - hit_v, hit_u, hit_v], axis=1).astype(np.float32)
         radiance[textured] *= _texture_rgb(ctx, texture[textured], triangle[textured], weights)
     light = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance, weight)
-    color.add(rays.pixel[rows], light)
+    color.add(_gather(rays.pixel, rows), light)
 
 
 def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
     """GGX highlight (m, 3) of the rough specular lobes at hits `rows` towards light directions (m, 3)."""
-    wo = hits.wo[rows]
-    normal = hits.shading[rows]
+    wo = _gather(hits.wo, rows)
+    normal = _gather(hits.shading, rows)
     half = optics.normalize(direction + wo)
     cos_h = np.clip(optics.dot(normal, half), 0.0, 1.0)
     cos_lh = np.clip(optics.dot(direction, half), 0.0, 1.0)
     f = {name: np.take(fields[name], rows, axis=0) for name in _HIGHLIGHT_FIELDS}
     ior = f["ior"][:, 0]
-    eta = np.where(hits.front[rows], ior, 1.0 / ior)
+    eta = np.where(_gather(hits.front, rows), ior, 1.0 / ior)
     fresnel = scale_rows(f["specular_color"], f["coat_weight"] * _dielectric_fresnel(ctx, cos_lh, f["coat_ior"]))
     metal = scale_rows(optics.fresnel_schlick(cos_lh, f["metal_color"]), f["metal_weight"])
     if "coat_boost" in fields:      # multiple scattering put back (_rough_lobes)
@@ -1249,8 +1274,8 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
     fresnel += f["mirror_color"]
     fresnel += scale_rows(f["transmission_color"], f["transmission_weight"] * f["glass_reflection"]
                           * _dielectric_fresnel(ctx, cos_lh, eta))
-    lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(hits.cos_o[rows], 1e-6),
-                np.maximum(glossy_alpha[rows], 1e-4))
+    lobe = _ggx(cos_h, np.maximum(cos_s, 1e-6), np.maximum(_gather(hits.cos_o, rows), 1e-6),
+                np.maximum(_gather(glossy_alpha, rows), 1e-4))
     return scale_rows(fresnel, f["alpha"] * lobe)
 
 
@@ -1269,10 +1294,10 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     by_image = samples // 2 if sampler is not None else 0
     by_cosine = samples - by_image
     rows = np.repeat(receiving, samples)
-    keys, groups, strata = rays.key[receiving], rays.group[receiving], rays.stratum[receiving]
+    keys, groups, strata = (_gather(values, receiving) for values in (rays.key, rays.group, rays.stratum))
     # each technique stratifies its own set of samples over the whole unit square, jointly for the pixel
     uv = sampling.joint(groups, strata, budget.strata, by_cosine, sampling.WORLD, keys)
-    cosine = _cosine_directions(hits.smooth_normal[receiving], uv, by_cosine)
+    cosine = _cosine_directions(_gather(hits.smooth_normal, receiving), uv, by_cosine)
     if sampler is None:
         # A uniform world with cosine sampling: every ray carries albedo x L / samples, so only the
         # fraction of rays that get through is needed per hit.
@@ -1284,23 +1309,24 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
         through = visible.reshape(len(receiving), by_cosine, -1).mean(axis=1)
         light = _shadowed(_times3(np.take(rays.throughput, receiving, axis=0) * np.take(diffuse, receiving, axis=0),
                                   ctx.ambient), through)
-        color.add(rays.pixel[receiving], light)
+        color.add(_gather(rays.pixel, receiving), light)
         return
     directions = np.empty((len(receiving), samples, 3), np.float32)
     directions[:, :by_cosine] = cosine.reshape(-1, by_cosine, 3)
     # the image coordinates of every direction, for pdf and radiance: mapped for the cosine rays, known
     # for those drawn from the image
     image_u, image_v = np.empty((2, len(receiving), samples), np.float32)
-    image_u[:, :by_cosine], image_v[:, :by_cosine] = (c.reshape(-1, by_cosine) for c in world_uv(ctx.scene.world, cosine))
+    mapped_u, mapped_v = world_uv(ctx.scene.world, cosine)
+    image_u[:, :by_cosine], image_v[:, :by_cosine] = mapped_u.reshape(-1, by_cosine), mapped_v.reshape(-1, by_cosine)
     if by_image:
         uv = sampling.joint(groups, strata, budget.strata, by_image, sampling.WORLD_IMAGE, keys)
         drawn, drawn_u, drawn_v = sampler.sample_uv(uv)
         directions[:, by_cosine:] = drawn.reshape(-1, by_image, 3)
         image_u[:, by_cosine:], image_v[:, by_cosine:] = drawn_u.reshape(-1, by_image), drawn_v.reshape(-1, by_image)
     directions = directions.reshape(-1, 3)
-    cos = optics.dot(directions, hits.smooth_normal[rows])
+    cos = optics.dot(directions, _gather(hits.smooth_normal, rows))
     above = np.flatnonzero(cos > 0)
-    rows, directions, cos = rows[above], np.take(directions, above, axis=0), cos[above]
+    rows, directions, cos = _gather(rows, above), np.take(directions, above, axis=0), _gather(cos, above)
     if not len(rows):
         return
     lookup = np.take(image_u, above), np.take(image_v, above)
@@ -1311,12 +1337,12 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     light = scale_rows(world_radiance(ctx.scene.world, directions, lookup)
                        * (np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0)), weight)
     keep = np.flatnonzero(_max3(light) > 0)
-    rows, directions, light = rows[keep], np.take(directions, keep, axis=0), np.take(light, keep, axis=0)
+    rows, directions, light = _gather(rows, keep), np.take(directions, keep, axis=0), np.take(light, keep, axis=0)
     ctx.check_cancel()
     visible = _transmittance(ctx, hits.shadow_origins(rows, directions), directions,
                              np.full(len(rows), 1e30, np.float32))
     counts["shadow_rays"] += len(rows)
-    color.add(rays.pixel[rows], _shadowed(light, visible))
+    color.add(_gather(rays.pixel, rows), _shadowed(light, visible))
 
 
 class _Budget:
