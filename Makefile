@@ -51,8 +51,10 @@ compare: setup extension
 	$(PY) scripts/compare/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out/compare
 
 # Every benchmark scene through Blender with WHITTED and Cycles 64 spp, one process each: table + out/bench.json.
+# BENCH_ROUNDS=2 renders the list twice over and keeps each scene's fastest renders (the machine drifts).
+BENCH_ROUNDS ?= 1
 bench: setup extension
-	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out
+	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out --rounds $(BENCH_ROUNDS)
 
 clean:
 	rm -rf dist wheels out build .pytest_cache

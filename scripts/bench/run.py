@@ -3,6 +3,12 @@ a fresh process, then write out/bench.json and print the table and the issue's t
 
     .venv/bin/python scripts/bench/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out
     .venv/bin/python scripts/bench/run.py --zip ... --scenes classic_540p glass_sphere_10k --no-cycles
+    .venv/bin/python scripts/bench/run.py --zip ... --rounds 2      # every scene twice, best of each kept
+
+This machine's speed drifts by 10-40 % over minutes (the same code, Embree's own time per ray included), so
+one run's timings can disagree with the next's. --rounds N renders the whole list N times over, round after
+round, so that the renders of one scene are minutes apart; each scene keeps its fastest Whitted render and
+its fastest Cycles render, and the records list every round's times (render_seconds_rounds, ...).
 """
 import argparse
 import json
@@ -36,6 +42,8 @@ def main():
     parser.add_argument("--no-cycles", action="store_true", help="skip the Cycles renders")
     parser.add_argument("--cycles-samples", type=int, default=64)
     parser.add_argument("--json", default=None, help="where to write the records (default <out>/bench.json)")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="render the list this many times over and keep each scene's fastest renders")
     arguments = parser.parse_args()
     unknown = set(arguments.scenes) - set(bench_scenes.SCENES)
     if unknown:
@@ -53,12 +61,17 @@ def main():
     try:
         subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(arguments.zip).resolve())], env=env,
                        check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
-        records = []
-        for name in arguments.scenes:
-            records.append(run_scene(name, env, images, user_folder, arguments))
-            print(f"bench: {name}: whitted {records[-1]['whitted_wall_seconds']:.1f} s"
-                  + (f", cycles {records[-1]['cycles_seconds']:.1f} s" if records[-1]["cycles_seconds"] else "")
-                  + f", peak {records[-1]['peak_rss_mb']:.0f} MB", flush=True)
+        rounds = []
+        for round_index in range(max(1, arguments.rounds)):
+            rounds.append([])
+            for name in arguments.scenes:
+                record = run_scene(name, env, images, user_folder, arguments)
+                rounds[-1].append(record)
+                print(f"bench: {name}: whitted {record['whitted_wall_seconds']:.1f} s"
+                      + (f", cycles {record['cycles_seconds']:.1f} s" if record["cycles_seconds"] else "")
+                      + f", peak {record['peak_rss_mb']:.0f} MB"
+                      + (f" (round {round_index + 1})" if arguments.rounds > 1 else ""), flush=True)
+        records = merge_rounds(rounds)
     finally:
         shutil.rmtree(user_folder, ignore_errors=True)
 
@@ -70,7 +83,29 @@ def main():
     print(report.table(records))
     print()
     print(report.targets(records))
-    print(f"\nbench: {len(records)} scenes in {total / 60:.1f} min on {report.machine()}; records in {json_path}")
+    best = f" (the best of {arguments.rounds} rounds per scene)" if arguments.rounds > 1 else ""
+    print(f"\nbench: {len(records)} scenes{best} in {total / 60:.1f} min on {report.machine()}; records in {json_path}")
+
+
+# times measured in each round; a merged record keeps the best of each and lists them all as <name>_rounds
+ROUND_TIMES = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "cycles_seconds")
+
+
+def merge_rounds(rounds):
+    """One record per scene from rounds (lists of records in the same scene order): the Whitted fields of
+    the round whose render was fastest, the fastest Cycles time (its own, apart), every round's times."""
+    if len(rounds) == 1:
+        return rounds[0]
+    merged = []
+    for records in zip(*rounds):
+        best = dict(min(records, key=lambda record: record["render_seconds"]))
+        cycles = [record["cycles_seconds"] for record in records if record.get("cycles_seconds")]
+        best["cycles_seconds"] = min(cycles) if cycles else best.get("cycles_seconds")
+        for name in ROUND_TIMES:
+            best[f"{name}_rounds"] = [record.get(name) for record in records]
+        best["rounds"] = len(records)
+        merged.append(best)
+    return merged
 
 
 def run_scene(name, env, images, user_folder, arguments):

@@ -54,3 +54,25 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     sys.path.insert(0, str(BENCH))
     import report
     assert "glass_sphere_10k" in report.table([record]) and report.targets([record]) is not None
+
+
+def test_bench_rounds_keep_each_scenes_fastest_renders():
+    """--rounds N: per scene the Whitted fields of its fastest render, the fastest Cycles time on its own,
+    and every round's times listed; one round passes its records through."""
+    sys.path.insert(0, str(BENCH))
+    import run
+    first = [{"scene": "a", "render_seconds": 5.0, "whitted_wall_seconds": 5.2, "embree_seconds": 2.0,
+              "cycles_seconds": 3.0, "peak_rss_mb": 100},
+             {"scene": "b", "render_seconds": 1.0, "whitted_wall_seconds": 1.1, "embree_seconds": 0.5,
+              "cycles_seconds": None, "peak_rss_mb": 50}]
+    second = [{"scene": "a", "render_seconds": 4.0, "whitted_wall_seconds": 4.1, "embree_seconds": 1.5,
+               "cycles_seconds": 3.5, "peak_rss_mb": 120},
+              {"scene": "b", "render_seconds": 1.5, "whitted_wall_seconds": 1.6, "embree_seconds": 0.7,
+               "cycles_seconds": None, "peak_rss_mb": 60}]
+    assert run.merge_rounds([first]) is first
+    a, b = run.merge_rounds([first, second])
+    assert (a["scene"], a["render_seconds"], a["embree_seconds"], a["peak_rss_mb"]) == ("a", 4.0, 1.5, 120)
+    assert a["cycles_seconds"] == 3.0 and a["cycles_seconds_rounds"] == [3.0, 3.5]
+    assert a["render_seconds_rounds"] == [5.0, 4.0] and a["rounds"] == 2
+    assert (b["render_seconds"], b["cycles_seconds"], b["whitted_wall_seconds_rounds"]) == (1.0, None, [1.1, 1.6])
+    assert first[0]["render_seconds"] == 5.0        # the round's own records are left as they were
