@@ -10,8 +10,9 @@ from tracer import Materials, Mesh, Scene, World, material_row
 from tracer.scene import (COORDS_UV, EXTEND_CLIP, EXTEND_EXTEND, EXTEND_REPEAT, INTERP_CLOSEST, INTERP_LINEAR,
                           Textures, checker_texture, image_texture)
 from tracer.shapes import look_at
-from tracer.textures import (EnvironmentSampler, checker, decode_srgb, encode_srgb, equirectangular_direction,
-                             sample_textures, world_average, world_radiance)
+from tracer.textures import (EnvironmentSampler, InverseCdf, checker, decode_srgb, encode_srgb,
+                             equirectangular_direction, equirectangular_uv, sample_textures, world_average,
+                             world_radiance, world_uv)
 
 
 def ramp_image():
@@ -186,3 +187,54 @@ def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
     loaded = Scene.load(old)
     assert loaded.textures.srgb.tolist() == [0] and loaded.world.image_srgb is False
     np.testing.assert_array_equal(loaded.textures.texels, scene.textures.texels)
+
+
+@pytest.mark.parametrize("shape", ["random", "spike", "flat_ends", "rows_end_to_end"])
+def test_inverse_cdf_answers_exactly_as_searchsorted(shape):
+    """The guide table must give searchsorted(cdf, x, "right") - 1 for every key: on a random CDF, on one
+    whose mass is one spike among 2,000 near-empty cells (cells of the guide spanning many entries), on one
+    with runs of equal entries, and on rows' CDFs laid end to end over [0, rows) as the environment sampler
+    keeps them; keys at, just below and just above every entry, and outside the range."""
+    rng = np.random.default_rng(11)
+    low, high = 0.0, 1.0
+    if shape == "random":
+        cdf = np.concatenate([[0.0], np.cumsum(rng.random(300))])
+    elif shape == "spike":
+        cdf = np.concatenate([[0.0], np.cumsum(np.r_[np.full(1000, 1e-9), [1.0], np.full(1000, 1e-9)])])
+    elif shape == "flat_ends":
+        cdf = np.concatenate([[0.0] * 5, np.cumsum(rng.random(50)), [0.0] * 5])
+        cdf[-5:] = cdf[-6]
+    else:
+        rows = np.cumsum(rng.random((6, 9)) ** 4, axis=1)
+        rows = np.concatenate([np.zeros((6, 1)), rows / rows[:, -1:]], axis=1)
+        cdf = (rows + np.arange(6)[:, None]).ravel()
+        high = 6.0
+    if shape != "rows_end_to_end":
+        cdf = cdf / cdf[-1]
+    inverse = InverseCdf(cdf, low, high)
+    keys = np.concatenate([low + (high - low) * rng.random(20000), cdf, np.nextafter(cdf, -np.inf),
+                           np.nextafter(cdf, np.inf), [low - 0.5, high, high + 0.5]])
+    np.testing.assert_array_equal(inverse(keys), np.searchsorted(cdf, keys, side="right") - 1)
+
+
+def test_directions_drawn_from_the_world_image_keep_their_image_coordinates():
+    """sample_uv's u, v are where world_uv maps its directions (to float32 precision), also with a Mapping
+    rotation, and pdf() at those u, v is pdf() of the directions."""
+    rng = np.random.default_rng(4)
+    image = (rng.random((16, 32, 3)) ** 4 * 3).astype(np.float32)
+    angle = 0.7
+    rotation = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    world = World(image=image, rotation=rotation.astype(np.float32))
+    sampler = EnvironmentSampler(world)
+    directions, u, v = sampler.sample_uv(rng.random((5000, 2)).astype(np.float32))
+    mapped_u, mapped_v = world_uv(world, directions)
+    wrap = np.abs(mapped_u - u)
+    assert np.minimum(wrap, 1 - wrap).max() < 1e-5 and np.abs(mapped_v - v).max() < 1e-5
+    np.testing.assert_allclose(sampler.pdf(directions, (u, v)), sampler.pdf(directions), rtol=1e-3)
+    # float32 mapping against float64 arithmetic on the same directions
+    d = directions.astype(np.float64) @ rotation.T
+    exact_u = 0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi)
+    exact_v = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])) / np.pi + 0.5
+    assert np.abs(equirectangular_uv(d)[1] - exact_v).max() < 1e-6
+    wrap = np.abs(mapped_u - exact_u)
+    assert np.minimum(wrap, 1 - wrap).max() < 1e-6
