@@ -121,7 +121,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             self.add_pass("Depth", 1, "Z", layer=view_layer.name)
         if settings.normal_pass:
             self.add_pass("Normal", 3, "XYZ", layer=view_layer.name)
-        writer = _TileWriter(self, view_layer.name, region, settings.tile_size)
+        writer = _TileWriter(self, view_layer.name, region, tracer.integrator.tile_size_for(settings, region))
         export_seconds = time.perf_counter() - started
         rss_exported, peak_export = _memory()
 

@@ -67,8 +67,10 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         default=0, min=0, max=1024)
     tile_size: IntProperty(
         name="Tile Size",
-        description="Side in pixels of the square tiles the image is rendered and shown in",
-        default=64, min=8, max=4096, subtype="PIXEL")
+        description="Side in pixels of the square tiles the image is rendered and shown in. Larger tiles "
+                    "trace in larger batches; frames with fewer than 8 tiles per thread at this size use "
+                    "smaller ones, down to 64",
+        default=128, min=8, max=4096, subtype="PIXEL")
 
     @classmethod
     def register(cls):

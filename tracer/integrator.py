@@ -1490,26 +1490,30 @@ def _render_tile(ctx, x0, y0, width, height, region):
         # adaptive_samples^2 more. Judged on tone-mapped luminance, within the pixel only, so that the
         # choice does not depend on where the tile ends.
         refine = np.flatnonzero(_needs_refining(sample_color, settings.samples, settings.adaptive_threshold))
-        if len(refine):
-            counts["refined_pixels"] += len(refine)
+        counts["refined_pixels"] += len(refine)
+        # The extra camera rays already spread light, world and glossy sampling over the pixel: each
+        # carries one sample of each, keeping the rays per pixel in proportion.
+        # (an HDRI keeps two world rays, one per sampling technique, so the sun is still found)
+        world = min(settings.env_samples, 1 if ctx.environment_sampler is None else 2)
+        refined = _Budget(1, world, min(settings.glossy_samples, 1), extra)
+        # In batches of at most ADAPTIVE_BATCH camera rays, so that a large tile's refined pixels do not
+        # hold all their ray trees at once (samples are keyed by pixel: batching changes nothing else).
+        per_batch = max(1, ADAPTIVE_BATCH // extra)
+        for first in range(0, len(refine), per_batch):
+            batch = refine[first:first + per_batch]
             ctx.check_cancel()
-            rx, ry, _, keys, groups = film_samples(x0 + refine % width, y0 + refine // width,
+            rx, ry, _, keys, groups = film_samples(x0 + batch % width, y0 + batch // width,
                                                    settings.adaptive_samples, settings.filter_width, frame_width,
                                                    sampling.ADAPTIVE)
-            # The extra camera rays already spread light, world and glossy sampling over the pixel: each
-            # carries one sample of each, keeping the rays per pixel in proportion.
-            # (an HDRI keeps two world rays, one per sampling technique, so the sun is still found)
-            world = min(settings.env_samples, 1 if ctx.environment_sampler is None else 2)
-            refined = _Budget(1, world, min(settings.glossy_samples, 1), extra)
             started, embree, rays = time.perf_counter(), _embree_thread_seconds(ctx), _ray_total(counts)
             color2, coverage2, _, _ = _trace(ctx, rx, ry, keys, groups, counts, False, refined)
             counts["adaptive_thread_seconds"] += time.perf_counter() - started
             counts["adaptive_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
             counts["adaptive_rays"] += _ray_total(counts) - rays
             counts["adaptive_primary_rays"] += len(rx)
-            total[refine] += color2.reshape(len(refine), extra, 3).sum(axis=1)
-            total_coverage[refine] += coverage2.reshape(len(refine), extra).sum(axis=1)
-            weight[refine] += extra
+            total[batch] += color2.reshape(len(batch), extra, 3).sum(axis=1)
+            total_coverage[batch] += coverage2.reshape(len(batch), extra).sum(axis=1)
+            weight[batch] += extra
 
     combined = np.empty((height, width, 4), np.float32)
     combined[:, :, :3] = (total / weight[:, None]).reshape(height, width, 3)
@@ -1520,6 +1524,32 @@ def _render_tile(ctx, x0, y0, width, height, region):
     if settings.normal_pass:
         result.normal = optics.normalize(normal.reshape(pixels, spp, 3).sum(axis=1)).reshape(height, width, 3)
     return result
+
+
+# Adaptive supersampling's camera rays per batch: a 64 x 64 tile's worst case at 8 x 8 extra samples.
+ADAPTIVE_BATCH = 64 * 64 * 64
+# A frame gets at least this many tiles per thread (smaller tiles, down to 64 px, where Tile Size would
+# give fewer): with fewer, the last tiles leave threads idle.
+TILES_PER_THREAD = 8
+
+
+def tile_size_for(settings, region):
+    """The tile side render() uses for region (x0, y0, x1, y1): settings.tile_size, halved (not below 64,
+    nor below settings.tile_size) while the region would have fewer than TILES_PER_THREAD tiles per thread.
+
+    Larger tiles mean larger numpy batches: fewer calls, less time holding the GIL per ray (measured,
+    two threads: the 1 M sphere at 960 x 540 17 % faster at 128 than at 64); small frames keep enough tiles
+    to balance the threads (make compare's 480 x 270 ones were 10-30 % slower in 12 tiles of 128).
+    """
+    x0, y0, x1, y1 = region
+    threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
+    size = settings.tile_size
+    while size > 64:
+        tiles = -(-(x1 - x0) // size) * -(-(y1 - y0) // size)
+        if tiles >= TILES_PER_THREAD * threads:
+            break
+        size = max(64, size // 2)
+    return size
 
 
 def tiles_of(region, tile_size):
@@ -1556,7 +1586,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     combined = np.zeros((height, width, 4), np.float32) if keep_image else None
     depth = np.full((height, width), BACKGROUND_DEPTH, np.float32) if settings.depth_pass and keep_image else None
     normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass and keep_image else None
-    tiles = tiles_of(region, settings.tile_size)
+    tiles = tiles_of(region, tile_size_for(settings, region))
     counts = _new_counts()
     threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
     cancelled = False

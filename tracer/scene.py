@@ -452,7 +452,7 @@ class Settings:
     shadows: bool = True
     filter_width: float = 1.5       # Blackman-Harris width in pixels (Cycles default)
     threads: int = 0                # 0 = one per core
-    tile_size: int = 64             # pixels per tile side
+    tile_size: int = 128            # pixels per tile side, at most (integrator.tile_size_for)
     depth_pass: bool = False
     normal_pass: bool = False
     film_transparent: bool = False

@@ -58,6 +58,43 @@ def test_a_region_renders_the_same_pixels_as_the_full_frame_whatever_the_tiles()
     assert part.tobytes() == full[7:40, 13:61].tobytes()
 
 
+@pytest.mark.parametrize("tile_size, width, height, threads, expected", [
+    (128, 960, 540, 2, 128),     # 8 x 5 = 40 tiles: 20 per thread
+    (128, 480, 270, 2, 64),      # 4 x 3 = 12 tiles of 128 would leave threads idle; 8 x 5 of 64
+    (256, 1920, 1080, 2, 256),   # 8 x 5 = 40
+    (512, 1920, 1080, 4, 256),   # 4 x 3 = 12 tiles of 512 for 4 threads; 8 x 5 = 40 of 256
+    (128, 300, 200, 8, 64),      # never below 64
+    (32, 480, 270, 2, 32),       # 64 and below: as set
+])
+def test_tile_size_keeps_enough_tiles_per_thread(tile_size, width, height, threads, expected):
+    from tracer import integrator
+    region = (0, 0, width, height)
+    size = integrator.tile_size_for(Settings(tile_size=tile_size, threads=threads), region)
+    tiles = len(integrator.tiles_of(region, size))
+    assert size == expected
+    assert size == tile_size or size == 64 or tiles >= integrator.TILES_PER_THREAD * threads
+    if size < tile_size and size > 64:
+        assert len(integrator.tiles_of(region, size * 2)) < integrator.TILES_PER_THREAD * threads
+
+
+def test_large_tiles_and_adaptive_batches_render_the_same_bits(monkeypatch):
+    """Tiles of 128 (8 of them for one thread) give the pixels tiles of 64 give; adaptive supersampling
+    traced in batches of a few pixels gives what one batch per tile gives."""
+    from tracer import integrator
+    scene = classic_scene(width=512, height=256)
+    settings = Settings(samples=1, threads=1, tile_size=128)
+    assert integrator.tile_size_for(settings, (0, 0, 512, 256)) == 128
+    large = render(scene, settings).combined
+    small = render(scene, Settings(samples=1, threads=1, tile_size=64)).combined
+    assert large.tobytes() == small.tobytes()
+    scene = classic_scene(width=64, height=48)
+    whole = render(scene, Settings(samples=2, tile_size=32))
+    monkeypatch.setattr(integrator, "ADAPTIVE_BATCH", 64 * 7)
+    batched = render(scene, Settings(samples=2, tile_size=32))
+    assert whole.stats["refined_pixels"] > 7
+    assert whole.combined.tobytes() == batched.combined.tobytes()
+
+
 def test_stats_split_the_tiles_time_between_the_camera_samples_and_adaptive_supersampling():
     scene = classic_scene(width=64, height=48)
     stats = render(scene, Settings(samples=2, tile_size=16, threads=2)).stats
