@@ -37,7 +37,9 @@ def build_parser():
     render.add_argument("--shadows", choices=["on", "off"], help="trace shadow rays")
     render.add_argument("--filter-width", type=float, help="Blackman-Harris filter width in pixels (default 1.5)")
     render.add_argument("--threads", type=int, help="worker threads (0 = one per core)")
-    render.add_argument("--tile-size", type=int, help="tile side in pixels")
+    render.add_argument("--tile-size", type=int,
+                        help="largest tile side in pixels (smaller on frames too small for 8 tiles per thread, "
+                             "down to 64)")
     render.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
