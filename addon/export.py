@@ -159,7 +159,8 @@ def read_mesh(mesh, texspace_mesh=None, rows=None):
         data.corners = _split_quads(data.positions, corner_vertices, data.triangle_polygons, polygon_count)
         if data.corners is None:    # n-gons: Blender's own triangulation (ear clipping, beautified)
             data.corners = _read(mesh.loop_triangles, "loops", triangle_count, np.int32, 3)
-        data.triangles = np.take(corner_vertices, data.corners, out=None if rows is None else rows.triangles, mode="clip")
+        data.triangles = np.take(corner_vertices, data.corners, out=None if rows is None else rows.triangles,
+                                 mode="clip")
     del corner_vertices
 
     # Blender 4.1+ corner normals follow normals_domain, sharp faces/edges and custom normals; when the

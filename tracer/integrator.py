@@ -135,8 +135,9 @@ class _Emitters:
     """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): their rows
     in the mesh and materials, corners, edges, unit normals, areas, emitted radiance (x alpha), and the
     cumulative distribution by power (area x luminance of the untextured radiance) the samples pick them
-    by. Per material (M,): the area density a point is drawn with, luminance / total power (0 where nothing
-    emits), and the emission texture (-1 none), which multiplies the radiance where a point is drawn."""
+    by. Per material (M,): the radiance it emits (material_radiance, (M, 3)), the area density a point is
+    drawn with, luminance / total power (0 where nothing emits), and the emission texture (-1 none), which
+    multiplies the radiance where a point is drawn."""
 
     def __init__(self, triangle, material, corners, materials):
         self.triangle, self.material = triangle, material
@@ -146,8 +147,9 @@ class _Emitters:
         double_area = np.linalg.norm(cross, axis=1)
         self.normal = (cross / np.maximum(double_area, 1e-30)[:, None]).astype(np.float32)
         self.area = (0.5 * double_area).astype(np.float32)
-        luminance = np.maximum(_luminance(_Emitters.radiance_of(materials)), 0.0)
-        self.radiance = _Emitters.radiance_of(materials)[material]
+        self.material_radiance = _Emitters.radiance_of(materials)     # (M, 3)
+        luminance = np.maximum(_luminance(self.material_radiance), 0.0)
+        self.radiance = self.material_radiance[material]
         power = self.area * luminance[material]
         self.cdf = np.cumsum(power, dtype=np.float64)
         self.cdf /= self.cdf[-1]
@@ -671,13 +673,15 @@ class _Hits:
         curved = np.flatnonzero(_gather(self.curved, rows))
         if not len(curved):
             return origins
-        cos_geometric = optics.dot(self.geometric[_gather(rows, curved)], _gather(directions, curved))
-        cos_shading = optics.dot(self.smooth_normal[_gather(rows, curved)], _gather(directions, curved))
+        at, toward = _gather(rows, curved), _gather(directions, curved)
+        cos_geometric = optics.dot(_gather(self.geometric, at), toward)
+        cos_shading = optics.dot(_gather(self.smooth_normal, at), toward)
         amount = np.where(cos_shading < cutoff, np.clip(2.0 - (cos_geometric + cos_shading) / cutoff, 0, 1),
                           np.clip(1.0 - cos_geometric / cutoff, 0, 1)).astype(np.float32)
         near = np.flatnonzero(amount > 0)
         if len(near):
-            origins[_gather(curved, near)] += self.smooth_offset[rows[_gather(curved, near)]] * amount[near, None]
+            moved = _gather(curved, near)
+            origins[moved] += _gather(self.smooth_offset, _gather(at, near)) * amount[near, None]
         return origins
 
     @property
@@ -845,9 +849,9 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
                 # Rough glass: refract about a microfacet normal drawn from the GGX lobe.
                 local_rough = np.flatnonzero(rough_glass)
                 normal = normal.copy()
-                keys = rays.key[_gather(index, local_rough)]
-                uv = np.stack([sampling.uniform(keys, sampling.REFRACT, 0, d) for d in (0, 1)], axis=1)
                 at = _gather(index, local_rough)
+                keys = _gather(rays.key, at)
+                uv = np.stack([sampling.uniform(keys, sampling.REFRACT, 0, d) for d in (0, 1)], axis=1)
                 normal[local_rough] = _sample_ggx_normal(_gather(normal, local_rough), _gather(glossy_alpha, at), uv)
                 flipped = optics.dot(_gather(hits.wo, index), normal) <= 0
                 normal[flipped] = hits.shading[_gather(index, flipped)]
@@ -941,8 +945,9 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     rays = hits.rays
     samples = budget.glossy_samples
     # camera hits first, then the deeper ones: sampling.joint hands out each row's points adjacent
-    index = np.concatenate([index[_gather(rays.depth, index) == 0], index[_gather(rays.depth, index) > 0]])
-    primary = int(np.count_nonzero(_gather(rays.depth, index) == 0))
+    camera_hit = _gather(rays.depth, index) == 0
+    index = np.concatenate([index[camera_hit], index[~camera_hit]])
+    primary = int(np.count_nonzero(camera_hit))
     count = np.where(np.arange(len(index)) < primary, samples, 1)
     rows = np.repeat(index, count)
     share = np.repeat(1.0 / count, count).astype(np.float32)
@@ -955,12 +960,13 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
         if len(part):
             uv[offset:offset + len(part) * per_sample] = sampling.joint(
                 rays.group[part], rays.stratum[part], budget.strata, per_sample, sampling.GLOSSY, rays.key[part])
-    normal = _sample_ggx_normal(_gather(hits.shading, rows), a, uv)
+    shading = _gather(hits.shading, rows)
+    normal = _sample_ggx_normal(shading, a, uv)
     wo = _gather(hits.wo, rows)
     direction = optics.reflect(wo, normal)
-    cos_i = optics.dot(direction, _gather(hits.shading, rows))
+    cos_i = optics.dot(direction, shading)
     cos_oh = np.abs(optics.dot(wo, normal))
-    cos_h = np.maximum(optics.dot(normal, _gather(hits.shading, rows)), 1e-6)
+    cos_h = np.maximum(optics.dot(normal, shading), 1e-6)
     cos_o = np.maximum(_gather(hits.cos_o, rows), 1e-6)
     a2 = a * a
     valid = (cos_i > 0) & (optics.dot(direction, _gather(hits.geometric, rows)) > 0)
@@ -968,6 +974,7 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     weight = optics.ggx_masking_shadowing(np.maximum(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
     keep = np.flatnonzero(valid)
     rows, weight, cos_oh = _gather(rows, keep), _gather(weight, keep), _gather(cos_oh, keep)
+    cos_i, cos_h, cos_o, a2, share = (_gather(values, keep) for values in (cos_i, cos_h, cos_o, a2, share))
     fresnel = _dielectric_fresnel(ctx, cos_oh, _gather(coat_ior, rows))[:, None]
     lobes = _gather(reflect_throughput, rows) - _gather(coat_part, rows) + _gather(coat_color, rows) * fresnel
     if metal_part is not None:
@@ -976,18 +983,17 @@ def _glossy_rays(ctx, hits, index, reflect_throughput, glossy_alpha, budget, coa
     throughput = lobes * weight[:, None]
     escape = sampled = None
     if diffuse is not None or ctx.emitters is not None:
-        drawn = _drawn_pdf(_gather(cos_h, keep), np.maximum(cos_oh, 1e-6), _gather(a2, keep))
+        drawn = _drawn_pdf(cos_h, np.maximum(cos_oh, 1e-6), a2)
     if diffuse is not None:
         cut = _closure_cut(_gather(diffuse, rows), _gather(reflectance, rows), _gather(rays.throughput, rows),
-                           np.maximum(_gather(cos_i, keep), 1e-6), _gather(cos_h, keep), _gather(cos_o, keep), drawn,
-                           _gather(a2, keep), _gather(share, keep))
+                           np.maximum(cos_i, 1e-6), cos_h, cos_o, drawn, a2, share)
         if cut is not None:
             factor, bleed, cut_rows = cut
             escape = throughput.copy()
             throughput[cut_rows] = throughput[cut_rows] * factor[:, None] + bleed
     if ctx.emitters is not None:
         # count per hit x the pdf the direction was drawn with, for _emission_weight
-        sampled = (drawn / _gather(share, keep)).astype(np.float32)
+        sampled = (drawn / share).astype(np.float32)
     return _spawn(rays, rows, _gather(hits.lifted, rows), _gather(direction, keep), throughput,
                   _gather(rays.depth, rows) + 1,
                   tuple(_gather(child, keep) for child in children), escape, sampled)
@@ -1014,7 +1020,8 @@ def _closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a
     rows = np.flatnonzero((albedo_d > 0) & (albedo_g > 0))
     if not len(rows):
         return None
-    p_g = _gather(albedo_g, rows) / (_gather(albedo_g, rows) + _gather(albedo_d, rows))
+    glossy = _gather(albedo_g, rows)
+    p_g = glossy / (glossy + _gather(albedo_d, rows))
     a2, cos_h, cos_o, cos_i, pdf_drawn = (_gather(values, rows) for values in (a2, cos_h, cos_o, cos_i, drawn))
     # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o)
     pdf_g = _ggx_distribution(cos_h, a2) / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
@@ -1095,9 +1102,9 @@ def _direct_light(ctx, hits, diffuse, reflectance, rough, glossy_alpha, fields, 
             continue
         origins.append(hits.shadow_origins(rows, to_light))
         directions.append(to_light)
-        finite = np.isfinite(_gather(distance, lit))
-        reach = _gather(distance, lit) * (1 - 1e-4) - _gather(hits.offset, rows)
-        distances.append(np.where(finite, reach, 1e30).astype(np.float32))
+        distance = _gather(distance, lit)
+        reach = distance * (1 - 1e-4) - _gather(hits.offset, rows)
+        distances.append(np.where(np.isfinite(distance), reach, 1e30).astype(np.float32))
         contributions.append(contribution)
         pixels.append(_gather(rays.pixel, rows))
     if origins:
@@ -1244,7 +1251,7 @@ def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
     cos_s = np.maximum(optics.dot(np.take(hits.smooth_normal, rows, axis=0), directions), 0.0)
     light_pdf = area_pdf[found] * t * t / np.maximum(cos_l, 1e-6)
     weight = (cos_s / np.pi / np.maximum(cos_s / np.pi + light_pdf, 1e-30) / per_hit).astype(np.float32)
-    radiance = np.take(_Emitters.radiance_of(ctx.materials), material, axis=0)
+    radiance = np.take(emitters.material_radiance, material, axis=0)
     texture = np.take(emitters.texture, material)
     textured = np.flatnonzero(texture >= 0)
     if len(textured):
@@ -1533,6 +1540,11 @@ ADAPTIVE_BATCH = 64 * 64 * 64
 TILES_PER_THREAD = 8
 
 
+def _thread_count(settings):
+    """The worker threads a render uses: settings.threads, or one per CPU core for 0."""
+    return settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
+
+
 def tile_size_for(settings, region):
     """The tile side render() uses for region (x0, y0, x1, y1): settings.tile_size, halved (not below 64,
     nor below settings.tile_size) while the region would have fewer than TILES_PER_THREAD tiles per thread.
@@ -1542,7 +1554,7 @@ def tile_size_for(settings, region):
     to balance the threads (make compare's 480 x 270 ones were 10-30 % slower in 12 tiles of 128).
     """
     x0, y0, x1, y1 = region
-    threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
+    threads = _thread_count(settings)
     size = settings.tile_size
     while size > 64:
         tiles = -(-(x1 - x0) // size) * -(-(y1 - y0) // size)
@@ -1588,7 +1600,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     normal = np.zeros((height, width, 3), np.float32) if settings.normal_pass and keep_image else None
     tiles = tiles_of(region, tile_size_for(settings, region))
     counts = _new_counts()
-    threads = settings.threads if settings.threads > 0 else (os.cpu_count() or 1)
+    threads = _thread_count(settings)
     cancelled = False
     done = 0
 
