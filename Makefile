@@ -52,9 +52,11 @@ compare: setup extension
 
 # Every benchmark scene through Blender with WHITTED and Cycles 64 spp, one process each: table + out/bench.json.
 # BENCH_ROUNDS=2 renders the list twice over and keeps each scene's fastest renders (the machine drifts).
+# BENCH_ARGS passes more flags to scripts/bench/run.py, e.g. "--references --scenes glass_suzanne_1m".
 BENCH_ROUNDS ?= 1
+BENCH_ARGS ?=
 bench: setup extension
-	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out --rounds $(BENCH_ROUNDS)
+	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out --rounds $(BENCH_ROUNDS) $(BENCH_ARGS)
 
 clean:
 	rm -rf dist wheels out build .pytest_cache

@@ -19,9 +19,13 @@ SMALL = (960, 540)
 COMPARE_SIZE = (480, 270)
 COMPARE_OUT = pathlib.Path(__file__).resolve().parents[2] / "out" / "compare"
 COMPARE_REFERENCE_SAMPLES = 2048
+# The bench's own scenes' references at those samples (render_one.py --make-reference; run.py --references).
+BENCH_REFERENCES = pathlib.Path(__file__).resolve().parents[2] / "out" / "bench" / "cache"
 
 
-def _classic(width, height, samples=2):
+def _classic(width, height, samples=None):
+    """The demo's classic scene at width x height; samples None leaves Whitted's Samples at the add-on's
+    default, as the issue's "at default settings" asks."""
     import demo_scene  # scripts/demo_scene.py, shared with make demo
     return demo_scene.build(width, height, samples)
 
@@ -82,7 +86,7 @@ def _uv_sphere_mesh(triangles):
     return mesh
 
 
-def classic(width, height, samples=2):
+def classic(width, height, samples=None):
     return _classic(width, height, samples)
 
 

@@ -53,6 +53,20 @@ def compare_reference(bpy, bench_scenes, engines, name):
     return str(bench_scenes.COMPARE_OUT / "cache" / f"{compare_name}-cycles{samples}-{key}.exr")
 
 
+def bench_reference(bpy, engines, folder, name, resolution, samples):
+    """Where this bench scene's own high-sample Cycles reference is cached in folder (out/bench/cache), for
+    the rows that are not make compare's scenes. The key hashes the code that builds the scene and sets Cycles up, the
+    frame size, the samples and Blender's version, as make compare's does."""
+    import hashlib
+    digest = hashlib.sha256()
+    scripts = pathlib.Path(__file__).resolve().parents[1]
+    for source in ("bench/bench_scenes.py", "demo_scene.py", "compare/engines.py"):
+        digest.update((scripts / source).read_bytes())
+    digest.update(json.dumps([name, list(resolution), samples, 0, engines.WHITTED_PATHS,
+                              bpy.app.version_string], sort_keys=True).encode())
+    return pathlib.Path(folder) / f"{name}-cycles{samples}-{digest.hexdigest()[:16]}.exr"
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scene")
@@ -62,6 +76,12 @@ def main():
     parser.add_argument("--cycles-samples", type=int, default=64)
     parser.add_argument("--no-images", action="store_true", help="do not write the rendered images")
     parser.add_argument("--resolution", help="WxH instead of the scene's own frame size (for quick checks)")
+    parser.add_argument("--make-reference", action="store_true",
+                        help="render this scene's high-sample Cycles reference first when it is not cached "
+                             "(slow: about 32 x the Cycles 64 time)")
+    parser.add_argument("--reference-samples", type=int, default=None,
+                        help="samples of the bench's own references (default 2048, as make compare's)")
+    parser.add_argument("--reference-dir", default=None, help="where they are cached (default out/bench/cache)")
     arguments = parser.parse_args()
     out = pathlib.Path(arguments.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -134,7 +154,19 @@ def main():
         "cycles_image": None,
     }
 
-    record["reference_image"] = compare_reference(bpy, bench_scenes, engines, arguments.scene)
+    reference = compare_reference(bpy, bench_scenes, engines, arguments.scene)
+    if reference is None:
+        samples = arguments.reference_samples or bench_scenes.COMPARE_REFERENCE_SAMPLES
+        reference = bench_reference(bpy, engines, arguments.reference_dir or bench_scenes.BENCH_REFERENCES,
+                                    arguments.scene, (scene.render.resolution_x, scene.render.resolution_y), samples)
+        if arguments.make_reference and not reference.is_file():
+            # Seed 0, as make compare's references; the Cycles 64 render below uses seed 1.
+            engines.use_cycles(scene, samples, seed=0)
+            print(f"bench: {arguments.scene}: Cycles {samples} samples reference ...", flush=True)
+            seconds = render(bpy, engines, scene, reference)
+            reference.with_suffix(".json").write_text(json.dumps({"seconds": seconds, "scene": arguments.scene}))
+        reference = str(reference)
+    record["reference_image"] = reference
     if arguments.cycles:
         # Seed 1: the references are seed 0, and shared noise would flatter the 64-sample FLIP (as make compare does).
         engines.use_cycles(scene, arguments.cycles_samples, seed=1)

@@ -117,14 +117,19 @@ def targets(records):
     if raced:
         faster = [r for r in raced if r["whitted_wall_seconds"] < r["cycles_seconds"]]
         lines.append(f"Whitted (whole render) faster than Cycles 64 spp: {len(faster)}/{len(raced)} scenes: "
-                     + ", ".join(f"{r['scene']} {r['cycles_seconds'] / r['whitted_wall_seconds']:.1f}x" for r in raced)
-                     + f": {verdict(len(faster) == len(raced))}")
+                     + ", ".join(f"{r['scene']} {r['cycles_seconds'] / r['whitted_wall_seconds']:.1f}x" for r in raced))
         scored = [r for r in raced if r.get("flip_whitted") is not None and r.get("flip_cycles64") is not None]
+        better = [r for r in scored if r["flip_whitted"] <= r["flip_cycles64"]]
         if scored:
-            better = [r for r in scored if r["flip_whitted"] <= r["flip_cycles64"]]
-            lines.append(f"Whitted FLIP <= Cycles 64 FLIP: {len(better)}/{len(scored)} scenes with a cached reference")
-        else:
-            lines.append("quality (FLIP against a high-sample Cycles reference): no cached reference matched; not judged")
+            lines.append(f"Whitted FLIP <= Cycles 64 FLIP: {len(better)}/{len(scored)} scenes with a cached reference: "
+                         + ", ".join(f"{r['scene']} {r['flip_whitted']:.4f} vs {r['flip_cycles64']:.4f}" for r in scored))
+        # The target is both at once: Cycles 64's quality (FLIP against the reference) in less time. A scene
+        # without a cached reference (make bench BENCH_ARGS=--references) cannot be judged on quality.
+        both = [r for r in faster if r in better]
+        unscored = [r["scene"] for r in raced if r not in scored]
+        lines.append(f"Cycles 64's quality in less time: {len(both)}/{len(raced)} scenes"
+                     + (f" ({len(unscored)} without a reference, not judged on quality: {', '.join(unscored)})"
+                        if unscored else "") + f": {verdict(len(both) == len(raced))}")
 
     big = [r for r in records if r["triangles"] >= 100_000]
     if big:

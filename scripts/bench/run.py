@@ -42,6 +42,9 @@ def main():
     parser.add_argument("--no-cycles", action="store_true", help="skip the Cycles renders")
     parser.add_argument("--cycles-samples", type=int, default=64)
     parser.add_argument("--json", default=None, help="where to write the records (default <out>/bench.json)")
+    parser.add_argument("--references", action="store_true",
+                        help="first render the missing 2048-sample Cycles references of the scenes (out/bench/cache), "
+                             "so that their rows get FLIP scores; slow (Suzanne about 10 min, the instances 17)")
     parser.add_argument("--rounds", type=int, default=1,
                         help="render the list this many times over and keep each scene's fastest renders")
     arguments = parser.parse_args()
@@ -118,6 +121,8 @@ def run_scene(name, env, images, user_folder, arguments):
         command.append("--cycles")
     if not with_images:
         command.append("--no-images")
+    if arguments.references and with_cycles and with_images:
+        command.append("--make-reference")
     finished = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
     if finished.returncode != 0 or not record_path.is_file():
         sys.exit(f"bench: {name} failed (exit {finished.returncode}):\n{finished.stdout[-3000:]}\n{finished.stderr[-3000:]}")

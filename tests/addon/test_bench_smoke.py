@@ -18,7 +18,8 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
     finished = subprocess.run(
         [sys.executable, str(BENCH / "render_one.py"), "glass_sphere_10k", "--resolution", "64x36",
-         "--out", str(tmp_path), "--record", str(record_path), "--cycles", "--cycles-samples", "1"],
+         "--out", str(tmp_path), "--record", str(record_path), "--cycles", "--cycles-samples", "1",
+         "--make-reference", "--reference-samples", "16", "--reference-dir", str(tmp_path / "cache")],
         env=env, capture_output=True, text=True, timeout=300, cwd=tempfile.gettempdir())
     assert finished.returncode == 0, finished.stdout[-2000:] + finished.stderr[-2000:]
     record = json.loads(record_path.read_text())
@@ -29,7 +30,7 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     # A sphere of about 10,000 triangles, the mirror sphere (64 x 32 UV sphere: 3,968) and the two-triangle floor.
     assert abs(record["triangles"] - (10_000 + 3_968 + 2)) <= 100, record["triangles"]
     assert (record["width"], record["height"], record["pixels"]) == (64, 36, 64 * 36)
-    assert record["samples"] == 4                                   # default Samples 2: 2 x 2 camera rays
+    assert record["samples"] == 16                                  # the default Samples 4: 4 x 4 camera rays
     assert record["primary_rays"] >= record["pixels"]                # adaptive sampling may add camera rays
     assert record["rays"] == record["primary_rays"] + record["shadow_rays"] + record["secondary_rays"]
     for field in ("render_seconds", "embree_seconds", "export_seconds", "whitted_wall_seconds", "cycles_seconds"):
@@ -50,10 +51,38 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     for image in (record["whitted_image"], record["cycles_image"]):
         assert pathlib.Path(image).is_file(), image
 
-    # The table and the targets print for any set of records, including one without the scaling rows.
+    # --make-reference: the scene's own Cycles reference, cached under a key of its frame size and samples,
+    # against which both renders get a FLIP score (Cycles 1 spp is far noisier than 16 spp).
+    reference = pathlib.Path(record["reference_image"])
+    assert reference.is_file() and reference.parent == tmp_path / "cache" and "-cycles16-" in reference.name
     sys.path.insert(0, str(BENCH))
     import report
+    scores = report.flip_scores(record, tmp_path)
+    assert 0 < scores["flip_whitted"] < scores["flip_cycles64"] < 1, scores
+
+    # The table and the targets print for any set of records, including one without the scaling rows.
     assert "glass_sphere_10k" in report.table([record]) and report.targets([record]) is not None
+
+
+def test_bench_judges_cycles_quality_and_time_together():
+    """A scene meets "Cycles 64's quality in less time" only when it is faster and its FLIP is no worse;
+    one without a reference is not judged on quality, so the target cannot be met."""
+    sys.path.insert(0, str(BENCH))
+    import report
+
+    def row(scene, whitted, cycles, flip_whitted, flip_cycles):
+        return {"scene": scene, "triangles": 10, "pixels": 100, "render_seconds": whitted, "embree_seconds": 1.0,
+                "whitted_wall_seconds": whitted, "cycles_seconds": cycles, "flip_whitted": flip_whitted,
+                "flip_cycles64": flip_cycles, "export_seconds": 0.1}
+
+    rows = [row("fast_good", 1.0, 2.0, 0.01, 0.02), row("fast_noisy", 1.0, 2.0, 0.03, 0.02),
+            row("slow_good", 3.0, 2.0, 0.01, 0.02), row("fast_unscored", 1.0, 2.0, None, None)]
+    lines = report.targets(rows).splitlines()
+    [line] = [line for line in lines if line.startswith("Cycles 64's quality in less time")]
+    assert line == ("Cycles 64's quality in less time: 1/4 scenes (1 without a reference, not judged on quality: "
+                    "fast_unscored): MISSED")
+    [line] = [line for line in report.targets(rows[:1]).splitlines() if line.startswith("Cycles 64's quality")]
+    assert line == "Cycles 64's quality in less time: 1/1 scenes: met"
 
 
 def test_bench_rounds_keep_each_scenes_fastest_renders():
