@@ -42,7 +42,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         default=3, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",
-        description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles. "
+        description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles "
+                    "(a quarter of them on surfaces seen through mirrors and glass). "
                     "0 = the classic Whitted ambient term: the world's mean colour, never occluded",
         default=16, min=0, soft_max=64, max=1024)
     glossy_samples: IntProperty(

@@ -1289,12 +1289,34 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
 def _world_light(ctx, hits, diffuse, color, counts, budget):
     """World light on diffuse surfaces, occluded as in Cycles.
 
-    `samples` rays per hit: cosine-distributed, and for an HDRI half of them drawn by the image's
-    luminance, combined with the balance heuristic: each ray adds f L cos / sum_k n_k p_k.
+    World Samples rays per hit seen directly by the camera, a quarter of them (at least one) per hit
+    reached through mirrors and glass (as glossy rays go from Glossy Samples to one there): those hits are
+    many per camera sample, each a share of its pixel, and the pixel's samples together stratify them.
     """
     rays = hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
-    samples = budget.env_samples
+    if not len(receiving):
+        return
+    deep_samples = _deep_world_samples(budget.env_samples, ctx.environment_sampler is not None)
+    deep = _gather(rays.depth, receiving) > 0
+    if deep_samples == budget.env_samples or not deep.any():
+        _world_light_rows(ctx, hits, diffuse, color, counts, budget, receiving, budget.env_samples)
+        return
+    _world_light_rows(ctx, hits, diffuse, color, counts, budget, receiving[~deep], budget.env_samples)
+    _world_light_rows(ctx, hits, diffuse, color, counts, budget, receiving[deep], deep_samples)
+
+
+def _deep_world_samples(samples, image):
+    """World rays per diffuse hit below a specular bounce, for World Samples `samples` at camera hits; an
+    HDRI (image) keeps two, one per sampling technique, as adaptive supersampling's rays do."""
+    return min(samples, max(samples // 4, 2 if image else 1))
+
+
+def _world_light_rows(ctx, hits, diffuse, color, counts, budget, receiving, samples):
+    """World light of hits `receiving`, `samples` rays each: cosine-distributed, and for an HDRI half of
+    them drawn by the image's luminance, combined with the balance heuristic: each ray adds
+    f L cos / sum_k n_k p_k."""
+    rays = hits.rays
     if not len(receiving):
         return
     sampler = ctx.environment_sampler
