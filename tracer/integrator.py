@@ -1289,8 +1289,8 @@ def _highlight(ctx, hits, rows, direction, cos_s, glossy_alpha, fields):
 def _world_light(ctx, hits, diffuse, color, counts, budget):
     """World light on diffuse surfaces, occluded as in Cycles.
 
-    World Samples rays per hit seen directly by the camera, a quarter of them (at least one) per hit
-    reached through mirrors and glass (as glossy rays go from Glossy Samples to one there): those hits are
+    World Samples rays per hit seen directly by the camera, a quarter of them (at least one, two for an
+    HDRI: _fewest_world_samples) per hit reached through mirrors and glass (as glossy rays go from Glossy Samples to one there): those hits are
     many per camera sample, each a share of its pixel, and the pixel's samples together stratify them.
     """
     rays = hits.rays
@@ -1307,9 +1307,14 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
 
 
 def _deep_world_samples(samples, image):
-    """World rays per diffuse hit below a specular bounce, for World Samples `samples` at camera hits; an
-    HDRI (image) keeps two, one per sampling technique, as adaptive supersampling's rays do."""
-    return min(samples, max(samples // 4, 2 if image else 1))
+    """World rays per diffuse hit below a specular bounce, for World Samples `samples` at camera hits."""
+    return max(samples // 4, _fewest_world_samples(samples, image))
+
+
+def _fewest_world_samples(samples, image):
+    """The fewest world rays a hit takes, at most World Samples `samples`: one, or for an HDRI (image) two,
+    one per sampling technique, so that its sun is still found."""
+    return min(samples, 2 if image else 1)
 
 
 def _world_light_rows(ctx, hits, diffuse, color, counts, budget, receiving, samples):
@@ -1522,8 +1527,7 @@ def _render_tile(ctx, x0, y0, width, height, region):
         counts["refined_pixels"] += len(refine)
         # The extra camera rays already spread light, world and glossy sampling over the pixel: each
         # carries one sample of each, keeping the rays per pixel in proportion.
-        # (an HDRI keeps two world rays, one per sampling technique, so the sun is still found)
-        world = min(settings.env_samples, 1 if ctx.environment_sampler is None else 2)
+        world = _fewest_world_samples(settings.env_samples, ctx.environment_sampler is not None)
         refined = _Budget(1, world, min(settings.glossy_samples, 1), extra)
         # In batches of at most ADAPTIVE_BATCH camera rays, so that a large tile's refined pixels do not
         # hold all their ray trees at once (samples are keyed by pixel: batching changes nothing else).

@@ -77,8 +77,8 @@ def main():
     parser.add_argument("--no-images", action="store_true", help="do not write the rendered images")
     parser.add_argument("--resolution", help="WxH instead of the scene's own frame size (for quick checks)")
     parser.add_argument("--make-reference", action="store_true",
-                        help="render this scene's high-sample Cycles reference first when it is not cached "
-                             "(slow: about 32 x the Cycles 64 time)")
+                        help="after the Whitted render, render this scene's high-sample Cycles reference when "
+                             "it is not cached (slow: about 32 x the Cycles 64 time)")
     parser.add_argument("--reference-samples", type=int, default=None,
                         help="samples of the bench's own references (default 2048, as make compare's)")
     parser.add_argument("--reference-dir", default=None, help="where they are cached (default out/bench/cache)")

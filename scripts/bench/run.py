@@ -43,8 +43,9 @@ def main():
     parser.add_argument("--cycles-samples", type=int, default=64)
     parser.add_argument("--json", default=None, help="where to write the records (default <out>/bench.json)")
     parser.add_argument("--references", action="store_true",
-                        help="first render the missing 2048-sample Cycles references of the scenes (out/bench/cache), "
-                             "so that their rows get FLIP scores; slow (Suzanne about 10 min, the instances 17)")
+                        help="also render each scene's 2048-sample Cycles reference where it is not cached "
+                             "(out/bench/cache), after its Whitted render, so that its row gets FLIP scores; slow "
+                             "(Suzanne about 10 min, the instances 17)")
     parser.add_argument("--rounds", type=int, default=1,
                         help="render the list this many times over and keep each scene's fastest renders")
     arguments = parser.parse_args()

@@ -668,8 +668,8 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
 
 def test_world_light_below_a_mirror_takes_a_quarter_of_the_rays_and_the_same_light():
     """The foot of the wall of test_world_light_is_occluded_like_cycles seen in a 45-degree mirror: E = L / 2
-    still, from World Samples / 4 rays per hit below the mirror (16 x 16 per camera sample on the camera's
-    own hits, 8 x 8 here) stratified over the pixel's 16 camera samples together."""
+    still, from World Samples / 4 rays per hit below the mirror (256 per camera sample on the camera's own
+    hits, 64 here) stratified over the pixel's 16 camera samples together."""
     floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
     wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
     # a small mirror 1 m above the foot of the wall, facing the camera (+x) and the floor: it hides 1e-5 of
