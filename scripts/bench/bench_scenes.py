@@ -164,6 +164,17 @@ def memory_8k():
     return scene
 
 
+def memory_sphere(triangles):
+    """glass_sphere(triangles) traced as little as the frame allows (Samples 1, no adaptive supersampling), so
+    that two of them differ in their triangles alone: the render's working set (camera samples and their ray
+    trees, about a tile's worth per thread) is small and the same for both, and the difference in peak memory
+    is what the mesh costs (at Samples 4 that working set is larger and varies by more than a mesh adds)."""
+    scene = glass_sphere(triangles)
+    scene.whitted.samples = 1
+    scene.whitted.adaptive_threshold = 0.0
+    return scene
+
+
 def compare_scene(name):
     """make compare's scene `name` (scripts/compare/scenes.py) at its frame size, engine WHITTED."""
     import scenes as compare_scenes   # scripts/compare is on sys.path (render_one.py puts it there)
@@ -173,23 +184,48 @@ def compare_scene(name):
 
 
 # name -> (builder, whether Cycles renders it too, whether its images are written). The table's order.
-# glass_sphere_0 is the RSS baseline of the triangle scaling rows; the 8K render is about memory only
-# (its EXR would be 530 MB).
+# The memory rows and the 8K render are about memory only (the 8K EXR would be 530 MB).
 SCENES = {
     "classic_1080p": (lambda: classic(1920, 1080), True, True),
     "classic_540p": (lambda: classic(*SMALL), True, True),
-    "glass_sphere_0": (lambda: glass_sphere(0), False, True),
     "glass_sphere_10k": (lambda: glass_sphere(10_000), True, True),
     "glass_sphere_100k": (lambda: glass_sphere(100_000), True, True),
     "glass_sphere_1m": (lambda: glass_sphere(1_000_000), True, True),
     "glass_suzanne_1m": (glass_suzanne, True, True),
     "instances_1000": (instances, True, True),
     "floor_8k_memory": (memory_8k, False, False),
+    "memory_sphere_10k": (lambda: memory_sphere(10_000), False, False),
+    "memory_sphere_1m": (lambda: memory_sphere(1_000_000), False, False),
     "compare_glass_sphere_checker": (lambda: compare_scene("glass_sphere_checker"), True, True),
     "compare_dense_glass_mesh": (lambda: compare_scene("dense_glass_mesh"), True, True),
 }
 # The rows that are make compare's scenes: name -> its name there.
 COMPARE_ROWS = {"compare_glass_sphere_checker": "glass_sphere_checker", "compare_dense_glass_mesh": "dense_glass_mesh"}
+
+
+# What the scenes' own Cycles references depend on in this file, besides their SCENES entry: the builders
+# they call. render_one.bench_reference hashes that source (with demo_scene.py and compare/engines.py), so an
+# edit to another scene, a new row or the runner keeps the cached references (75 minutes of Cycles); a scene
+# not listed here hashes the whole file.
+REFERENCE_CODE = {
+    "classic_1080p": ("classic", "_classic"),
+    "classic_540p": ("classic", "_classic"),
+    "glass_sphere_10k": ("glass_sphere", "_classic", "_replace_mesh", "_uv_sphere_mesh"),
+    "glass_sphere_100k": ("glass_sphere", "_classic", "_replace_mesh", "_uv_sphere_mesh"),
+    "glass_sphere_1m": ("glass_sphere", "_classic", "_replace_mesh", "_uv_sphere_mesh"),
+    "glass_suzanne_1m": ("glass_suzanne", "_classic"),
+    "instances_1000": ("instances", "_classic"),
+}
+
+
+def reference_source(name):
+    """The source scene `name`'s Cycles reference depends on in this file (see REFERENCE_CODE)."""
+    import inspect
+    if name not in REFERENCE_CODE:
+        return pathlib.Path(__file__).read_text()
+    # the SCENES entry's line (its arguments), the frame size constant, then each builder
+    parts = [inspect.getsource(SCENES[name][0]), repr(SMALL)]
+    return "\n".join(parts + [inspect.getsource(globals()[function]) for function in REFERENCE_CODE[name]])
 
 
 def build(name):

@@ -53,14 +53,16 @@ def compare_reference(bpy, bench_scenes, engines, name):
     return str(bench_scenes.COMPARE_OUT / "cache" / f"{compare_name}-cycles{samples}-{key}.exr")
 
 
-def bench_reference(bpy, engines, folder, name, resolution, samples):
+def bench_reference(bpy, engines, bench_scenes, folder, name, resolution, samples):
     """Where this bench scene's own high-sample Cycles reference is cached in folder (out/bench/cache), for
-    the rows that are not make compare's scenes. The key hashes the code that builds the scene and sets Cycles up, the
+    the rows that are not make compare's scenes. The key hashes the code that builds the scene (its builders
+    in bench_scenes.py, bench_scenes.reference_source, and demo_scene.py) and sets Cycles up (engines.py), the
     frame size, the samples and Blender's version, as make compare's does."""
     import hashlib
     digest = hashlib.sha256()
     scripts = pathlib.Path(__file__).resolve().parents[1]
-    for source in ("bench/bench_scenes.py", "demo_scene.py", "compare/engines.py"):
+    digest.update(bench_scenes.reference_source(name).encode())
+    for source in ("demo_scene.py", "compare/engines.py"):
         digest.update((scripts / source).read_bytes())
     digest.update(json.dumps([name, list(resolution), samples, 0, engines.WHITTED_PATHS,
                               bpy.app.version_string], sort_keys=True).encode())
@@ -157,7 +159,7 @@ def main():
     reference = compare_reference(bpy, bench_scenes, engines, arguments.scene)
     if reference is None:
         samples = arguments.reference_samples or bench_scenes.COMPARE_REFERENCE_SAMPLES
-        reference = bench_reference(bpy, engines, arguments.reference_dir or bench_scenes.BENCH_REFERENCES,
+        reference = bench_reference(bpy, engines, bench_scenes, arguments.reference_dir or bench_scenes.BENCH_REFERENCES,
                                     arguments.scene, (scene.render.resolution_x, scene.render.resolution_y), samples)
         if arguments.make_reference and not reference.is_file():
             # Seed 0, as make compare's references; the Cycles 64 render below uses seed 1.

@@ -144,38 +144,33 @@ def targets(records):
                          + ", ".join(f"{n} {lazy[n]:.2f} s" for n in lazy) + "; the conversion alone: "
                          + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in conversion.items()))
 
-    if "glass_sphere_1m" in named and "glass_sphere_0" in named:
-        full, empty = named["glass_sphere_1m"], named["glass_sphere_0"]
-        per_triangle = ((full["peak_rss_mb"] - empty["peak_rss_mb"]) * 2**20
-                        / (full["triangles"] - empty["triangles"]))
-        beyond = per_triangle - EMBREE_BVH_BYTES_PER_TRIANGLE
-        # The same difference of what the render itself added (peak minus RSS before it): Blender's own mesh,
-        # which exists before the render starts, drops out.
-        render_beyond = _added_per_triangle(full, empty, "peak_rss_mb", "rss_before_render_mb") - EMBREE_BVH_BYTES_PER_TRIANGLE
-        lines.append(f"bytes/triangle beyond Embree's BVH: {beyond:.0f} (peak RSS {per_triangle:.0f} B/tri between "
-                     f"glass_sphere_1m and glass_sphere_0, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}; includes Blender's "
-                     f"own mesh) (target <= {TARGET_BYTES_PER_TRIANGLE}): {verdict(beyond <= TARGET_BYTES_PER_TRIANGLE)}; "
-                     f"counting only what the render adds to RSS: {render_beyond:.0f}: "
-                     f"{verdict(render_beyond <= TARGET_BYTES_PER_TRIANGLE)}")
-        if "glass_sphere_10k" in named:
-            # glass_sphere_0 has no glass sphere at all, so the difference above also holds the rays the glass
-            # adds to every tile (independent of its triangles); glass_sphere_10k traces the same rays.
-            small = named["glass_sphere_10k"]
-            same_rays = (_added_per_triangle(full, small, "peak_rss_mb", "rss_before_render_mb")
-                         - EMBREE_BVH_BYTES_PER_TRIANGLE)
-            lines.append(f"  the same against glass_sphere_10k (same glass sphere, same rays; what the render adds): "
-                         f"{same_rays:.0f} bytes/triangle beyond Embree's BVH")
-            if full.get("engine_peak_rss_mb") is not None and small.get("engine_peak_rss_mb") is not None:
-                # The engine's own numbers: from the moment its render() starts (Blender has evaluated its
-                # render copy of the scene, which Cycles makes too) to its own peak, export and trace.
-                start = "engine_rss_start_mb"
-                engine = _added_per_triangle(full, small, "engine_peak_rss_mb", start) - EMBREE_BVH_BYTES_PER_TRIANGLE
-                export = _added_per_triangle(full, small, "engine_export_peak_rss_mb", start)
-                kept = _added_per_triangle(full, small, "engine_rss_exported_mb", start)
-                lines.append(f"  what Whitted itself adds (its render's peak from when it starts, glass_sphere_1m minus "
-                             f"glass_sphere_10k): {engine:.0f} bytes/triangle beyond Embree's BVH (target <= "
-                             f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
-                             f"export peaks at {export:.0f} and keeps {kept:.0f} (the tracer.Scene)")
+    # Memory per triangle: two renders that differ in their triangles alone. The memory_sphere rows trace the
+    # 10 k and 1 M spheres at Samples 1 without adaptive supersampling, so that the render's working set is
+    # small and the same in both; the glass_sphere rows (default Samples) are the fallback, where that working
+    # set (a tile's camera samples and their ray trees) varies by more than the mesh adds.
+    pairs = [("memory_sphere_1m", "memory_sphere_10k"), ("glass_sphere_1m", "glass_sphere_10k")]
+    pair = next(((named[a], named[b]) for a, b in pairs if a in named and b in named), None)
+    if pair is not None:
+        full, small = pair
+        names = f"{full['scene']} minus {small['scene']}"
+        process = ((full["peak_rss_mb"] - small["peak_rss_mb"]) * 2**20 / (full["triangles"] - small["triangles"])
+                   - EMBREE_BVH_BYTES_PER_TRIANGLE)
+        # what the render added to RSS (peak minus RSS before it): Blender's own mesh, built before, drops out
+        render_added = (_added_per_triangle(full, small, "peak_rss_mb", "rss_before_render_mb")
+                        - EMBREE_BVH_BYTES_PER_TRIANGLE)
+        if full.get("engine_peak_rss_mb") is not None and small.get("engine_peak_rss_mb") is not None:
+            # The engine's own numbers: from the moment its render() starts (Blender has evaluated its render
+            # copy of the scene, which Cycles makes too) to its own peak: export and trace.
+            start = "engine_rss_start_mb"
+            engine = _added_per_triangle(full, small, "engine_peak_rss_mb", start) - EMBREE_BVH_BYTES_PER_TRIANGLE
+            export = _added_per_triangle(full, small, "engine_export_peak_rss_mb", start)
+            kept = _added_per_triangle(full, small, "engine_rss_exported_mb", start)
+            lines.append(f"bytes/triangle beyond Embree's BVH, what Whitted's render adds ({names}, from its "
+                         f"start to its peak, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}): {engine:.0f} (target <= "
+                         f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
+                         f"export peaks at {export:.0f} and keeps {kept:.0f} (the tracer.Scene)")
+        lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's BVH "
+                     f"(with Blender's own mesh and its render copy); what the render adds to RSS: {render_added:.0f}")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]

@@ -105,3 +105,54 @@ def test_bench_rounds_keep_each_scenes_fastest_renders():
     assert a["render_seconds_rounds"] == [5.0, 4.0] and a["rounds"] == 2
     assert (b["render_seconds"], b["cycles_seconds"], b["whitted_wall_seconds_rounds"]) == (1.0, None, [1.1, 1.6])
     assert first[0]["render_seconds"] == 5.0        # the round's own records are left as they were
+
+
+def test_bench_memory_per_triangle_from_the_memory_rows():
+    """Bytes per triangle come from the two memory_sphere rows (same small render, 10 k against 1 M
+    triangles) when they are there, the engine's own peak from its start, less Embree's BVH; without
+    them, from the glass_sphere rows."""
+    sys.path.insert(0, str(BENCH))
+    import report
+
+    def row(scene, triangles, engine_peak, peak):
+        return {"scene": scene, "triangles": triangles, "pixels": 100, "render_seconds": 1.0,
+                "embree_seconds": 1.0, "whitted_wall_seconds": 1.0, "cycles_seconds": None, "export_seconds": 0.1,
+                "peak_rss_mb": peak, "rss_before_render_mb": 300.0, "engine_rss_start_mb": 400.0,
+                "engine_peak_rss_mb": engine_peak, "engine_export_peak_rss_mb": 450.0,
+                "engine_rss_exported_mb": 420.0}
+
+    extra = 1_000_000 - 10_000
+    # the 1 M row's engine peak is 250 B/tri x the extra triangles higher: 250 - 70 (Embree's BVH) = 180
+    small = row("memory_sphere_10k", 10_000, 500.0, 900.0)
+    full = row("memory_sphere_1m", 1_000_000, 500.0 + 250 * extra / 2**20, 900.0 + 400 * extra / 2**20)
+    noisy = [row("glass_sphere_10k", 10_000, 1500.0, 1500.0), row("glass_sphere_1m", 1_000_000, 1400.0, 1400.0)]
+    [line] = [line for line in report.targets(noisy + [small, full]).splitlines() if line.startswith("bytes/triangle")]
+    assert line.startswith("bytes/triangle beyond Embree's BVH, what Whitted's render adds (memory_sphere_1m minus "
+                           "memory_sphere_10k, from its start to its peak, minus 70): 180 (target <= 200): met;"), line
+    [process] = [line for line in report.targets([small, full]).splitlines() if "whole process" in line]
+    assert ": 330 bytes/triangle beyond Embree's BVH" in process, process
+    [line] = [line for line in report.targets(noisy).splitlines() if line.startswith("bytes/triangle")]
+    assert "(glass_sphere_1m minus glass_sphere_10k," in line and line.endswith(
+        f"{(-100 * 2**20 / extra) - 70:.0f} (target <= 200): met; of it the export peaks at 0 and keeps 0 "
+        "(the tracer.Scene)"), line
+
+
+def test_bench_reference_keys_hash_only_the_scenes_own_builders():
+    """A bench scene's cached Cycles reference is keyed by the source of the builders it calls (and its
+    SCENES entry), so that editing another scene or adding a row keeps 75 minutes of references."""
+    sys.path.insert(0, str(BENCH))
+    import bench_scenes
+    import inspect
+    suzanne = bench_scenes.reference_source("glass_suzanne_1m")
+    assert inspect.getsource(bench_scenes.glass_suzanne) in suzanne
+    assert inspect.getsource(bench_scenes._classic) in suzanne
+    for other in (bench_scenes.instances, bench_scenes.memory_sphere, bench_scenes.glass_sphere):
+        assert inspect.getsource(other) not in suzanne
+    # the entry's arguments are part of it: the 10 k and 100 k spheres differ
+    assert bench_scenes.reference_source("glass_sphere_10k") != bench_scenes.reference_source("glass_sphere_100k")
+    assert "glass_sphere(100_000)" in bench_scenes.reference_source("glass_sphere_100k")
+    # every scene Cycles renders that is not one of make compare's has its builders listed
+    raced = {name for name, (_, cycles, _) in bench_scenes.SCENES.items() if cycles}
+    assert raced - set(bench_scenes.COMPARE_ROWS) == set(bench_scenes.REFERENCE_CODE)
+    # a scene not listed hashes the whole file
+    assert bench_scenes.reference_source("floor_8k_memory") == pathlib.Path(bench_scenes.__file__).read_text()
