@@ -156,3 +156,20 @@ def test_bench_reference_keys_hash_only_the_scenes_own_builders():
     assert raced - set(bench_scenes.COMPARE_ROWS) == set(bench_scenes.REFERENCE_CODE)
     # a scene not listed hashes the whole file
     assert bench_scenes.reference_source("floor_8k_memory") == pathlib.Path(bench_scenes.__file__).read_text()
+
+
+def test_bench_memory_row_traces_one_sample_without_refinement(whitted, user_resources, tmp_path):
+    """The memory rows trace Samples 1 with no adaptive supersampling, so that 10 k and 1 M triangles
+    trace the same small render and their difference in memory is the mesh's."""
+    record_path = tmp_path / "record.json"
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
+    finished = subprocess.run(
+        [sys.executable, str(BENCH / "render_one.py"), "memory_sphere_10k", "--resolution", "64x36",
+         "--out", str(tmp_path), "--record", str(record_path), "--no-images"],
+        env=env, capture_output=True, text=True, timeout=300, cwd=tempfile.gettempdir())
+    assert finished.returncode == 0, finished.stdout[-2000:] + finished.stderr[-2000:]
+    record = json.loads(record_path.read_text())
+    assert record["scene"] == "memory_sphere_10k" and abs(record["triangles"] - (10_000 + 3_968 + 2)) <= 100
+    assert record["samples"] == 1 and record["primary_rays"] == 64 * 36
+    assert record["adaptive_primary_rays"] == 0 and record["adaptive_thread_seconds"] == 0
+    assert record["whitted_image"] is None and record["cycles_seconds"] is None
