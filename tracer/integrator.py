@@ -1290,8 +1290,9 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     """World light on diffuse surfaces, occluded as in Cycles.
 
     World Samples rays per hit seen directly by the camera, a quarter of them (at least one, two for an
-    HDRI: _fewest_world_samples) per hit reached through mirrors and glass (as glossy rays go from Glossy Samples to one there): those hits are
-    many per camera sample, each a share of its pixel, and the pixel's samples together stratify them.
+    HDRI: _fewest_world_samples) per hit reached through mirrors and glass, as glossy rays go from Glossy
+    Samples to one there: those hits are many per camera sample, each a share of its pixel, and the pixel's
+    samples together stratify them.
     """
     rays = hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
@@ -1572,12 +1573,13 @@ def _thread_count(settings):
 
 
 def tile_size_for(settings, region):
-    """The tile side render() uses for region (x0, y0, x1, y1): settings.tile_size, halved (not below 64,
-    nor below settings.tile_size) while the region would have fewer than TILES_PER_THREAD tiles per thread.
+    """The tile side render() uses for region (x0, y0, x1, y1): settings.tile_size, halved while the region
+    would have fewer than TILES_PER_THREAD tiles per thread, but not below 64 (a Tile Size of 64 or less is
+    used as it is).
 
-    Larger tiles mean larger numpy batches: fewer calls, less time holding the GIL per ray (measured,
-    two threads: the 1 M sphere at 960 x 540 17 % faster at 128 than at 64); small frames keep enough tiles
-    to balance the threads (make compare's 480 x 270 ones were 10-30 % slower in 12 tiles of 128).
+    Larger tiles mean larger numpy batches, fewer numpy calls per ray (measured, two threads: the 1 M
+    sphere at 960 x 540 17 % faster at 128 than at 64 at Samples 2, 12-14 % at Samples 4); small frames keep
+    enough tiles to balance the threads (make compare's 480 x 270 ones were 10-30 % slower in 12 tiles of 128).
     """
     x0, y0, x1, y1 = region
     threads = _thread_count(settings)
