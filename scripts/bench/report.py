@@ -13,6 +13,8 @@ EMBREE_BVH_BYTES_PER_TRIANGLE = 70
 TARGET_EMBREE_RATIO, AIM_EMBREE_RATIO = 2.0, 1.5
 TARGET_EXPORT_TRIANGLES_PER_SECOND = 5e6
 TARGET_BYTES_PER_TRIANGLE = 200
+# Rows that export another row's mesh (traced differently): the export verdict counts each mesh once.
+SAME_MESH = {"memory_sphere_1m": "glass_sphere_1m", "memory_sphere_10k": "glass_sphere_10k"}
 
 COLUMNS = [
     # header, record -> text
@@ -133,8 +135,16 @@ def targets(records):
 
     big = [r for r in records if r["triangles"] >= 100_000]
     if big:
-        rates = {r["scene"]: r["triangles"] / max(r["export_seconds"], 1e-9) for r in big}
-        lines.append("export triangles/s: " + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in rates.items())
+        # One rate per mesh: rows that export the same mesh are samples of one export, averaged.
+        exports = {}
+        for r in big:
+            exports.setdefault(SAME_MESH.get(r["scene"], r["scene"]), []).append(r)
+        rates = {mesh: rows[0]["triangles"] * len(rows) / max(sum(r["export_seconds"] for r in rows), 1e-9)
+                 for mesh, rows in exports.items()}
+        samples = {mesh: "" if len(rows) == 1 else " (mean of " + ", ".join(
+                       f"{r['scene']} {r['triangles'] / max(r['export_seconds'], 1e-9) / 1e6:.1f}" for r in rows) + ")"
+                   for mesh, rows in exports.items()}
+        lines.append("export triangles/s: " + ", ".join(f"{n} {v / 1e6:.1f} M/s{samples[n]}" for n, v in rates.items())
                      + f" (target >= {TARGET_EXPORT_TRIANGLES_PER_SECOND / 1e6:.0f} M/s): "
                      + verdict(min(rates.values()) >= TARGET_EXPORT_TRIANGLES_PER_SECOND))
         lazy = {r["scene"]: r.get("blender_evaluation_seconds") for r in big}
@@ -169,8 +179,18 @@ def targets(records):
                          f"start to its peak, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}): {engine:.0f} (target <= "
                          f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
                          f"export peaks at {export:.0f} and keeps {kept:.0f} (the tracer.Scene)")
-        lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's BVH "
-                     f"(with Blender's own mesh and its render copy); what the render adds to RSS: {render_added:.0f}")
+            lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's "
+                         f"BVH (with Blender's own mesh and its render copy); what the render adds to RSS: "
+                         f"{render_added:.0f}")
+        else:
+            # Without the engine's own numbers (make bench sets WHITTED_MEASURE_MEMORY=1), what the render adds
+            # to the process's RSS is the nearest measure of the same thing: judged on it.
+            lines.append(f"bytes/triangle beyond Embree's BVH, what the render adds to RSS ({names}, peak minus "
+                         f"RSS before it, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}): {render_added:.0f} (target <= "
+                         f"{TARGET_BYTES_PER_TRIANGLE}; the engine's own numbers missing): "
+                         f"{verdict(render_added <= TARGET_BYTES_PER_TRIANGLE)}")
+            lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's "
+                         f"BVH (with Blender's own mesh and its render copy)")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]

@@ -135,6 +135,36 @@ def test_bench_memory_per_triangle_from_the_memory_rows():
     assert "(glass_sphere_1m minus glass_sphere_10k," in line and line.endswith(
         f"{(-100 * 2**20 / extra) - 70:.0f} (target <= 200): met; of it the export peaks at 0 and keeps 0 "
         "(the tracer.Scene)"), line
+    # Without the engine's own numbers the verdict is on what the render added to the process's RSS:
+    # (peak - before) grew by 400 B/tri x the extra triangles: 400 - 70 = 330.
+    bare = [{k: v for k, v in r.items() if not k.startswith("engine_")} for r in (small, full)]
+    [line] = [line for line in report.targets(bare).splitlines() if line.startswith("bytes/triangle")]
+    assert line.startswith("bytes/triangle beyond Embree's BVH, what the render adds to RSS (memory_sphere_1m minus "
+                           "memory_sphere_10k, peak minus RSS before it, minus 70): 330 (target <= 200") and \
+        line.endswith(": MISSED"), line
+
+
+def test_bench_export_verdict_counts_each_mesh_once():
+    """memory_sphere_1m exports glass_sphere_1m's mesh again: the two are one export's samples, averaged,
+    not a second mesh whose slower sample alone decides the verdict."""
+    sys.path.insert(0, str(BENCH))
+    import report
+
+    def row(scene, triangles, export_seconds):
+        return {"scene": scene, "triangles": triangles, "pixels": 100, "render_seconds": 1.0, "embree_seconds": 1.0,
+                "whitted_wall_seconds": 1.0, "cycles_seconds": None, "export_seconds": export_seconds,
+                "peak_rss_mb": 500.0, "rss_before_render_mb": 300.0}
+
+    # 1 M triangles in 0.125 s (8 M/s) and 0.25 s (4 M/s): 2 M triangles in 0.375 s = 5.3 M/s, met.
+    rows = [row("glass_sphere_1m", 1_000_000, 0.125), row("memory_sphere_1m", 1_000_000, 0.25),
+            row("glass_suzanne_1m", 1_000_000, 0.1)]
+    [line] = [line for line in report.targets(rows).splitlines() if line.startswith("export triangles/s")]
+    assert line == ("export triangles/s: glass_sphere_1m 5.3 M/s (mean of glass_sphere_1m 8.0, memory_sphere_1m 4.0), "
+                    "glass_suzanne_1m 10.0 M/s (target >= 5 M/s): met"), line
+    # a distinct mesh below the target still misses
+    [line] = [line for line in report.targets(rows + [row("instances_1000", 1_280_000, 0.5)]).splitlines()
+              if line.startswith("export triangles/s")]
+    assert "instances_1000 2.6 M/s" in line and line.endswith(": MISSED"), line
 
 
 def test_bench_reference_keys_hash_only_the_scenes_own_builders():
