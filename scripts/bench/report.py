@@ -120,6 +120,11 @@ def targets(records):
         faster = [r for r in raced if r["whitted_wall_seconds"] < r["cycles_seconds"]]
         lines.append(f"Whitted (whole render) faster than Cycles 64 spp: {len(faster)}/{len(raced)} scenes: "
                      + ", ".join(f"{r['scene']} {r['cycles_seconds'] / r['whitted_wall_seconds']:.1f}x" for r in raced))
+        # How much of the race shading speed alone could win: Whitted's time inside Embree (its rays at the
+        # default settings, spread over the threads) is a floor no faster shading goes below.
+        lines.append("  Whitted's time inside Embree alone, as a share of Cycles 64's whole render (above 100 %: no "
+                     "faster shading wins the race, only fewer rays): "
+                     + ", ".join(f"{r['scene']} {r['embree_seconds'] / r['cycles_seconds']:.0%}" for r in raced))
         scored = [r for r in raced if r.get("flip_whitted") is not None and r.get("flip_cycles64") is not None]
         better = [r for r in scored if r["flip_whitted"] <= r["flip_cycles64"]]
         if scored:

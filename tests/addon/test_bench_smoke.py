@@ -83,6 +83,9 @@ def test_bench_judges_cycles_quality_and_time_together():
                     "fast_unscored): MISSED")
     [line] = [line for line in report.targets(rows[:1]).splitlines() if line.startswith("Cycles 64's quality")]
     assert line == "Cycles 64's quality in less time: 1/1 scenes: met"
+    # Embree's 1.0 s against Cycles' 2.0 s: half of the race is left to shading
+    [line] = [line for line in lines if "time inside Embree alone" in line]
+    assert line.endswith(": fast_good 50%, fast_noisy 50%, slow_good 50%, fast_unscored 50%"), line
 
 
 def test_bench_rounds_keep_each_scenes_fastest_renders():
