@@ -140,13 +140,14 @@ def targets(records):
 
     big = [r for r in records if r["triangles"] >= 100_000]
     if big:
-        # One rate per mesh: rows that export the same mesh are samples of one export, averaged.
+        # One rate per mesh: rows that export the same mesh are samples of one export; its rate is from
+        # their mean export time.
         exports = {}
         for r in big:
             exports.setdefault(SAME_MESH.get(r["scene"], r["scene"]), []).append(r)
         rates = {mesh: rows[0]["triangles"] * len(rows) / max(sum(r["export_seconds"] for r in rows), 1e-9)
                  for mesh, rows in exports.items()}
-        samples = {mesh: "" if len(rows) == 1 else " (mean of " + ", ".join(
+        samples = {mesh: "" if len(rows) == 1 else " (their mean export time; each: " + ", ".join(
                        f"{r['scene']} {r['triangles'] / max(r['export_seconds'], 1e-9) / 1e6:.1f}" for r in rows) + ")"
                    for mesh, rows in exports.items()}
         lines.append("export triangles/s: " + ", ".join(f"{n} {v / 1e6:.1f} M/s{samples[n]}" for n, v in rates.items())

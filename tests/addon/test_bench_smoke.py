@@ -148,8 +148,8 @@ def test_bench_memory_per_triangle_from_the_memory_rows():
 
 
 def test_bench_export_verdict_counts_each_mesh_once():
-    """memory_sphere_1m exports glass_sphere_1m's mesh again: the two are one export's samples, averaged,
-    not a second mesh whose slower sample alone decides the verdict."""
+    """memory_sphere_1m exports glass_sphere_1m's mesh again: the two are one export's samples (rated by their
+    mean time), not a second mesh whose slower sample alone decides the verdict."""
     sys.path.insert(0, str(BENCH))
     import report
 
@@ -162,7 +162,8 @@ def test_bench_export_verdict_counts_each_mesh_once():
     rows = [row("glass_sphere_1m", 1_000_000, 0.125), row("memory_sphere_1m", 1_000_000, 0.25),
             row("glass_suzanne_1m", 1_000_000, 0.1)]
     [line] = [line for line in report.targets(rows).splitlines() if line.startswith("export triangles/s")]
-    assert line == ("export triangles/s: glass_sphere_1m 5.3 M/s (mean of glass_sphere_1m 8.0, memory_sphere_1m 4.0), "
+    assert line == ("export triangles/s: glass_sphere_1m 5.3 M/s (their mean export time; each: glass_sphere_1m 8.0, "
+                    "memory_sphere_1m 4.0), "
                     "glass_suzanne_1m 10.0 M/s (target >= 5 M/s): met"), line
     # a distinct mesh below the target still misses
     [line] = [line for line in report.targets(rows + [row("instances_1000", 1_280_000, 0.5)]).splitlines()
