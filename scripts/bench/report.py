@@ -159,6 +159,12 @@ def targets(records):
             lines.append("  of the export, Blender building lazily evaluated mesh data on first read: "
                          + ", ".join(f"{n} {lazy[n]:.2f} s" for n in lazy) + "; the conversion alone: "
                          + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in conversion.items()))
+            # Blender's own evaluation alone caps the rate, whatever the conversion costs
+            capped = {n: r["triangles"] / lazy[n] for n, r in ((r["scene"], r) for r in big)
+                      if lazy[n] > 0 and r["triangles"] / lazy[n] < TARGET_EXPORT_TRIANGLES_PER_SECOND}
+            if capped:
+                lines.append("  Blender's evaluation alone is slower than the target, so no conversion meets it on: "
+                             + ", ".join(f"{n} (at most {v / 1e6:.1f} M/s)" for n, v in capped.items()))
 
     # Memory per triangle: two renders that differ in their triangles alone. The memory_sphere rows trace the
     # 10 k and 1 M spheres at Samples 1 without adaptive supersampling, so that the render's working set is

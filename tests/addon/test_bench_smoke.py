@@ -169,6 +169,11 @@ def test_bench_export_verdict_counts_each_mesh_once():
     [line] = [line for line in report.targets(rows + [row("instances_1000", 1_280_000, 0.5)]).splitlines()
               if line.startswith("export triangles/s")]
     assert "instances_1000 2.6 M/s" in line and line.endswith(": MISSED"), line
+    # Blender's lazy evaluation taking 0.25 s of 1 M triangles caps that mesh at 4 M/s whatever the conversion
+    for r, lazy in zip(rows, (0.01, 0.01, 0.25)):
+        r["blender_evaluation_seconds"] = lazy
+    [line] = [line for line in report.targets(rows).splitlines() if "no conversion" in line]
+    assert line.endswith("so no conversion meets it on: glass_suzanne_1m (at most 4.0 M/s)"), line
 
 
 def test_bench_reference_keys_hash_only_the_scenes_own_builders():
