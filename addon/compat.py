@@ -1,4 +1,5 @@
 """Blender-version differences in one place (Blender 4.2 and newer)."""
+import bpy
 
 
 def light_temperature(light):
@@ -15,7 +16,8 @@ def uses_nodes(id_block):
     """Material.use_nodes / World.use_nodes: deprecated in 5.0 (always True), removed in 6.0."""
     if getattr(id_block, "node_tree", None) is None:
         return False
-    return bool(getattr(id_block, "use_nodes", True))
+    # from 5.0 the node tree is always used: reading the flag would only print its deprecation
+    return bpy.app.version >= (5, 0, 0) or bool(getattr(id_block, "use_nodes", True))
 
 
 def active_output(node_tree, output_type):

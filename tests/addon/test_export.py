@@ -723,6 +723,21 @@ def test_world_background_colour_and_strength(export, fresh_file):
     assert not result.has_image
 
 
+def test_export_reads_no_deprecated_use_nodes(export, fresh_file):
+    """From Blender 5.0 node trees are always used and reading Material/World.use_nodes only warns (it goes
+    in 6.0): the export of a material and a world must not touch it."""
+    import warnings
+    world = bpy.data.worlds.new("World")
+    fresh_file.world = world
+    use_nodes(world)
+    add_cube().data.materials.append(bpy.data.materials.new("Paint"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        export.export_world(depsgraph(), Reports())
+        assert meshes(export)
+    assert not [w for w in caught if "use_nodes" in str(w.message)], [str(w.message) for w in caught]
+
+
 @pytest.mark.parametrize("space", ["Linear Rec.709", "sRGB"])
 def test_world_environment_image(export, whitted, fresh_file, space):
     """Float images are scene-linear in image.pixels; in an sRGB space they are exported sRGB-encoded and
