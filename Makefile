@@ -38,8 +38,9 @@ $(ZIPS) &: $(SOURCES) wheels/.stamp | setup
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist --split-platforms
 	for zip in $(ZIPS); do $(PY) $(BLENDER_EXT) validate $$zip || exit 1; done
 
+# numpy's RuntimeWarnings (invalid values, overflow) fail the tests: in Blender they would print in the user's console
 test: setup extension
-	$(PY) -m pytest tests
+	$(PY) -m pytest -W error::RuntimeWarning tests
 
 # Builds the demo scene with bpy, renders out/demo.png and out/demo_depth_strip.png through Blender.
 demo: setup extension

@@ -416,10 +416,12 @@ def _curved_triangles(mesh, tolerance, chunk=1 << 18):
         corners = mesh.vertices[mesh.triangles[start:start + chunk]]
         normals = mesh.normals[start:start + chunk]
         bound = np.zeros(len(corners), np.float32)
-        for i in range(3):
-            for j in range(3):
-                if i != j:
-                    bound = np.maximum(bound, np.abs(optics.dot(corners[:, j] - corners[:, i], normals[:, i])))
+        # dropped triangles (non-finite corners) give NaN bounds here, by design: no warning for them
+        with np.errstate(invalid="ignore", over="ignore"):
+            for i in range(3):
+                for j in range(3):
+                    if i != j:
+                        bound = np.maximum(bound, np.abs(optics.dot(corners[:, j] - corners[:, i], normals[:, i])))
         curved[start:start + chunk] = ~(2 * bound <= tolerance)
     return curved
 
