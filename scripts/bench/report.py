@@ -160,8 +160,8 @@ def targets(records):
                          + ", ".join(f"{n} {lazy[n]:.2f} s" for n in lazy) + "; the conversion alone: "
                          + ", ".join(f"{n} {v / 1e6:.1f} M/s" for n, v in conversion.items()))
             # Blender's own evaluation alone caps the rate, whatever the conversion costs
-            capped = {n: r["triangles"] / lazy[n] for n, r in ((r["scene"], r) for r in big)
-                      if lazy[n] > 0 and r["triangles"] / lazy[n] < TARGET_EXPORT_TRIANGLES_PER_SECOND}
+            capped = {r["scene"]: r["triangles"] / lazy[r["scene"]] for r in big if lazy[r["scene"]] > 0}
+            capped = {n: v for n, v in capped.items() if v < TARGET_EXPORT_TRIANGLES_PER_SECOND}
             if capped:
                 lines.append("  Blender's evaluation alone is slower than the target, so no conversion meets it on: "
                              + ", ".join(f"{n} (at most {v / 1e6:.1f} M/s)" for n, v in capped.items()))
@@ -191,9 +191,7 @@ def targets(records):
                          f"start to its peak, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}): {engine:.0f} (target <= "
                          f"{TARGET_BYTES_PER_TRIANGLE}): {verdict(engine <= TARGET_BYTES_PER_TRIANGLE)}; of it the "
                          f"export peaks at {export:.0f} and keeps {kept:.0f} (the tracer.Scene)")
-            lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's "
-                         f"BVH (with Blender's own mesh and its render copy); what the render adds to RSS: "
-                         f"{render_added:.0f}")
+            also = f"; what the render adds to RSS: {render_added:.0f}"
         else:
             # Without the engine's own numbers (make bench sets WHITTED_MEASURE_MEMORY=1), what the render adds
             # to the process's RSS is the nearest measure of the same thing: judged on it.
@@ -201,8 +199,9 @@ def targets(records):
                          f"RSS before it, minus {EMBREE_BVH_BYTES_PER_TRIANGLE}): {render_added:.0f} (target <= "
                          f"{TARGET_BYTES_PER_TRIANGLE}; the engine's own numbers missing): "
                          f"{verdict(render_added <= TARGET_BYTES_PER_TRIANGLE)}")
-            lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's "
-                         f"BVH (with Blender's own mesh and its render copy)")
+            also = ""
+        lines.append(f"  the whole process's peak RSS, {names}: {process:.0f} bytes/triangle beyond Embree's "
+                     f"BVH (with Blender's own mesh and its render copy){also}")
 
     if "floor_8k_memory" in named:
         r = named["floor_8k_memory"]
