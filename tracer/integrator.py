@@ -1298,8 +1298,6 @@ def _world_light(ctx, hits, diffuse, color, counts, budget):
     """
     rays = hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
-    if not len(receiving):
-        return
     deep_samples = _deep_world_samples(budget.env_samples, ctx.environment_sampler is not None)
     deep = _gather(rays.depth, receiving) > 0
     if deep_samples == budget.env_samples or not deep.any():
