@@ -1,11 +1,13 @@
 """Primary rays with Blender's camera conventions, and Cycles' pixel filter importance sampling."""
 import functools
+import math
+from collections import namedtuple
 
 import numpy as np
 
-from . import sampling
+from . import sampling, vector
+from .jit import device, kernel
 from .lights import concentric_disk
-
 from .scene import FIT_AUTO, FIT_HORIZONTAL, ORTHOGRAPHIC
 
 
@@ -17,24 +19,24 @@ def blackman_harris(x, width):
 
 
 @functools.lru_cache(maxsize=8)
-def _inverse_cdf_table(width, size=4097):
-    """The filter's inverse CDF tabulated at `size` evenly spaced probabilities."""
+def inverse_cdf_table(width, size=4097):
+    """The filter's inverse CDF tabulated at `size` evenly spaced probabilities (float64)."""
     x = np.linspace(-width, width, 8 * size)
     pdf = blackman_harris(x, width)
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]))])
-    return np.interp(np.linspace(0, 1, size), cdf / cdf[-1], x)
+    table = np.interp(np.linspace(0, 1, size), cdf / cdf[-1], x)
+    table.flags.writeable = False
+    return table
 
 
-def filter_offset(u, width):
-    """Map uniform u in [0, 1) to a pixel offset distributed as the Blackman-Harris filter (one axis).
-
-    Every sample then weighs 1, as in Cycles' filter importance sampling.
-    """
-    table = _inverse_cdf_table(float(width))
-    position = np.asarray(u, np.float64) * (len(table) - 1)
-    index = np.minimum(position.astype(np.int64), len(table) - 2)
+@device
+def filter_offset1(table, u):
+    """A uniform u in [0, 1) mapped to a pixel offset distributed as the filter (one axis): every sample
+    then weighs 1, as in Cycles' filter importance sampling."""
+    position = u * (len(table) - 1)
+    index = min(np.int64(position), len(table) - 2)
     fraction = position - index
-    return table[index] * (1 - fraction) + table[index + 1] * fraction
+    return table[index] * (1.0 - fraction) + table[index + 1] * fraction
 
 
 def frame_extent(camera):
@@ -55,63 +57,144 @@ def frame_extent(camera):
     return 0.5 * full * aspect_x / aspect_y, 0.5 * full, full
 
 
-def primary_rays(camera, px, py, lens_samples=None):
-    """Camera rays through film positions.
+CameraTable = namedtuple("CameraTable", "matrix orthographic half_x half_y shift_x shift_y width height clip_start "
+                                        "clip_end aperture_radius focus_distance filter")
+CameraTable.__doc__ = """A tracer.Camera as the kernels take it: matrix (4, 4) float64 camera-to-world, the image
+plane's half extents with shift already in units of it, the frame size, clip planes, thin lens, and the
+pixel filter's inverse CDF table (inverse_cdf_table)."""
 
-    px, py: (n,) float pixel coordinates of the full frame, x right, y up from the bottom edge
-    (pixel i covers [i, i + 1)). lens_samples: (n, 2) uniform numbers choosing a point on the lens
-    when the camera has an aperture (depth of field), else None. Returns origins (n, 3) float64,
-    unit directions (n, 3) float64, tmax (n,) float64 (distance to the far clip plane) and the
-    camera's view axis (3,). Origins already sit on the near clip plane.
-    """
+
+def camera_table(camera, filter_width=1.5):
     half_x, half_y, fitted = frame_extent(camera)
-    sx = (2.0 * np.asarray(px) / camera.width - 1.0) * half_x + camera.shift_x * fitted
-    sy = (2.0 * np.asarray(py) / camera.height - 1.0) * half_y + camera.shift_y * fitted
-    rotation = camera.matrix[:3, :3]
-    position = camera.matrix[:3, 3]
-    forward = -rotation[:, 2]
-    if camera.projection == ORTHOGRAPHIC:
-        start = np.stack([sx, sy, np.zeros_like(sx)], axis=1)
-        local = np.broadcast_to([0.0, 0.0, -1.0], start.shape)
+    return CameraTable(np.ascontiguousarray(camera.matrix, np.float64), camera.projection == ORTHOGRAPHIC,
+                       float(half_x), float(half_y), float(camera.shift_x * fitted), float(camera.shift_y * fitted),
+                       int(camera.width), int(camera.height), float(camera.clip_start), float(camera.clip_end),
+                       float(camera.aperture_radius), float(camera.focus_distance),
+                       inverse_cdf_table(float(filter_width)))
+
+
+@device
+def primary_ray(camera, px, py, lens_u, lens_v):
+    """The camera ray through film position px, py (pixels of the full frame, x right, y up from the bottom
+    edge; pixel i covers [i, i + 1)), through the lens point chosen by lens_u, lens_v when the camera has an
+    aperture. Returns (origin on the near clip plane, unit direction, distance to the far clip plane)."""
+    sx = (2.0 * px / camera.width - 1.0) * camera.half_x + camera.shift_x
+    sy = (2.0 * py / camera.height - 1.0) * camera.half_y + camera.shift_y
+    if camera.orthographic:
+        start, local = (sx, sy, 0.0), (0.0, 0.0, -1.0)
     else:
-        start = np.zeros((len(sx), 3))
-        local = np.stack([sx, sy, -np.ones_like(sx)], axis=1)
-    if lens_samples is not None and camera.aperture_radius > 0:
-        # Thin lens: every ray through the film point meets the same point on the plane in focus.
-        focus = start + local * camera.focus_distance
-        lx, ly = concentric_disk(np.asarray(lens_samples, np.float64))
-        start = start + np.stack([lx, ly, np.zeros_like(lx)], axis=1) * camera.aperture_radius
-        local = focus - start
-    local = local / np.linalg.norm(local, axis=1)[:, None]
-    # Blender clips against planes at clip_start / clip_end along the view axis, not spheres.
-    per_depth = 1.0 / -local[:, 2]
-    directions = local @ rotation.T
-    origins = (start + local * (camera.clip_start * per_depth)[:, None]) @ rotation.T + position
-    tmax = (camera.clip_end - camera.clip_start) * per_depth
-    return origins, directions, tmax, forward
+        start, local = (0.0, 0.0, 0.0), (sx, sy, -1.0)
+    if camera.aperture_radius > 0.0:
+        # thin lens: every ray through the film point meets the same point on the plane in focus
+        focus = vector.madd(start, local, camera.focus_distance)
+        lx, ly = concentric_disk(lens_u, lens_v)
+        start = (start[0] + lx * camera.aperture_radius, start[1] + ly * camera.aperture_radius, start[2])
+        local = vector.sub(focus, start)
+    local = vector.normalize(local)
+    # Blender clips against planes at clip_start / clip_end along the view axis, not spheres
+    per_depth = 1.0 / -local[2]
+    m = camera.matrix
+    near = vector.madd(start, local, camera.clip_start * per_depth)
+    direction = (m[0, 0] * local[0] + m[0, 1] * local[1] + m[0, 2] * local[2],
+                 m[1, 0] * local[0] + m[1, 1] * local[1] + m[1, 2] * local[2],
+                 m[2, 0] * local[0] + m[2, 1] * local[1] + m[2, 2] * local[2])
+    origin = (m[0, 0] * near[0] + m[0, 1] * near[1] + m[0, 2] * near[2] + m[0, 3],
+              m[1, 0] * near[0] + m[1, 1] * near[1] + m[1, 2] * near[2] + m[1, 3],
+              m[2, 0] * near[0] + m[2, 1] * near[1] + m[2, 2] * near[2] + m[2, 3])
+    return origin, direction, (camera.clip_end - camera.clip_start) * per_depth
+
+
+@device
+def film_sample(camera, x, y, stratum, samples, salt):
+    """Film position (px, py) and keys (key, group) of stratified sample `stratum` of samples x samples in
+    pixel (x, y): keys (and so jitter) depend only on the pixel's place in the frame, the sample and salt,
+    not on tiles or threads; group is shared by the pixel's samples."""
+    pixel_id = y * camera.width + x
+    key = sampling.hash3(pixel_id, stratum, salt)
+    group = sampling.hash3(pixel_id, salt, 0x5EED)
+    sx = (stratum % samples + sampling.uniform(key, sampling.FILM_X, 0, 0)) / samples
+    sy = (stratum // samples + sampling.uniform(key, sampling.FILM_Y, 0, 0)) / samples
+    px = x + 0.5 + filter_offset1(camera.filter, sx)
+    py = y + 0.5 + filter_offset1(camera.filter, sy)
+    return px, py, np.uint32(key), np.uint32(group)
+
+
+@kernel
+def camera_rays(camera, x, y, samples, salt, origin, direction, tmax, key, group):
+    """The samples x samples camera rays of each pixel (x[i], y[i]) (m,), samples of one pixel adjacent:
+    ray i * samples^2 + s is sample s of pixel i. Fills origin, direction (n, 3), tmax, key, group (n,)."""
+    per_pixel = samples * samples
+    for i in range(len(x)):
+        for s in range(per_pixel):
+            row = i * per_pixel + s
+            px, py, key[row], group[row] = film_sample(camera, x[i], y[i], s, samples, salt)
+            lens_u = sampling.uniform(key[row], sampling.LENS, 0, 0)
+            lens_v = sampling.uniform(key[row], sampling.LENS, 0, 1)
+            o, d, tmax[row] = primary_ray(camera, px, py, lens_u, lens_v)
+            vector.store(origin, row, o)
+            vector.store(direction, row, d)
+
+
+# -- the same on arrays, for tests ------------------------------------------------------------------------
+
+@kernel
+def _filter_rows(table, u, out):
+    for i in range(len(u)):
+        out[i] = filter_offset1(table, u[i])
+
+
+def filter_offset(u, width):
+    """filter_offset1 over an array of uniform numbers (any shape)."""
+    u = np.asarray(u, np.float64)
+    out = np.empty(u.size)
+    _filter_rows(inverse_cdf_table(float(width)), u.ravel(), out)
+    return out.reshape(u.shape)
+
+
+@kernel
+def _primary_rows(camera, px, py, lens, origin, direction, tmax):
+    for i in range(len(px)):
+        o, d, tmax[i] = primary_ray(camera, px[i], py[i], lens[i, 0], lens[i, 1])
+        vector.store(origin, i, o)
+        vector.store(direction, i, d)
+
+
+def primary_rays(camera, px, py, lens_samples=None):
+    """primary_ray over film positions px, py (n,): origins (n, 3), unit directions (n, 3), tmax (n,), all
+    float64, and the camera's view axis (3,)."""
+    px, py = np.ascontiguousarray(px, np.float64), np.ascontiguousarray(py, np.float64)
+    lens = np.zeros((len(px), 2)) if lens_samples is None else np.ascontiguousarray(lens_samples, np.float64)
+    table = camera_table(camera)
+    if lens_samples is None:
+        table = table._replace(aperture_radius=0.0)
+    origin, direction, tmax = np.empty((len(px), 3)), np.empty((len(px), 3)), np.empty(len(px))
+    _primary_rows(table, px, py, lens, origin, direction, tmax)
+    return origin, direction, tmax, -camera.matrix[:3, 2]
+
+
+@kernel
+def _film_rows(camera, x, y, samples, salt, px, py, key, group):
+    per_pixel = samples * samples
+    for i in range(len(x)):
+        for s in range(per_pixel):
+            row = i * per_pixel + s
+            px[row], py[row], key[row], group[row] = film_sample(camera, x[i], y[i], s, samples, salt)
 
 
 def film_samples(x, y, samples, filter_width, frame_width, salt=0):
     """Film positions of N x N stratified, filter-importance-sampled samples in pixels (x, y) (m,) int.
 
     Returns px, py (n,) float64, owner (n,) int32 (which of the m pixels), the samples' random keys
-    (n,) uint32 and their pixels' keys (n,) uint32 (shared by the samples of a pixel), n = m * samples^2,
-    samples of one pixel adjacent. Keys (and so jitter) depend only on the pixel's place in the frame,
-    the sample and salt: not on tiles or threads.
+    (n,) uint32 and their pixels' keys (n,) uint32, n = m * samples^2, samples of one pixel adjacent.
     """
-    per_pixel = samples * samples
-    owner = np.repeat(np.arange(len(x), dtype=np.int32), per_pixel)
-    stratum = np.tile(np.arange(per_pixel, dtype=np.uint32), len(x))
-    x = np.asarray(x, np.int64)[owner]
-    y = np.asarray(y, np.int64)[owner]
-    pixel_id = y * frame_width + x
-    keys = sampling.hash32(pixel_id, stratum, salt)
-    groups = sampling.hash32(pixel_id, salt, 0x5EED)
-    sx = (stratum % samples + sampling.uniform(keys, sampling.FILM_X)) / samples
-    sy = (stratum // samples + sampling.uniform(keys, sampling.FILM_Y)) / samples
-    px = x + 0.5 + filter_offset(sx, filter_width)
-    py = y + 0.5 + filter_offset(sy, filter_width)
-    return px, py, owner, keys, groups
+    from .scene import Camera
+    x, y = np.ascontiguousarray(x, np.int64), np.ascontiguousarray(y, np.int64)
+    table = camera_table(Camera(width=frame_width, height=1), filter_width)
+    n = len(x) * samples * samples
+    px, py, key, group = np.empty(n), np.empty(n), np.empty(n, np.uint32), np.empty(n, np.uint32)
+    _film_rows(table, x, y, samples, salt, px, py, key, group)
+    owner = np.repeat(np.arange(len(x), dtype=np.int32), samples * samples)
+    return px, py, owner, key, group
 
 
 def pixel_samples(x0, y0, width, height, samples, filter_width, frame_width, salt=0):

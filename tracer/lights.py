@@ -1,26 +1,18 @@
-"""Light in Cycles' units (FACTS.md), in one place: what each light delivers to a batch of points."""
+"""Light in Cycles' units (FACTS.md), in one place: what each light delivers to a point, inside kernels."""
+import math
+from collections import namedtuple
+
 import numpy as np
 
+from . import vector
+from .jit import device, kernel
 from .scene import AREA, ELLIPSE, POINT, SPOT, SUN
 
-
-def smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-def spot_attenuation(lights, index, to_point):
-    """Cone falloff of spot `index` for unit directions from the light to the points (n, 3)."""
-    # The cone is measured in the light's frame; the object's x/y scale squashes it as in Cycles.
-    local = np.stack([to_point @ lights.axis_u[index] / lights.spot_scale[index, 0],
-                      to_point @ lights.axis_v[index] / lights.spot_scale[index, 1],
-                      to_point @ lights.direction[index]], axis=1)
-    cos_theta = local[:, 2] / np.maximum(np.linalg.norm(local, axis=1), 1e-30)
-    cos_half = np.cos(0.5 * lights.spot_size[index])
-    blend = lights.spot_blend[index]
-    if blend <= 0:
-        return (cos_theta > cos_half).astype(np.float32)
-    return smoothstep((cos_theta - cos_half) / ((1.0 - cos_half) * blend)).astype(np.float32)
+LightTable = namedtuple("LightTable", "kind position direction axis_u axis_v strength radius spot_size spot_blend "
+                                      "angle shape size_u size_v spot_scale soft spot_cos_half")
+LightTable.__doc__ = """tracer.Lights as the kernels take it (C-contiguous arrays, one row per light), and soft
+(L,) bool: the light has an extent to sample (is_soft); spot_cos_half (L,) float64 the cosine of a spot's
+half cone angle."""
 
 
 def is_soft(lights, index):
@@ -33,110 +25,162 @@ def is_soft(lights, index):
     return True
 
 
-def concentric_disk(samples):
-    """Shirley's concentric map of the unit square (n, 2) onto the unit disk, keeping strata apart."""
-    a = 2.0 * samples[:, 0] - 1.0
-    b = 2.0 * samples[:, 1] - 1.0
-    first = np.abs(a) > np.abs(b)
-    safe_a = np.where(a == 0, 1.0, a)
-    safe_b = np.where(b == 0, 1.0, b)
-    radius = np.where(first, a, b)
-    phi = np.where(first, np.pi / 4 * (b / safe_a), np.pi / 2 - np.pi / 4 * (a / safe_b))
-    return radius * np.cos(phi), radius * np.sin(phi)
+def light_table(lights):
+    soft = np.array([is_soft(lights, index) for index in range(lights.count)], np.bool_)
+    return LightTable(*(np.ascontiguousarray(getattr(lights, name)) for name in LightTable._fields[:-2]), soft,
+                      np.cos(0.5 * lights.spot_size.astype(np.float64)))
 
 
-def orthonormal_basis(normal):
-    """Two unit vectors (n, 3) perpendicular to unit normals (n, 3) and to each other."""
-    sign = np.where(normal[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + normal[:, 2])
-    b = normal[:, 0] * normal[:, 1] * a
-    tangent = np.stack([1.0 + sign * normal[:, 0] ** 2 * a, sign * b, -sign * normal[:, 0]], axis=1)
-    bitangent = np.stack([b, sign + normal[:, 1] ** 2 * a, -normal[:, 1]], axis=1)
-    return tangent, bitangent
+@device
+def smoothstep(x):
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
-def _length(v):
-    return np.sqrt(np.einsum("ij,ij->i", v, v))
+@device
+def spot_attenuation(lights, index, to_point):
+    """Cone falloff of spot `index` for the unit direction from the light to the point."""
+    # The cone is measured in the light's frame; the object's x/y scale squashes it as in Cycles.
+    x = vector.dot(to_point, vector.load(lights.axis_u, index)) / lights.spot_scale[index, 0]
+    y = vector.dot(to_point, vector.load(lights.axis_v, index)) / lights.spot_scale[index, 1]
+    z = vector.dot(to_point, vector.load(lights.direction, index))
+    cos_theta = z / max(math.sqrt(x * x + y * y + z * z), 1e-30)
+    cos_half = lights.spot_cos_half[index]
+    blend = lights.spot_blend[index]
+    if blend <= 0.0:
+        return 1.0 if cos_theta > cos_half else 0.0
+    return smoothstep((cos_theta - cos_half) / ((1.0 - cos_half) * blend))
 
 
-def illuminate(lights, index, points, samples=None, repeat=1):
-    """Light `index` seen from points (m, 3) float32.
+@device
+def concentric_disk(u, v):
+    """Shirley's concentric map of the unit square onto the unit disk, keeping strata apart."""
+    a, b = 2.0 * u - 1.0, 2.0 * v - 1.0
+    if a == 0.0 and b == 0.0:
+        return 0.0, 0.0
+    if abs(a) > abs(b):
+        radius, phi = a, math.pi / 4.0 * (b / a)
+    else:
+        radius, phi = b, math.pi / 2.0 - math.pi / 4.0 * (a / b)
+    cos_phi, sin_phi = vector.turn(phi / (2.0 * math.pi) % 1.0)
+    return radius * cos_phi, radius * sin_phi
 
-    samples: (m * repeat, 2) uniform numbers in [0, 1) choosing points on the light's extent (radius,
-    sun angle, area), `repeat` consecutive ones per point; None for the light's centre (repeat 1).
-    Returns (direction (n, 3) unit vectors from the points towards the light sample, distance (n,)
-    to it (inf for the sun), irradiance (n, 3) float32 on a surface facing that direction), n = m *
-    repeat. Averaging over uniform samples gives the light's irradiance.
+
+@device
+def _cone(axis, cos_max, u, v):
+    """A direction uniform in solid angle inside the cone of half-angle acos(cos_max) about a unit axis."""
+    cos_theta = 1.0 - u * (1.0 - cos_max)
+    sin_theta = math.sqrt(max(1.0 - cos_theta * cos_theta, 0.0))
+    cos_phi, sin_phi = vector.turn(v)
+    return vector.to_world(axis, sin_theta * cos_phi, sin_theta * sin_phi, cos_theta), cos_theta
+
+
+@device
+def illuminate(lights, index, point, sampled, u, v):
+    """Light `index` seen from a point (3-tuple).
+
+    sampled: (u, v) in [0, 1) choose a point on the light's extent (radius, sun angle, area); else its
+    centre. Returns (unit direction from the point towards the light sample, distance to it (inf for the
+    sun), irradiance (3-tuple) on a surface facing that direction). Averaging over uniform samples gives
+    the light's irradiance.
     """
     kind = lights.kind[index]
-    strength = lights.strength[index].astype(np.float32)
-    count = len(points) * repeat
+    strength = vector.load(lights.strength, index)
     if kind == SUN:
-        toward = -lights.direction[index].astype(np.float32)
-        direction = np.broadcast_to(toward, (count, 3))
-        if samples is not None and lights.angle[index] > 0:
-            # Uniform over the cone of the sun's angular diameter.
-            cos_max = np.cos(0.5 * lights.angle[index])
-            cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
-            sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0))
-            phi = np.float32(2 * np.pi) * samples[:, 1]
-            tangent, bitangent = orthonormal_basis(toward[None])
-            direction = tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None] \
-                + toward * cos_theta[:, None]
-        distance = np.full(count, np.inf, np.float32)
-        return direction.astype(np.float32), distance, np.broadcast_to(strength, (count, 3))
-    position = lights.position[index].astype(np.float32)
-    if kind in (POINT, SPOT):
-        radius = np.float32(lights.radius[index])
-        center_offset = position - points
-        center_distance = np.maximum(_length(center_offset), np.float32(1e-30))
-        axis = center_offset / center_distance[:, None]
-        # Radiant intensity S / (4 pi); a spot does not focus its power into the cone.
-        falloff = spot_attenuation(lights, index, -axis)[:, None] if kind == SPOT else np.float32(1)
-        irradiance = strength[None] * (np.float32(1 / (4 * np.pi)) / center_distance**2)[:, None] * falloff
-        soft = samples is not None and radius > 0
-        if not soft:
-            direction, distance = axis, center_distance
-            if repeat > 1:
-                direction, distance, irradiance = (np.repeat(a, repeat, axis=0) for a in (direction, distance, irradiance))
-            return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
-        # A sphere of radiance S / (4 pi^2 r^2): sample the cone it subtends uniformly in solid angle;
-        # each sample carries L * solid angle, which averages to the sphere's irradiance. Points inside
-        # the sphere see it as a point.
-        outside = center_distance > radius * np.float32(1.0001)
-        sin_max = np.where(outside, radius / center_distance, np.float32(0))
-        cos_max = np.sqrt(np.maximum(1.0 - sin_max**2, 0.0))
-        solid_angle = np.float32(2 * np.pi) * (1.0 - cos_max)
-        sphere = strength[None] * (solid_angle / np.float32(4 * np.pi**2 * radius**2))[:, None] * falloff
-        irradiance = np.where(outside[:, None], sphere, irradiance)
-        tangent, bitangent = orthonormal_basis(axis)
-        # per-point quantities, then one row per sample
-        axis, tangent, bitangent, irradiance, center_distance, cos_max = (
-            np.repeat(a, repeat, axis=0) for a in (axis, tangent, bitangent, irradiance, center_distance, cos_max))
-        cos_theta = 1.0 - samples[:, 0] * (1.0 - cos_max)
-        sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
-        phi = np.float32(2 * np.pi) * samples[:, 1]
-        direction = tangent * (sin_theta * np.cos(phi))[:, None] + bitangent * (sin_theta * np.sin(phi))[:, None] \
-            + axis * cos_theta[:, None]
-        distance = center_distance * cos_theta - np.sqrt(np.maximum(radius**2 - (center_distance * sin_theta) ** 2, 0))
-        return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
-    assert kind == AREA
-    if repeat > 1:
-        points = np.repeat(points, repeat, axis=0)
-    position = np.broadcast_to(position, points.shape)
-    if samples is not None:
+        toward = vector.neg(vector.load(lights.direction, index))
+        if sampled and lights.angle[index] > 0.0:
+            # uniform over the cone of the sun's angular diameter
+            toward, _ = _cone(toward, math.cos(0.5 * lights.angle[index]), u, v)
+        return toward, np.inf, strength
+    position = vector.load(lights.position, index)
+    if kind == POINT or kind == SPOT:
+        radius = float(lights.radius[index])
+        offset = vector.sub(position, point)
+        center_distance = max(vector.length(offset), 1e-30)
+        axis = vector.scale(offset, 1.0 / center_distance)
+        # radiant intensity S / (4 pi); a spot does not focus its power into the cone
+        falloff = spot_attenuation(lights, index, vector.neg(axis)) if kind == SPOT else 1.0
+        outside = center_distance > radius * 1.0001
+        if not (sampled and radius > 0.0) or not outside:
+            # a point light, and points inside a sphere light, which see it as a point
+            irradiance = vector.scale(strength, falloff / (4.0 * math.pi * center_distance * center_distance))
+            return axis, center_distance, irradiance
+        # A sphere of radiance S / (4 pi^2 r^2): its cone sampled uniformly in solid angle; each sample
+        # carries L * solid angle, which averages to the sphere's irradiance.
+        sin_max = radius / center_distance
+        cos_max = math.sqrt(max(1.0 - sin_max * sin_max, 0.0))
+        solid_angle = 2.0 * math.pi * (1.0 - cos_max)
+        irradiance = vector.scale(strength, solid_angle / (4.0 * math.pi * math.pi * radius * radius) * falloff)
+        direction, cos_theta = _cone(axis, cos_max, u, v)
+        sin_theta2 = max(1.0 - cos_theta * cos_theta, 0.0)
+        distance = center_distance * cos_theta - math.sqrt(
+            max(radius * radius - center_distance * center_distance * sin_theta2, 0.0))
+        return direction, distance, irradiance
+    # AREA: one-sided, radiance S / (pi A) towards local -Z; a patch of area A gives
+    # E = L A cos_light / d^2 = S cos_light / (pi d^2)
+    if sampled:
         if lights.shape[index] == ELLIPSE:
-            x, y = concentric_disk(samples)
+            x, y = concentric_disk(u, v)
             x, y = 0.5 * x, 0.5 * y
         else:
-            x, y = samples[:, 0] - 0.5, samples[:, 1] - 0.5
-        position = position + (lights.axis_u[index] * (x * lights.size_u[index])[:, None]
-                               + lights.axis_v[index] * (y * lights.size_v[index])[:, None])
-    offset = position - points
-    distance = np.maximum(_length(offset), np.float32(1e-30))
-    direction = offset / distance[:, None]
-    # Radiance S / (pi A) from a one-sided emitter facing local -Z; a patch of area A gives
-    # E = L A cos_light / d^2 = S cos_light / (pi d^2).
-    cos_light = np.maximum(-direction @ lights.direction[index], 0.0)
-    irradiance = strength[None] * (cos_light / (np.float32(np.pi) * distance**2))[:, None]
-    return direction.astype(np.float32), distance.astype(np.float32), irradiance.astype(np.float32)
+            x, y = u - 0.5, v - 0.5
+        position = vector.madd(vector.madd(position, vector.load(lights.axis_u, index), x * lights.size_u[index]),
+                               vector.load(lights.axis_v, index), y * lights.size_v[index])
+    offset = vector.sub(position, point)
+    distance = max(vector.length(offset), 1e-30)
+    direction = vector.scale(offset, 1.0 / distance)
+    cos_light = max(-vector.dot(direction, vector.load(lights.direction, index)), 0.0)
+    return direction, distance, vector.scale(strength, cos_light / (math.pi * distance * distance))
+
+
+@kernel
+def _illuminate_rows(lights, index, points, samples, sampled, directions, distances, irradiances):
+    for i in range(len(points)):
+        direction, distances[i], irradiance = illuminate(lights, index, vector.load(points, i), sampled,
+                                                         samples[i, 0], samples[i, 1])
+        vector.store(directions, i, direction)
+        vector.store(irradiances, i, irradiance)
+
+
+def illuminate_rows(lights, index, points, samples=None):
+    """illuminate over points (n, 3), with samples (n, 2) or the light's centre (None), for tests:
+    (directions (n, 3), distances (n,), irradiance (n, 3)), float64."""
+    points = np.ascontiguousarray(points, np.float64)
+    n = len(points)
+    sampled = samples is not None
+    samples = np.zeros((n, 2)) if samples is None else np.ascontiguousarray(samples, np.float64)
+    directions, distances, irradiances = np.empty((n, 3)), np.empty(n), np.empty((n, 3))
+    _illuminate_rows(light_table(lights), index, points, samples, sampled, directions, distances, irradiances)
+    return directions, distances, irradiances
+
+
+# -- emissive triangles as lights ---------------------------------------------------------------------------
+
+EmitterTable = namedtuple("EmitterTable", "triangle material origin edge_u edge_v normal radiance cdf")
+EmitterTable.__doc__ = """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights),
+one row each: triangle, material (E,) int32 (rows of the mesh and the materials); origin, edge_u, edge_v
+(E, 3) float32 its first corner and the edges from it; normal (E, 3) float32 unit; radiance (E, 3) float32
+emitted (x alpha); cdf (E,) float64 the cumulative distribution by power (area x luminance of the
+untextured radiance) the samples pick them by. No rows when nothing emits."""
+
+
+@device
+def emitter_point(emitters, u, v):
+    """A point drawn on the emitters for uniform numbers u, v: the first picks the triangle by power and,
+    rescaled inside its interval, places the point with the second. Returns (row, point, (s, t)) with s, t
+    the point's coordinates along the edges (barycentric (1 - s, s (1 - t), s t))."""
+    cdf = emitters.cdf
+    low, high = 0, len(cdf)
+    while low < high:
+        middle = (low + high) >> 1
+        if cdf[middle] <= u:
+            low = middle + 1
+        else:
+            high = middle
+    chosen = min(low, len(cdf) - 1)
+    start = cdf[chosen - 1] if chosen > 0 else 0.0
+    within = min(max((u - start) / max(cdf[chosen] - start, 1e-300), 0.0), 1.0)
+    root = math.sqrt(within)
+    point = vector.madd(vector.madd(vector.load(emitters.origin, chosen), vector.load(emitters.edge_u, chosen),
+                                    root * (1.0 - v)), vector.load(emitters.edge_v, chosen), root * v)
+    return chosen, point, root, v

@@ -1,12 +1,17 @@
-"""Reflection, refraction and Fresnel, vectorised over batches of rays.
+"""Reflection, refraction, Fresnel and GGX: scalar kernels on 3-tuples (tracer.vector), and the same over
+arrays for set-up and tests (the *_rows functions).
 
 Conventions (pbrt's): wo points away from the surface, n is the unit normal on wo's side
 (dot(wo, n) >= 0). eta is the relative index of refraction eta_t / eta_i across the boundary,
 seen from the side wo lies on: entering glass of IOR 1.5 from air, eta = 1.5; leaving it, 1 / 1.5.
 """
 import functools
+import math
 
 import numpy as np
+
+from . import vector
+from .jit import device, kernel
 
 
 def dot(a, b):
@@ -36,47 +41,167 @@ def normalize(v):
     return scale_rows(v, one / np.where(length > 0, length, one))
 
 
+@device
 def reflect(wo, n):
-    """Mirror direction of wo about n: R = 2 (wo.n) n - wo, i.e. d - 2 (d.n) n with d = -wo.
-
-    wo, n: (n, 3) float unit vectors. Returns (n, 3).
-    """
-    reflected = scale_rows(n, 2 * dot(wo, n))
-    reflected -= wo
-    return reflected
+    """Mirror direction of wo about n: R = 2 (wo.n) n - wo, i.e. d - 2 (d.n) n with d = -wo (3-tuples)."""
+    return vector.sub(vector.scale(n, 2.0 * vector.dot(wo, n)), wo)
 
 
+@device
 def refract(wo, n, eta):
-    """Snell refraction of wo through the boundary with normal n.
-
-    wo, n: (n, 3) unit vectors, dot(wo, n) >= 0; eta: (n,) relative IOR eta_t / eta_i.
-    Returns (wt, cos_theta_t, total_internal): wt (n, 3) unit transmitted directions (undefined where
-    total_internal), cos_theta_t (n,) >= 0, total_internal (n,) bool.
-    T = (eta_r cos_i - cos_t) n - eta_r wo with eta_r = 1 / eta = eta_i / eta_t.
+    """Snell refraction of wo through the boundary with normal n (3-tuples, dot(wo, n) >= 0), eta the
+    relative IOR eta_t / eta_i. Returns (total_internal, wt, cos_theta_t): wt the unit transmitted direction,
+    T = (eta_r cos_i - cos_t) n - eta_r wo with eta_r = 1 / eta; wt undefined under total internal reflection.
     """
-    cos_theta_i = np.clip(dot(wo, n), 0.0, 1.0)
-    eta_r = np.broadcast_to(1.0 / np.asarray(eta, cos_theta_i.dtype), cos_theta_i.shape)
-    sin2_theta_t = eta_r**2 * (1.0 - cos_theta_i**2)
-    total_internal = sin2_theta_t >= 1.0
-    cos_theta_t = np.sqrt(np.maximum(1.0 - sin2_theta_t, 0.0))
-    wt = scale_rows(n, eta_r * cos_theta_i - cos_theta_t)
-    wt -= scale_rows(wo, eta_r)
-    return normalize(wt), cos_theta_t, total_internal
+    cos_theta_i = min(max(vector.dot(wo, n), 0.0), 1.0)
+    eta_r = 1.0 / eta
+    sin2_theta_t = eta_r * eta_r * (1.0 - cos_theta_i * cos_theta_i)
+    if sin2_theta_t >= 1.0:
+        return True, wo, 0.0
+    cos_theta_t = math.sqrt(1.0 - sin2_theta_t)
+    wt = vector.sub(vector.scale(n, eta_r * cos_theta_i - cos_theta_t), vector.scale(wo, eta_r))
+    return False, vector.normalize(wt), cos_theta_t
 
 
+@device
 def fresnel_dielectric(cos_theta_i, eta):
     """Exact unpolarised Fresnel reflectance F = (Rs^2 + Rp^2) / 2 of a dielectric boundary (Cycles' Glass).
 
-    cos_theta_i: (n,) cosine on the incident side, >= 0; eta: (n,) or scalar relative IOR eta_t / eta_i.
-    Returns F (n,), 1 under total internal reflection.
+    cos_theta_i: cosine on the incident side, >= 0; eta: relative IOR eta_t / eta_i. 1 under total internal
+    reflection.
     """
-    cos_theta_i = np.clip(cos_theta_i, 0.0, 1.0)
-    sin2_theta_t = (1.0 - cos_theta_i**2) / np.square(eta)
-    total_internal = sin2_theta_t >= 1.0
-    cos_theta_t = np.sqrt(np.maximum(1.0 - sin2_theta_t, 0.0))
-    r_s = (cos_theta_i - eta * cos_theta_t) / np.maximum(cos_theta_i + eta * cos_theta_t, 1e-30)
-    r_p = (eta * cos_theta_i - cos_theta_t) / np.maximum(eta * cos_theta_i + cos_theta_t, 1e-30)
-    return np.where(total_internal, 1.0, 0.5 * (r_s**2 + r_p**2))
+    cos_theta_i = min(max(cos_theta_i, 0.0), 1.0)
+    sin2_theta_t = (1.0 - cos_theta_i * cos_theta_i) / (eta * eta)
+    if sin2_theta_t >= 1.0:
+        return 1.0
+    cos_theta_t = math.sqrt(1.0 - sin2_theta_t)
+    r_s = (cos_theta_i - eta * cos_theta_t) / max(cos_theta_i + eta * cos_theta_t, 1e-30)
+    r_p = (eta * cos_theta_i - cos_theta_t) / max(eta * cos_theta_i + cos_theta_t, 1e-30)
+    return 0.5 * (r_s * r_s + r_p * r_p)
+
+
+@device
+def schlick_weight(cos_theta):
+    """(1 - cos)^5, Schlick's edge term."""
+    m = 1.0 - min(max(cos_theta, 0.0), 1.0)
+    return m * m * m * m * m
+
+
+@device
+def fresnel_schlick(cos_theta, f0):
+    """Schlick's approximation F0 + (1 - F0)(1 - cos)^5 for one F0."""
+    return f0 + (1.0 - f0) * schlick_weight(cos_theta)
+
+
+@device
+def fresnel_schlick3(cos_theta, f0):
+    """fresnel_schlick per channel of a colour F0 (3-tuple)."""
+    weight = schlick_weight(cos_theta)
+    return f0[0] + (1.0 - f0[0]) * weight, f0[1] + (1.0 - f0[1]) * weight, f0[2] + (1.0 - f0[2]) * weight
+
+
+@device
+def fresnel_dielectric_schlick(cos_theta_i, eta):
+    """Schlick for a dielectric boundary, with theta taken on the air (lower-IOR) side.
+
+    Leaving the denser medium (eta < 1) the air-side angle is the transmitted one; beyond the critical
+    angle the reflectance is 1. Same arguments as fresnel_dielectric.
+    """
+    cos_theta_i = min(max(cos_theta_i, 0.0), 1.0)
+    sin2_theta_t = (1.0 - cos_theta_i * cos_theta_i) / (eta * eta)
+    if sin2_theta_t >= 1.0:
+        return 1.0
+    cos_air = cos_theta_i if eta >= 1.0 else math.sqrt(1.0 - sin2_theta_t)
+    r0 = (eta - 1.0) / (eta + 1.0)
+    return fresnel_schlick(cos_air, r0 * r0)
+
+
+@device
+def fresnel(cos_theta_i, eta, schlick):
+    """The dielectric Fresnel reflectance the render is set to: Schlick's or the exact one."""
+    if schlick:
+        return fresnel_dielectric_schlick(cos_theta_i, eta)
+    return fresnel_dielectric(cos_theta_i, eta)
+
+
+# -- the same on arrays, for set-up and tests --------------------------------------------------------------
+
+@kernel
+def _reflect_rows(wo, n, out):
+    for i in range(len(out)):
+        vector.store(out, i, reflect(vector.load(wo, i), vector.load(n, i)))
+
+
+@kernel
+def _refract_rows(wo, n, eta, out, cos_theta_t, total_internal):
+    for i in range(len(out)):
+        total_internal[i], wt, cos_theta_t[i] = refract(vector.load(wo, i), vector.load(n, i), eta[i])
+        vector.store(out, i, wt)
+
+
+@kernel
+def _fresnel_rows(cos_theta, eta, kind, out):
+    for i in range(len(out)):
+        if kind == 0:
+            out[i] = fresnel_dielectric(cos_theta[i], eta[i])
+        elif kind == 1:
+            out[i] = fresnel_dielectric_schlick(cos_theta[i], eta[i])
+        else:
+            out[i] = fresnel_schlick(cos_theta[i], eta[i])
+
+
+def _rows(*arrays):
+    """float64 C-contiguous copies of arrays broadcast together, flattened, and their common shape."""
+    broadcast = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in arrays))
+    return [np.array(a, np.float64).ravel() for a in broadcast], broadcast[0].shape
+
+
+def _vectors(*arrays):
+    broadcast = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in arrays))
+    return [np.array(a, np.float64).reshape(-1, 3) for a in broadcast]
+
+
+def reflect_rows(wo, n):
+    """reflect of unit vectors wo, n (n, 3): (n, 3) float64."""
+    wo, n = _vectors(wo, n)
+    out = np.empty_like(wo)
+    _reflect_rows(wo, n, out)
+    return out
+
+
+def refract_rows(wo, n, eta):
+    """refract of rows: wo, n (n, 3), eta (n,). Returns (wt (n, 3), cos_theta_t (n,), total_internal (n,))."""
+    wo, n = _vectors(wo, n)
+    (eta,), _ = _rows(np.broadcast_to(np.asarray(eta, np.float64), len(wo)))
+    out, cos_theta_t, total_internal = np.empty_like(wo), np.empty(len(wo)), np.empty(len(wo), np.bool_)
+    _refract_rows(wo, n, eta, out, cos_theta_t, total_internal)
+    return out, cos_theta_t, total_internal
+
+
+def _fresnel_array(cos_theta, eta, kind):
+    (cos_theta, eta), shape = _rows(cos_theta, eta)
+    out = np.empty(len(cos_theta))
+    _fresnel_rows(cos_theta, eta, kind, out)
+    return out.reshape(shape)
+
+
+def fresnel_dielectric_rows(cos_theta_i, eta):
+    """fresnel_dielectric over arrays (broadcast together)."""
+    return _fresnel_array(cos_theta_i, eta, 0)
+
+
+def fresnel_dielectric_schlick_rows(cos_theta_i, eta):
+    """fresnel_dielectric_schlick over arrays (broadcast together)."""
+    return _fresnel_array(cos_theta_i, eta, 1)
+
+
+def fresnel_schlick_rows(cos_theta, f0):
+    """fresnel_schlick over arrays; f0 (n,) or (n, 3) with cos_theta (n,)."""
+    f0 = np.asarray(f0, np.float64)
+    cos_theta = np.asarray(cos_theta, np.float64)
+    if f0.ndim == 2:
+        cos_theta = cos_theta[:, None]
+    return _fresnel_array(cos_theta, f0, 2)
 
 
 def fresnel_polarized(cos_theta_i, eta):
@@ -93,40 +218,51 @@ def schlick_r0(eta):
     return ((eta - 1.0) / (eta + 1.0)) ** 2
 
 
-def fresnel_schlick(cos_theta, f0):
-    """Schlick's approximation F0 + (1 - F0)(1 - cos)^5; f0 (n,) or (n, 3), cos_theta (n,)."""
-    weight = (1.0 - np.clip(cos_theta, 0.0, 1.0)) ** 5
-    if np.ndim(f0) == 2:
-        weight = weight[:, None]
-    return f0 + (1.0 - f0) * weight
-
-
-def fresnel_dielectric_schlick(cos_theta_i, eta):
-    """Schlick for a dielectric boundary, with theta taken on the air (lower-IOR) side.
-
-    Leaving the denser medium (eta < 1) the air-side angle is the transmitted one; beyond the critical
-    angle the reflectance is 1. Same arguments as fresnel_dielectric.
-    """
-    cos_theta_i = np.clip(cos_theta_i, 0.0, 1.0)
-    eta = np.broadcast_to(eta, np.shape(cos_theta_i))
-    sin2_theta_t = (1.0 - cos_theta_i**2) / np.square(eta)
-    total_internal = sin2_theta_t >= 1.0
-    cos_theta_t = np.sqrt(np.maximum(1.0 - sin2_theta_t, 0.0))
-    cos_air = np.where(eta >= 1.0, cos_theta_i, cos_theta_t)
-    return np.where(total_internal, 1.0, fresnel_schlick(cos_air, schlick_r0(eta)))
-
-
 # -- GGX microfacets (Cycles' glossy lobes) ------------------------------------------------------------
 
+@device
 def ggx_lambda(cos_theta, alpha2):
-    """Smith's Lambda of GGX for directions at cos_theta (n,) > 0 to the normal; alpha2 = alpha^2."""
-    cos2 = np.maximum(np.square(cos_theta), 1e-12)
-    return 0.5 * (np.sqrt(1.0 + alpha2 * np.maximum(1.0 / cos2 - 1.0, 0.0)) - 1.0)
+    """Smith's Lambda of GGX for a direction at cos_theta > 0 to the normal; alpha2 = alpha^2."""
+    cos2 = max(cos_theta * cos_theta, 1e-12)
+    return 0.5 * (math.sqrt(1.0 + alpha2 * max(1.0 / cos2 - 1.0, 0.0)) - 1.0)
 
 
+@device
 def ggx_masking_shadowing(cos_i, cos_o, alpha2):
     """The height-correlated Smith term G2 = 1 / (1 + Lambda_i + Lambda_o) (Heitz 2014), as Cycles uses."""
     return 1.0 / (1.0 + ggx_lambda(cos_i, alpha2) + ggx_lambda(cos_o, alpha2))
+
+
+@device
+def ggx_distribution(cos_n_h, alpha2):
+    """GGX (Trowbridge-Reitz) D(h) at cos(n, h)."""
+    denominator = cos_n_h * cos_n_h * (alpha2 - 1.0) + 1.0
+    return alpha2 / (math.pi * denominator * denominator)
+
+
+@kernel
+def _ggx_rows(cos_i, cos_o, alpha2, kind, out):
+    for i in range(len(out)):
+        if kind == 0:
+            out[i] = ggx_lambda(cos_i[i], alpha2[i])
+        else:
+            out[i] = ggx_masking_shadowing(cos_i[i], cos_o[i], alpha2[i])
+
+
+def ggx_lambda_rows(cos_theta, alpha2):
+    """ggx_lambda over arrays (broadcast together)."""
+    (cos_theta, alpha2), shape = _rows(cos_theta, alpha2)
+    out = np.empty(len(cos_theta))
+    _ggx_rows(cos_theta, cos_theta, alpha2, 0, out)
+    return out.reshape(shape)
+
+
+def ggx_masking_shadowing_rows(cos_i, cos_o, alpha2):
+    """ggx_masking_shadowing over arrays (broadcast together)."""
+    (cos_i, cos_o, alpha2), shape = _rows(cos_i, cos_o, alpha2)
+    out = np.empty(len(cos_i))
+    _ggx_rows(cos_i, cos_o, alpha2, 1, out)
+    return out.reshape(shape)
 
 
 def ggx_visible_normals(cos_o, alpha, u, v):
@@ -173,8 +309,8 @@ def _ggx_albedo_quadrature(alpha, count, strata):
     cos_oh = np.maximum(dot(wo, half), 0.0)
     cos_i = 2.0 * cos_oh * half[:, 2] - mu
     alpha2 = alpha * alpha
-    weight = np.where(cos_i > 0, ggx_masking_shadowing(np.maximum(cos_i, 1e-6), mu, alpha2)
-                      * (1.0 + ggx_lambda(mu, alpha2)), 0.0)
+    weight = np.where(cos_i > 0, ggx_masking_shadowing_rows(np.maximum(cos_i, 1e-6), mu, alpha2)
+                      * (1.0 + ggx_lambda_rows(mu, alpha2)), 0.0)
     return cos_o, cos_oh.reshape(count, -1), weight.reshape(count, -1)
 
 
@@ -182,7 +318,7 @@ def _ggx_albedo_quadrature(alpha, count, strata):
 def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
     """(cos_o grid (count,), albedo (count,)) of one GGX lobe with the dielectric Fresnel of eta."""
     cos_o, cos_oh, weight = _ggx_albedo_quadrature(alpha, count, strata)
-    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(cos_oh, np.float64(eta))
+    fresnel = (fresnel_dielectric_schlick_rows if schlick else fresnel_dielectric_rows)(cos_oh, np.float64(eta))
     return cos_o, (fresnel * weight).mean(axis=1)
 
 
@@ -231,18 +367,35 @@ def ggx_average_albedo(alpha):
 def fresnel_dielectric_average(eta, schlick=False, steps=2048):
     """F_avg = 2 * integral of F(mu) mu dmu over [0, 1] for a dielectric of relative IOR eta (> 1)."""
     mu = (np.arange(steps) + 0.5) / steps
-    fresnel = (fresnel_dielectric_schlick if schlick else fresnel_dielectric)(mu, np.float64(eta))
+    fresnel = (fresnel_dielectric_schlick_rows if schlick else fresnel_dielectric_rows)(mu, np.float64(eta))
     return float(np.mean(2.0 * fresnel * mu))
 
 
-def multiscatter_factor(energy, average_energy, average_fresnel):
+@device
+def multiscatter(energy, average_energy, average_fresnel):
     """How much brighter a GGX lobe is with its multiple scattering put back (Kulla and Conty 2017, as
     Cycles' multiscatter GGX does it): 1 + F_ms (1 - E) / E with F_ms = F_avg E_avg / (1 - F_avg (1 - E_avg)),
-    the share of the missing light that survives the Fresnel of the extra bounces. energy E (n,),
-    average_energy E_avg (n,) or scalar, average_fresnel F_avg (n, 3) or (n,); returns the shape of F_avg."""
-    energy = np.maximum(energy, 1e-3)
-    if np.ndim(average_fresnel) == 2:
-        energy = energy[:, None]
-        average_energy = np.asarray(average_energy)[..., None] if np.ndim(average_energy) else average_energy
+    the share of the missing light that survives the Fresnel of the extra bounces; E = energy at cos_o."""
+    energy = max(energy, 1e-3)
     multiple = average_fresnel * average_energy / (1.0 - average_fresnel * (1.0 - average_energy))
-    return (1.0 + multiple * (1.0 - energy) / energy).astype(np.float32)
+    return 1.0 + multiple * (1.0 - energy) / energy
+
+
+@kernel
+def _multiscatter_rows(energy, average_energy, average_fresnel, out):
+    for i in range(len(out)):
+        out[i] = multiscatter(energy[i], average_energy[i], average_fresnel[i])
+
+
+def multiscatter_factor(energy, average_energy, average_fresnel):
+    """multiscatter over arrays: energy E (n,), average_energy E_avg (n,) or scalar, average_fresnel F_avg
+    (n, 3) or (n,); returns the shape of F_avg, float32."""
+    energy, average_fresnel = np.asarray(energy, np.float64), np.asarray(average_fresnel, np.float64)
+    average_energy = np.asarray(average_energy, np.float64)
+    if average_fresnel.ndim == 2:
+        energy = energy[:, None]
+        average_energy = average_energy[..., None] if average_energy.ndim else average_energy
+    (energy, average_energy, average_fresnel), shape = _rows(energy, average_energy, average_fresnel)
+    out = np.empty(len(energy))
+    _multiscatter_rows(energy, average_energy, average_fresnel, out)
+    return out.reshape(shape).astype(np.float32)

@@ -3,9 +3,15 @@
 Images in an sRGB colour space are stored sRGB-encoded and decoded after interpolation, as Cycles does
 (measured: a bilinear ramp between texels 1.8 and 0.18 follows decode(lerp(encode)), not the linear lerp).
 """
+import math
+from collections import namedtuple
+
 import numpy as np
 
-from .scene import (COORDS_GENERATED, EXTEND_CLIP, EXTEND_EXTEND, INTERP_CLOSEST, TEXTURE_CHECKER)
+from . import vector
+from .jit import device, kernel
+from .scene import (COORDS_GENERATED, EXTEND_CLIP, EXTEND_EXTEND, INTERP_CLOSEST, TEXTURE_CHECKER, Textures,
+                    World)
 
 
 def encode_srgb(linear):
@@ -37,151 +43,312 @@ def linear_world_image(world):
     return decode_srgb(world.image) if world.image_srgb else world.image
 
 
-def _wrap(index, size, extension):
-    if extension == EXTEND_EXTEND or extension == EXTEND_CLIP:
-        return np.clip(index, 0, size - 1)
-    return np.mod(index, size)
+# -- lookups inside kernels ---------------------------------------------------------------------------
+
+TextureTable = namedtuple("TextureTable", "kind coordinates offset width height interpolation extension color1 "
+                                          "color2 scale mapping texels srgb")
+TextureTable.__doc__ = """tracer.Textures as the kernels take it: the same arrays (texels (N, 4) float32, the
+rest per texture), C-contiguous, mapping (X, 3, 4) float32."""
 
 
-def _bilinear(texels, row0, row1, i0, i1, fx, fy):
-    """Texels (N, c) blended between columns i0, i1 of the rows starting at row0, row1 with weights fx, fy
-    (n,): four row gathers (np.take: fast for rows), then the blend one channel at a time. (n, c) float32."""
-    t00, t01 = np.take(texels, row0 + i0, axis=0), np.take(texels, row0 + i1, axis=0)
-    t10, t11 = np.take(texels, row1 + i0, axis=0), np.take(texels, row1 + i1, axis=0)
-    fx, fy = np.asarray(fx, np.float32), np.asarray(fy, np.float32)
-    gx, gy = 1 - fx, 1 - fy
-    color = np.empty((len(fx), texels.shape[1]), np.float32)
-    for c in range(texels.shape[1]):
-        color[:, c] = (t00[:, c] * gx + t01[:, c] * fx) * gy + (t10[:, c] * gx + t11[:, c] * fx) * fy
-    return color
+def texture_table(textures):
+    return TextureTable(*(np.ascontiguousarray(getattr(textures, name)) for name in TextureTable._fields))
 
 
-def sample_image(texels, offset, width, height, s, t, interpolation, extension, srgb=False):
-    """Look up one image stored at texels[offset:] at coordinates s, t (n,) (0..1 spans the image).
-
-    Rows are bottom-up, texel (i, j) is centred on ((i + 0.5) / width, (j + 0.5) / height).
-    srgb: the texels' RGB are sRGB-encoded; they are decoded after interpolation (alpha is linear).
-    Returns (n, 4) float32 scene-linear RGBA; with EXTEND_CLIP, points outside [0, 1]^2 are transparent black.
-    """
-    x = s * width
-    y = t * height
-    if interpolation == INTERP_CLOSEST:
-        i = _wrap(np.floor(x).astype(np.int64), width, extension)
-        j = _wrap(np.floor(y).astype(np.int64), height, extension)
-        color = texels[offset + j * width + i]
+@device
+def decode_srgb1(y):
+    """decode_srgb of one value (float64)."""
+    magnitude = abs(y)
+    if magnitude <= 0.04045:
+        linear = magnitude / 12.92
     else:
-        x = x - 0.5
-        y = y - 0.5
-        x0 = np.floor(x)
-        y0 = np.floor(y)
-        i0 = _wrap(x0.astype(np.int64), width, extension)
-        i1 = _wrap(x0.astype(np.int64) + 1, width, extension)
-        j0 = _wrap(y0.astype(np.int64), height, extension)
-        j1 = _wrap(y0.astype(np.int64) + 1, height, extension)
-        color = _bilinear(texels, offset + j0 * width, offset + j1 * width, i0, i1, x - x0, y - y0)
-    if extension == EXTEND_CLIP:
-        outside = (s < 0) | (s > 1) | (t < 0) | (t > 1)
-        color = np.where(outside[:, None], 0.0, color)
-    color = color.astype(np.float32)
+        linear = ((magnitude + 0.055) / 1.055) ** 2.4
+    return linear if y >= 0.0 else -linear
+
+
+@device
+def _wrap1(index, size, extension):
+    if extension == EXTEND_EXTEND or extension == EXTEND_CLIP:
+        return min(max(index, 0), size - 1)
+    index %= size
+    return index + size if index < 0 else index
+
+
+@device
+def image_lookup(texels, offset, width, height, s, t, interpolation, extension, srgb):
+    """One image stored at texels[offset:] looked up at coordinates s, t (0..1 spans the image).
+
+    Rows are bottom-up, texel (i, j) is centred on ((i + 0.5) / width, (j + 0.5) / height). srgb: the
+    texels' RGB are sRGB-encoded; they are decoded after interpolation (alpha is linear). Returns
+    scene-linear (r, g, b, a); with EXTEND_CLIP, points outside [0, 1]^2 are transparent black.
+    """
+    if extension == EXTEND_CLIP and (s < 0.0 or s > 1.0 or t < 0.0 or t > 1.0):
+        return 0.0, 0.0, 0.0, 0.0
+    x, y = s * width, t * height
+    if interpolation == INTERP_CLOSEST:
+        i = _wrap1(np.int64(math.floor(x)), width, extension)
+        j = _wrap1(np.int64(math.floor(y)), height, extension)
+        texel = offset + j * width + i
+        r, g, b, a = texels[texel, 0], texels[texel, 1], texels[texel, 2], texels[texel, 3]
+    else:
+        x -= 0.5
+        y -= 0.5
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        i0 = _wrap1(np.int64(x0), width, extension)
+        i1 = _wrap1(np.int64(x0) + 1, width, extension)
+        row0 = offset + _wrap1(np.int64(y0), height, extension) * width
+        row1 = offset + _wrap1(np.int64(y0) + 1, height, extension) * width
+        w00, w01, w10, w11 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
+        r = w00 * texels[row0 + i0, 0] + w01 * texels[row0 + i1, 0] + w10 * texels[row1 + i0, 0] + w11 * texels[row1 + i1, 0]
+        g = w00 * texels[row0 + i0, 1] + w01 * texels[row0 + i1, 1] + w10 * texels[row1 + i0, 1] + w11 * texels[row1 + i1, 1]
+        b = w00 * texels[row0 + i0, 2] + w01 * texels[row0 + i1, 2] + w10 * texels[row1 + i0, 2] + w11 * texels[row1 + i1, 2]
+        a = w00 * texels[row0 + i0, 3] + w01 * texels[row0 + i1, 3] + w10 * texels[row1 + i0, 3] + w11 * texels[row1 + i1, 3]
     if srgb:
-        color[:, :3] = decode_srgb(color[:, :3])
-    return color
+        r, g, b = decode_srgb1(r), decode_srgb1(g), decode_srgb1(b)
+    return float(r), float(g), float(b), float(a)
 
 
-def checker(coordinates, scale, color1, color2):
-    """Blender's Checker Texture: color1 where the parities of floor(p * scale) on x, y, z agree as
-    Cycles combines them, else color2. coordinates (n, 3). Returns (n, 4) with alpha 1."""
-    # Cycles nudges unit coordinates to avoid flicker on integer boundaries; do the same.
-    p = (coordinates * scale + 0.000001) * 0.999999
-    parity = np.abs(np.floor(p).astype(np.int64)) % 2
-    first = (parity[:, 0] == parity[:, 1]) == (parity[:, 2] == 1)
-    color = np.where(first[:, None], np.asarray(color1, np.float32), np.asarray(color2, np.float32))
-    return np.concatenate([color, np.ones((len(color), 1), np.float32)], axis=1)
+@device
+def checker_lookup(p, scale, color1, color2):
+    """Blender's Checker Texture at coordinates p (3-tuple): color1 (a row of an (X, 3) array) where the
+    parities of floor(p * scale) on x, y, z agree as Cycles combines them, else color2. (r, g, b, 1)."""
+    parity_x = abs(np.int64(math.floor((p[0] * scale + 0.000001) * 0.999999))) % 2
+    parity_y = abs(np.int64(math.floor((p[1] * scale + 0.000001) * 0.999999))) % 2
+    parity_z = abs(np.int64(math.floor((p[2] * scale + 0.000001) * 0.999999))) % 2
+    # Cycles nudges unit coordinates to avoid flicker on integer boundaries; so does this
+    color = color1 if (parity_x == parity_y) == (parity_z == 1) else color2
+    return float(color[0]), float(color[1]), float(color[2]), 1.0
+
+
+@device
+def texture_lookup(textures, index, uv, generated):
+    """RGBA of texture `index` at a point with UV (2-tuple) and Generated (3-tuple) coordinates."""
+    if textures.coordinates[index] == COORDS_GENERATED:
+        p = generated
+    else:
+        p = (uv[0], uv[1], 0.0)
+    m = textures.mapping[index]
+    q = (m[0, 0] * p[0] + m[0, 1] * p[1] + m[0, 2] * p[2] + m[0, 3],
+         m[1, 0] * p[0] + m[1, 1] * p[1] + m[1, 2] * p[2] + m[1, 3],
+         m[2, 0] * p[0] + m[2, 1] * p[1] + m[2, 2] * p[2] + m[2, 3])
+    if textures.kind[index] == TEXTURE_CHECKER:
+        return checker_lookup(q, textures.scale[index], textures.color1[index], textures.color2[index])
+    return image_lookup(textures.texels, textures.offset[index], textures.width[index], textures.height[index],
+                        q[0], q[1], textures.interpolation[index], textures.extension[index],
+                        textures.srgb[index] != 0)
+
+
+@kernel
+def _lookup_rows(textures, texture, uv, generated, out):
+    for i in range(len(texture)):
+        if texture[i] < 0:
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0, 1.0, 1.0, 1.0
+        else:
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = texture_lookup(
+                textures, texture[i], (float(uv[i, 0]), float(uv[i, 1])), vector.load(generated, i))
 
 
 def sample_textures(textures, texture, uv, generated):
     """RGBA of texture rows `texture` (n,) int32 (-1 = none -> white) at the given coordinates.
 
-    uv (n, 2) and generated (n, 3) float32. Returns (n, 4) float32.
+    uv (n, 2) and generated (n, 3). Returns (n, 4) float32.
     """
-    result = np.ones((len(texture), 4), np.float32)
-    for index in np.unique(texture[texture >= 0]):
-        rows = np.flatnonzero(texture == index)
-        if textures.coordinates[index] == COORDS_GENERATED:
-            coords = generated[rows].astype(np.float64)
-        else:
-            coords = np.concatenate([uv[rows], np.zeros((len(rows), 1), uv.dtype)], axis=1).astype(np.float64)
-        mapping = textures.mapping[index].astype(np.float64)
-        coords = coords @ mapping[:, :3].T + mapping[:, 3]
-        if textures.kind[index] == TEXTURE_CHECKER:
-            result[rows] = checker(coords, textures.scale[index], textures.color1[index], textures.color2[index])
-        else:
-            result[rows] = sample_image(textures.texels, int(textures.offset[index]), int(textures.width[index]),
-                                        int(textures.height[index]), coords[:, 0], coords[:, 1],
-                                        textures.interpolation[index], textures.extension[index],
-                                        srgb=bool(textures.srgb[index]))
-    return result
+    out = np.empty((len(texture), 4), np.float32)
+    _lookup_rows(texture_table(textures), np.ascontiguousarray(texture, np.int32),
+                 np.ascontiguousarray(uv, np.float32), np.ascontiguousarray(generated, np.float32), out)
+    return out
 
 
-def equirectangular_uv(directions):
-    """Blender's equirectangular mapping of world directions (n, 3) to image coordinates (u, v) in [0, 1].
+def checker(coordinates, scale, color1, color2):
+    """Blender's Checker Texture at coordinates (n, 3): (n, 4), Color1 where checker_lookup says so."""
+    textures = Textures.build([dict(kind=TEXTURE_CHECKER, color1=color1, color2=color2, scale=scale,
+                                    coordinates=COORDS_GENERATED)])
+    coordinates = np.asarray(coordinates, np.float32)
+    return sample_textures(textures, np.zeros(len(coordinates), np.int32), np.zeros((len(coordinates), 2)),
+                           coordinates)
+
+
+# -- the world ---------------------------------------------------------------------------------------------
+
+WorldTable = namedtuple("WorldTable", "color image width height srgb strength rotation rotated row_cdf column_cdf "
+                                      "texel_density sampled")
+WorldTable.__doc__ = """What rays that miss everything see, as the kernels take it: color (3,) float32 x strength
+for a plain world; image (H * W, 3) float32 as stored (sRGB-encoded when srgb), its width and height (0 = no
+image), strength, rotation (3, 3) float32 world-to-map (rotated: not the identity); and the importance
+sampling tables of EnvironmentSampler (sampled: they are filled in)."""
+
+
+def world_table(world, sampler=None):
+    image = np.ascontiguousarray(world.image.reshape(-1, 3), np.float32)
+    height, width = world.image.shape[:2] if world.has_image else (0, 0)
+    rotation = np.ascontiguousarray(world.rotation, np.float32)
+    if sampler is None:
+        row_cdf, column_cdf, density = np.zeros(1), np.zeros((1, 1)), np.zeros(1, np.float32)
+    else:
+        row_cdf, column_cdf, density = sampler.row_cdf, sampler.column_cdf, sampler.texel_density
+    return WorldTable(np.ascontiguousarray(world.color * np.float32(world.strength), np.float32), image, width,
+                      height, bool(world.image_srgb), float(world.strength), rotation,
+                      not np.array_equal(rotation, np.eye(3)), np.ascontiguousarray(row_cdf, np.float64),
+                      np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(density, np.float32),
+                      sampler is not None)
+
+
+@device
+def _rotate(world, d):
+    if not world.rotated:
+        return d
+    r = world.rotation
+    return (r[0, 0] * d[0] + r[0, 1] * d[1] + r[0, 2] * d[2], r[1, 0] * d[0] + r[1, 1] * d[1] + r[1, 2] * d[2],
+            r[2, 0] * d[0] + r[2, 1] * d[1] + r[2, 2] * d[2])
+
+
+@device
+def equirectangular(d):
+    """Blender's equirectangular mapping of a direction (3-tuple) to image coordinates (u, v) in [0, 1].
 
     u = 0.5 - atan2(d.y, d.x) / (2 pi): +X looks at the image's centre column, -Y at u = 0.75, as
     measured in Cycles (FACTS.md's atan2(d.y, -d.x) / (2 pi) + 0.5 is turned 180 degrees).
     v = atan2(d.z, hypot(d.x, d.y)) / pi + 0.5, image rows from the bottom.
-    In float32 (numpy's float32 arctan2 and sqrt are SIMD, float64 hypot 15 ns a value): u and v
-    come back float32, within 1e-7 of float64's: under 1e-3 of a texel of an 8K image.
     """
-    d = np.asarray(directions, np.float32)
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    u = np.float32(0.5) - np.arctan2(y, x) * np.float32(0.5 / np.pi)
-    v = np.arctan2(z, np.sqrt(x * x + y * y)) * np.float32(1 / np.pi) + np.float32(0.5)
+    u = 0.5 - math.atan2(d[1], d[0]) * (0.5 / math.pi)
+    v = math.atan2(d[2], math.sqrt(d[0] * d[0] + d[1] * d[1])) / math.pi + 0.5
     return u, v
 
 
+@device
+def world_map_uv(world, d):
+    """(u, v) of the world image seen along world direction d (the world's rotation applied)."""
+    return equirectangular(_rotate(world, d))
+
+
+@device
+def world_radiance_uv(world, u, v):
+    """Radiance (3-tuple) of the world image at (u, v): bilinear, wrapping around horizontally, the poles
+    clamped; an sRGB-encoded image is decoded after the interpolation."""
+    width, height = world.width, world.height
+    x = u * width - 0.5
+    y = min(max(v * height - 0.5, 0.0), height - 1.0)
+    x0, y0 = math.floor(x), math.floor(y)
+    fx, fy = x - x0, y - y0
+    i0 = np.int64(x0) % width
+    i1 = (i0 + 1) % width
+    row0 = np.int64(y0) * width
+    row1 = min(np.int64(y0) + 1, height - 1) * width
+    w00, w01, w10, w11 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
+    image = world.image
+    r = w00 * image[row0 + i0, 0] + w01 * image[row0 + i1, 0] + w10 * image[row1 + i0, 0] + w11 * image[row1 + i1, 0]
+    g = w00 * image[row0 + i0, 1] + w01 * image[row0 + i1, 1] + w10 * image[row1 + i0, 1] + w11 * image[row1 + i1, 1]
+    b = w00 * image[row0 + i0, 2] + w01 * image[row0 + i1, 2] + w10 * image[row1 + i0, 2] + w11 * image[row1 + i1, 2]
+    if world.srgb:
+        r, g, b = decode_srgb1(r), decode_srgb1(g), decode_srgb1(b)
+    return r * world.strength, g * world.strength, b * world.strength
+
+
+@device
+def world_radiance1(world, d):
+    """Radiance (3-tuple) seen along world direction d by a ray that misses everything."""
+    if world.width == 0:
+        return float(world.color[0]), float(world.color[1]), float(world.color[2])
+    u, v = world_map_uv(world, d)
+    return world_radiance_uv(world, u, v)
+
+
+@device
+def _search_right(cdf, start, stop, x):
+    """searchsorted(cdf[start:stop], x, side="right") - 1 + start: the last entry <= x (start - 1 if none)."""
+    low, high = start, stop
+    while low < high:
+        middle = (low + high) >> 1
+        if cdf[middle] <= x:
+            low = middle + 1
+        else:
+            high = middle
+    return low - 1
+
+
+@device
+def world_sample(world, s0, s1):
+    """A direction drawn from the world image by its importance (EnvironmentSampler's tables) for uniform
+    numbers s0, s1: (direction 3-tuple, u, v) with the image coordinates it was drawn at."""
+    height, width = world.height, world.width
+    row = min(max(_search_right(world.row_cdf, 0, height + 1, s0), 0), height - 1)
+    column_cdf = world.column_cdf[row]
+    column = min(max(_search_right(column_cdf, 0, width + 1, s1), 0), width - 1)
+    # a uniform point inside the chosen texel (the leftover precision of the numbers)
+    low, high = column_cdf[column], column_cdf[column + 1]
+    inside_u = min(max((s1 - low) / max(high - low, 1e-30), 0.0), 1.0)
+    low, high = world.row_cdf[row], world.row_cdf[row + 1]
+    inside_v = min(max((s0 - low) / max(high - low, 1e-30), 0.0), 1.0)
+    u = (column + inside_u) / width
+    v = (row + inside_v) / height
+    # azimuth (0.5 - u) turns, elevation (v - 0.5) half turns
+    cos_phi, sin_phi = vector.turn((1.5 - u) % 1.0)
+    cos_elevation, sin_elevation = vector.turn((v - 0.5) * 0.5 % 1.0)
+    d = (cos_phi * cos_elevation, sin_phi * cos_elevation, sin_elevation)
+    if world.rotated:
+        r = world.rotation       # map to world: the transpose of the world-to-map rotation
+        d = (r[0, 0] * d[0] + r[1, 0] * d[1] + r[2, 0] * d[2], r[0, 1] * d[0] + r[1, 1] * d[1] + r[2, 1] * d[2],
+             r[0, 2] * d[0] + r[1, 2] * d[1] + r[2, 2] * d[2])
+    return d, u, v
+
+
+@device
+def world_pdf(world, u, v):
+    """Solid-angle density of world_sample for the direction at image coordinates (u, v)."""
+    column = min(max(np.int64(u * world.width), 0), world.width - 1)
+    row = min(max(np.int64(v * world.height), 0), world.height - 1)
+    cos_elevation = vector.turn((v - 0.5) * 0.5 % 1.0)[0]
+    return world.texel_density[row * world.width + column] / max(cos_elevation, 1e-8)
+
+
+@kernel
+def _world_rows(world, directions, uv, kind, out):
+    for i in range(len(directions)):
+        d = vector.load(directions, i)
+        if kind == 0:
+            u, v = world_map_uv(world, d)
+            out[i, 0], out[i, 1] = u, v
+        elif kind == 1:
+            vector.store(out, i, world_radiance1(world, d))
+        elif kind == 2:
+            vector.store(out, i, world_radiance_uv(world, uv[i, 0], uv[i, 1]))
+        else:
+            out[i, 0] = world_pdf(world, uv[i, 0], uv[i, 1])
+
+
+@kernel
+def _world_sample_rows(world, samples, directions, uv):
+    for i in range(len(samples)):
+        d, uv[i, 0], uv[i, 1] = world_sample(world, float(samples[i, 0]), float(samples[i, 1]))
+        vector.store(directions, i, d)
+
+
+def _world_array(world, directions, uv, kind, columns, sampler=None):
+    directions = np.ascontiguousarray(directions, np.float64).reshape(-1, 3)
+    uv = np.zeros((len(directions), 2)) if uv is None else np.ascontiguousarray(np.stack(uv, axis=1), np.float64)
+    out = np.empty((len(directions), columns))
+    _world_rows(world_table(world, sampler), directions, uv, kind, out)
+    return out
+
+
 def world_uv(world, directions):
-    """(u, v) of the world image seen along world directions (n, 3): world_radiance's and
-    EnvironmentSampler.pdf's lookups, for callers that need both."""
-    return equirectangular_uv(_rotated(directions, world.rotation))
+    """(u, v) float64 (n,) of the world image seen along world directions (n, 3)."""
+    uv = _world_array(world, directions, None, 0, 2)
+    return uv[:, 0], uv[:, 1]
 
 
-def _rotated(directions, rotation):
-    """directions (n, 3) @ rotation.T in float32; the identity (no Mapping node) costs nothing."""
-    if np.array_equal(rotation, np.eye(3)):
-        return directions
-    return np.asarray(directions, np.float32) @ np.asarray(rotation, np.float32).T
+def equirectangular_uv(directions):
+    """world_uv without a rotation."""
+    return world_uv(World(), directions)
 
 
 def world_radiance(world, directions, uv=None):
-    """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything.
-
-    uv: world_uv(world, directions) when the caller has it. An sRGB-encoded world image
-    (world.image_srgb) is decoded after the bilinear interpolation.
-    """
+    """Radiance (n, 3) float32 seen along world directions (n, 3) by rays that miss everything (uv: their
+    world_uv, when known)."""
     if not world.has_image:
         return np.broadcast_to(world.color * np.float32(world.strength), (len(directions), 3)).astype(np.float32)
-    u, v = world_uv(world, directions) if uv is None else uv
-    height, width = world.image.shape[:2]
-    # Wrap around horizontally; the poles clamp.
-    x = np.asarray(u, np.float32) * np.float32(width) - np.float32(0.5)
-    y = np.clip(np.asarray(v, np.float32) * np.float32(height) - np.float32(0.5), 0, height - 1)
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    # u in [0, 1] (give or take rounding): x0 in [-1, width], wrapped without an integer modulo
-    i0 = x0.astype(np.intp)
-    i0 += width * (i0 < 0)
-    i0 -= width * (i0 >= width)
-    i1 = i0 + 1
-    i1 -= width * (i1 >= width)
-    row0 = y0.astype(np.intp)
-    row1 = np.minimum(row0 + 1, height - 1)
-    row0 *= width
-    row1 *= width
-    color = _bilinear(world.image.reshape(-1, 3), row0, row1, i0, i1, fx, fy)
-    if world.image_srgb:
-        color = decode_srgb(color)
-    color *= np.float32(world.strength)
-    return color
+    return _world_array(world, directions, uv, 1 if uv is None else 2, 3).astype(np.float32)
 
 
 def world_average(world, linear_image=None):
@@ -197,52 +364,6 @@ def world_average(world, linear_image=None):
     weights = np.cos(latitude)
     rows = image.astype(np.float64).mean(axis=1)
     return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
-
-
-def equirectangular_direction(u, v):
-    """Inverse of equirectangular_uv: unit world directions (n, 3) for image coordinates u, v (n,)."""
-    phi = (np.float32(0.5) - np.asarray(u, np.float32)) * np.float32(2 * np.pi)
-    elevation = (np.asarray(v, np.float32) - np.float32(0.5)) * np.float32(np.pi)
-    cos_elevation = np.cos(elevation)
-    directions = np.empty((len(phi), 3), np.float32)     # float32 trigonometry: SIMD, float64's is not
-    np.multiply(np.cos(phi), cos_elevation, out=directions[:, 0])
-    np.multiply(np.sin(phi), cos_elevation, out=directions[:, 1])
-    np.sin(elevation, out=directions[:, 2])
-    return directions
-
-
-class InverseCdf:
-    """searchsorted(cdf, x, side="right") - 1 for a non-decreasing cdf over [low, high), by a guide table.
-
-    numpy's searchsorted runs a binary search per key: 50-130 ns each on tables of 257 to 131 k entries.
-    The guide holds, for `bins` equal cells of [low, high), the answers at both ends of each cell (widened
-    by a little against rounding), so a key's answer is known to lie between two of them; where they are
-    one apart (most cells, with bins a few times the table's length), one more comparison settles it, and
-    the keys of the few wider cells fall back to searchsorted. Exactly searchsorted's results.
-    """
-
-    def __init__(self, cdf, low=0.0, high=1.0, bins=None):
-        self.cdf = np.asarray(cdf, np.float64)
-        self.low, self.bins = float(low), int(bins or 4 * len(self.cdf))
-        self.scale = self.bins / (float(high) - self.low)
-        edges = self.low + np.arange(self.bins + 1) / self.scale
-        margin = 1e-9 * max(1.0, abs(float(high)), abs(self.low))
-        self.first = (np.searchsorted(self.cdf, edges[:-1] - margin, side="right") - 1).astype(np.int32)
-        self.last = (np.searchsorted(self.cdf, edges[1:] + margin, side="right") - 1).astype(np.int32)
-        self.top = len(self.cdf) - 1
-
-    def __call__(self, x):
-        x = np.asarray(x, np.float64)
-        cell = np.clip(((x - self.low) * self.scale).astype(np.intp), 0, self.bins - 1)
-        first = np.take(self.first, cell)
-        last = np.take(self.last, cell)
-        index = np.maximum(first, 0)
-        index += np.take(self.cdf, np.minimum(index + 1, self.top)) <= x
-        wide = np.flatnonzero(last - first > 1)
-        if len(wide):
-            index[wide] = np.searchsorted(self.cdf, x[wide], side="right") - 1
-        # below the table (first < 0 with cdf[0] > x) searchsorted says -1 too
-        return np.where(np.take(self.cdf, index) <= x, index, -1) if first.min(initial=0) < 0 else index
 
 
 class EnvironmentSampler:
@@ -271,48 +392,26 @@ class EnvironmentSampler:
         self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
         self.column_cdf = np.concatenate([np.zeros((self.height, 1)), np.cumsum(weight, axis=1)], axis=1)
         self.column_cdf /= self.column_cdf[:, -1:]
-        self.flat_column_cdf = (self.column_cdf + np.arange(self.height)[:, None]).ravel()
         self.texel_probability = weight / weight.sum()
-        # pdf() per texel before the cos(elevation) of the direction: probability / (its solid angle / cos)
-        self._texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
-                               ).astype(np.float32).ravel()
-        self._rows = InverseCdf(self.row_cdf)
-        self._columns = InverseCdf(self.flat_column_cdf, 0.0, float(self.height))
+        # world_pdf per texel before the cos(elevation) of the direction: probability / (its solid angle / cos)
+        self.texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
+                              ).astype(np.float32).ravel()
+        self._world = world
 
     def sample(self, samples, with_pdf=True):
-        """Directions (n, 3) float32 in world space and their solid-angle pdf (n,) for uniform samples (n, 2)
-        (None without with_pdf, for callers that evaluate pdf() on a larger set anyway)."""
+        """Directions (n, 3) in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""
         directions, u, v = self.sample_uv(samples)
         return directions, self.pdf(directions, (u, v)) if with_pdf else None
 
     def sample_uv(self, samples):
-        """sample()'s directions (n, 3) float32 and the image coordinates u, v (n,) float32 they were drawn
-        at, for world_radiance and pdf (their world_uv, without mapping the directions back)."""
-        row = np.clip(self._rows(samples[:, 0]), 0, self.height - 1)
-        # invert the chosen row's CDF with one search in all rows' CDFs laid end to end, row r shifted
-        # into [r, r + 1] (built once): O(n log texels), not an (n, width) copy of the rows
-        column = self._columns(row + samples[:, 1]) - row * (self.width + 1)
-        column = np.clip(column, 0, self.width - 1)
-        # a uniform point inside the chosen texel (reuse the leftover precision of the samples)
-        low = self.column_cdf[row, column]
-        high = self.column_cdf[row, column + 1]
-        inside_u = np.clip((samples[:, 1] - low) / np.maximum(high - low, 1e-30), 0, 1)
-        low_r, high_r = self.row_cdf[row], self.row_cdf[row + 1]
-        inside_v = np.clip((samples[:, 0] - low_r) / np.maximum(high_r - low_r, 1e-30), 0, 1)
-        u = ((column + inside_u) / self.width).astype(np.float32)
-        v = ((row + inside_v) / self.height).astype(np.float32)
-        directions = equirectangular_direction(u, v)
-        if not np.array_equal(self.rotation, np.eye(3)):
-            directions = directions @ self.rotation.astype(np.float32)
-        return directions, u, v
+        """world_sample on arrays: directions (n, 3) and the image coordinates u, v (n,) they were drawn at."""
+        samples = np.ascontiguousarray(samples, np.float64)
+        directions, uv = np.empty((len(samples), 3)), np.empty((len(samples), 2))
+        _world_sample_rows(world_table(self._world, self), samples, directions, uv)
+        return directions, uv[:, 0], uv[:, 1]
 
     def pdf(self, directions, uv=None):
         """Solid-angle density (n,) of sample() for world directions (n, 3); uv: their world_uv if known."""
-        u, v = equirectangular_uv(_rotated(directions, self.rotation)) if uv is None else uv
-        u, v = np.asarray(u, np.float32), np.asarray(v, np.float32)
-        column = np.clip((u * np.float32(self.width)).astype(np.intp), 0, self.width - 1)
-        texel = np.clip((v * np.float32(self.height)).astype(np.intp), 0, self.height - 1)
-        texel *= self.width
-        texel += column
-        cos_elevation = np.cos((v - np.float32(0.5)) * np.float32(np.pi))
-        return np.take(self._texel_density, texel) / np.maximum(cos_elevation, np.float32(1e-8))
+        if uv is None:
+            uv = world_uv(self._world, directions)
+        return _world_array(self._world, directions, uv, 3, 1, self)[:, 0]

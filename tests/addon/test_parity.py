@@ -160,9 +160,10 @@ def _wall_scene(lighting):
 def test_a_rough_layered_floor_before_a_wall_matches_cycles(whitted, tmp_path, monkeypatch, lighting):
     # With Diffuse Bounces 0, Cycles picks one closure per bounce: the floor's light from the sunlit wall
     # comes only through glossy-picked bounces, weighted by p_g pdf_g / (p_g pdf_g + p_d pdf_d) and carrying
-    # the diffuse BSDF too (integrator._closure_cut); the sky the glossy rays reach is direct light, all of
-    # it (_Rays.escape); an emitting wall is a light to the floor's diffuse base and, by multiple importance
-    # sampling with its glossy rays, to its specular layer (integrator._emitter_light). The floor in the lower half of the frame is compared channel by channel
+    # the diffuse BSDF too (bsdf.closure_cut); the sky the glossy rays reach is direct light, all of it (the
+    # rays' escape weight); an emitting wall is a light to the floor's diffuse base and, by multiple importance
+    # sampling with its glossy rays, to its specular layer (the emitters' shadow rays and probes). Each part
+    # is switched off through integrator.TECHNIQUES. The floor in the lower half of the frame is compared channel by channel
     # with Cycles at 1024 samples. Measured: within 0.3 % in all three. Without the part
     # under test the floor is off by up to 6.5 % (sunlit: no cut), 5.1 % (sky: the sky's light cut too),
     # 46 % (emitting: no shadow rays to the panel, only the glossy rays' weighted share of it).
@@ -182,12 +183,8 @@ def test_a_rough_layered_floor_before_a_wall_matches_cycles(whitted, tmp_path, m
     engines.use_whitted(scene)
     ratio = floor_mean("whitted") / reference
     with monkeypatch.context() as patch:
-        if lighting == "sky":
-            patch.setattr(integrator._Rays, "direct", property(lambda rays: rays.throughput))
-        elif lighting == "sunlit":
-            patch.setattr(integrator, "_closure_cut", lambda *arguments: None)
-        else:
-            patch.setattr(integrator, "_emitter_light", lambda *arguments: None)
+        switch = {"sky": "escape_uncut", "sunlit": "closure_cut", "emitting": "emitter_light"}[lighting]
+        patch.setitem(integrator.TECHNIQUES, switch, False)
         without = floor_mean("without") / reference
     print(f"{lighting}: Whitted / Cycles {ratio.round(4)}, without the part under test {without.round(4)}")
     np.testing.assert_allclose(ratio, 1.0, atol=0.015)

@@ -21,7 +21,7 @@ def test_reflection_is_v_minus_2_v_dot_n_n():
     n = optics.normalize(rng.normal(size=(100, 3)))
     d = optics.normalize(rng.normal(size=(100, 3)))
     d = np.where((optics.dot(d, n) < 0)[:, None], d, -d)  # incoming, towards the surface
-    r = optics.reflect(-d, n)
+    r = optics.reflect_rows(-d, n)
     np.testing.assert_allclose(r, d - 2 * optics.dot(d, n)[:, None] * n, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(r, axis=1), 1, atol=1e-12)
     np.testing.assert_allclose(optics.dot(r, n), -optics.dot(d, n), atol=1e-12)
@@ -31,7 +31,7 @@ def test_reflection_is_v_minus_2_v_dot_n_n():
 def test_snell_law_and_unit_length(eta):
     theta = np.linspace(0, 1.5, 40)
     wo = incident(theta)
-    wt, cos_t, tir = optics.refract(wo, normal(len(theta)), np.full(len(theta), eta))
+    wt, cos_t, tir = optics.refract_rows(wo, normal(len(theta)), np.full(len(theta), eta))
     ok = ~tir
     np.testing.assert_allclose(np.linalg.norm(wt[ok], axis=1), 1, atol=1e-12)
     sin_t = np.hypot(wt[ok, 0], wt[ok, 1])
@@ -50,7 +50,7 @@ def test_refraction_matches_the_closed_form_of_the_issue():
     n = normal(2)
     cos = optics.dot(wo, n)
     expected = (eta_r * cos - np.sqrt(1 - eta_r**2 * (1 - cos**2)))[:, None] * n - eta_r * wo
-    wt, _, _ = optics.refract(wo, n, np.full(2, 1.5))
+    wt, _, _ = optics.refract_rows(wo, n, np.full(2, 1.5))
     np.testing.assert_allclose(wt, expected, atol=1e-12)
 
 
@@ -58,37 +58,37 @@ def test_critical_angle_gives_total_internal_reflection():
     eta = 1 / 1.5  # leaving glass into air
     critical = np.arcsin(1 / 1.5)
     theta = np.array([critical - 1e-6, critical + 1e-6, 1.2])
-    _, _, tir = optics.refract(incident(theta), normal(3), np.full(3, eta))
+    _, _, tir = optics.refract_rows(incident(theta), normal(3), np.full(3, eta))
     assert tir.tolist() == [False, True, True]
-    f = optics.fresnel_dielectric(np.cos(theta), eta)
+    f = optics.fresnel_dielectric_rows(np.cos(theta), eta)
     assert f[0] < 1 and f[1] == 1 and f[2] == 1
-    assert optics.fresnel_dielectric_schlick(np.cos(theta[1:]), eta).tolist() == [1, 1]
+    assert optics.fresnel_dielectric_schlick_rows(np.cos(theta[1:]), eta).tolist() == [1, 1]
 
 
 @pytest.mark.parametrize("eta", [1.5, 1.33, 2.0])
 def test_exact_fresnel_known_values(eta):
     r0 = ((eta - 1) / (eta + 1)) ** 2
-    assert optics.fresnel_dielectric(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-12)
+    assert optics.fresnel_dielectric_rows(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-12)
     # leaving the medium at normal incidence reflects the same
-    assert optics.fresnel_dielectric(np.array([1.0]), 1 / eta)[0] == pytest.approx(r0, abs=1e-12)
+    assert optics.fresnel_dielectric_rows(np.array([1.0]), 1 / eta)[0] == pytest.approx(r0, abs=1e-12)
     brewster = np.arctan(eta)
     r_s, r_p = optics.fresnel_polarized(np.array([np.cos(brewster)]), eta)
     assert abs(r_p[0]) < 1e-12 and abs(r_s[0]) > 0.05
     # grazing incidence reflects everything
-    assert optics.fresnel_dielectric(np.array([0.0]), eta)[0] == pytest.approx(1.0, abs=1e-12)
+    assert optics.fresnel_dielectric_rows(np.array([0.0]), eta)[0] == pytest.approx(1.0, abs=1e-12)
 
 
 def test_exact_fresnel_against_a_textbook_value():
     # Air to glass n = 1.5 at 45 degrees: Rs = 0.0920, Rp = 0.00846, mean 0.0502 (Hecht).
-    f = optics.fresnel_dielectric(np.array([np.cos(np.pi / 4)]), 1.5)[0]
+    f = optics.fresnel_dielectric_rows(np.array([np.cos(np.pi / 4)]), 1.5)[0]
     assert f == pytest.approx(0.05023, abs=5e-5)
 
 
 def test_reflected_plus_transmitted_is_one():
     theta = np.linspace(0, np.pi / 2, 50)
     for eta in (1.5, 1 / 1.5):
-        reflected = optics.fresnel_dielectric(np.cos(theta), eta)
-        _, cos_t, tir = optics.refract(incident(theta), normal(len(theta)), np.full(len(theta), eta))
+        reflected = optics.fresnel_dielectric_rows(np.cos(theta), eta)
+        _, cos_t, tir = optics.refract_rows(incident(theta), normal(len(theta)), np.full(len(theta), eta))
         # transmitted power fraction from the amplitude coefficients: T = 1 - R must equal
         # (eta cos_t / cos_i)(ts^2 + tp^2)/2 from the Fresnel transmission amplitudes
         cos_i = np.cos(theta)
@@ -102,23 +102,23 @@ def test_reflected_plus_transmitted_is_one():
 def test_schlick_endpoints():
     for eta in (1.5, 1.33):
         r0 = optics.schlick_r0(eta)
-        assert optics.fresnel_schlick(np.array([1.0]), r0)[0] == pytest.approx(r0, abs=1e-15)
-        assert optics.fresnel_schlick(np.array([0.0]), r0)[0] == pytest.approx(1.0, abs=1e-15)
-        assert optics.fresnel_dielectric_schlick(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-15)
+        assert optics.fresnel_schlick_rows(np.array([1.0]), r0)[0] == pytest.approx(r0, abs=1e-15)
+        assert optics.fresnel_schlick_rows(np.array([0.0]), r0)[0] == pytest.approx(1.0, abs=1e-15)
+        assert optics.fresnel_dielectric_schlick_rows(np.array([1.0]), eta)[0] == pytest.approx(r0, abs=1e-15)
     f0 = np.array([[0.9, 0.6, 0.2]])
-    np.testing.assert_allclose(optics.fresnel_schlick(np.array([1.0]), f0), f0)
-    np.testing.assert_allclose(optics.fresnel_schlick(np.array([0.0]), f0), 1.0)
+    np.testing.assert_allclose(optics.fresnel_schlick_rows(np.array([1.0]), f0), f0)
+    np.testing.assert_allclose(optics.fresnel_schlick_rows(np.array([0.0]), f0), 1.0)
 
 
 def test_schlick_uses_the_air_side_angle_when_leaving():
     # Leaving glass at theta_i, the air-side angle is theta_t: Schlick there equals Schlick entering at theta_t.
     theta_t = 0.6
     theta_i = np.arcsin(np.sin(theta_t) / 1.5)
-    leaving = optics.fresnel_dielectric_schlick(np.array([np.cos(theta_i)]), 1 / 1.5)[0]
-    entering = optics.fresnel_dielectric_schlick(np.array([np.cos(theta_t)]), 1.5)[0]
+    leaving = optics.fresnel_dielectric_schlick_rows(np.array([np.cos(theta_i)]), 1 / 1.5)[0]
+    entering = optics.fresnel_dielectric_schlick_rows(np.array([np.cos(theta_t)]), 1.5)[0]
     assert leaving == pytest.approx(entering, abs=1e-12)
     # and it stays within 0.01 of the exact value at moderate angles
-    assert leaving == pytest.approx(optics.fresnel_dielectric(np.array([np.cos(theta_t)]), 1.5)[0], abs=0.01)
+    assert leaving == pytest.approx(optics.fresnel_dielectric_rows(np.array([np.cos(theta_t)]), 1.5)[0], abs=0.01)
 
 
 def test_dispersive_ior_from_abbe_number():
@@ -173,8 +173,8 @@ def ggx_albedo_by_quadrature(cos_o, alpha, eta, steps=800):
     a2 = alpha * alpha
     cos_h = half[:, 2]
     distribution = a2 / (np.pi * (cos_h**2 * (a2 - 1) + 1) ** 2)
-    fresnel = optics.fresnel_dielectric(half @ wo, eta)
-    integrand = distribution * optics.ggx_masking_shadowing(cos_i, np.full_like(cos_i, cos_o), a2) * fresnel / (4 * cos_o)
+    fresnel = optics.fresnel_dielectric_rows(half @ wo, eta)
+    integrand = distribution * optics.ggx_masking_shadowing_rows(cos_i, np.full_like(cos_i, cos_o), a2) * fresnel / (4 * cos_o)
     return integrand.sum() * (1.0 / steps) * (2 * np.pi / (2 * steps))
 
 
@@ -191,16 +191,16 @@ def test_rough_dielectric_layer_albedo_matches_quadrature(cos_o):
 def test_rough_dielectric_layer_albedo_tends_to_fresnel_when_smooth():
     cos_o = np.array([0.2, 0.5, 1.0])
     albedo = optics.ggx_dielectric_albedo(cos_o, 0.0025, 1.5)
-    np.testing.assert_allclose(albedo, optics.fresnel_dielectric(cos_o, 1.5), rtol=1e-2)
+    np.testing.assert_allclose(albedo, optics.fresnel_dielectric_rows(cos_o, 1.5), rtol=1e-2)
     # rougher lobes lose more at grazing angles (masking), never gain
     assert optics.ggx_dielectric_albedo(np.array([0.2]), 0.5, 1.5)[0] < optics.ggx_dielectric_albedo(
-        np.array([0.2]), 0.1, 1.5)[0] < optics.fresnel_dielectric(np.array([0.2]), 1.5)[0]
+        np.array([0.2]), 0.1, 1.5)[0] < optics.fresnel_dielectric_rows(np.array([0.2]), 1.5)[0]
 
 
 def test_height_correlated_masking_shadowing():
     # G2 = 1 / (1 + Lambda_i + Lambda_o); Lambda = (sqrt(1 + alpha^2 tan^2) - 1) / 2; 1 at normal incidence
-    assert optics.ggx_masking_shadowing(np.array([1.0]), np.array([1.0]), 0.3)[0] == pytest.approx(1.0)
+    assert optics.ggx_masking_shadowing_rows(np.array([1.0]), np.array([1.0]), 0.3)[0] == pytest.approx(1.0)
     cos = 0.5
     tan2 = (1 - cos**2) / cos**2
     lam = 0.5 * (np.sqrt(1 + 0.09 * tan2) - 1)
-    assert optics.ggx_masking_shadowing(np.array([cos]), np.array([1.0]), 0.09)[0] == pytest.approx(1 / (1 + lam))
+    assert optics.ggx_masking_shadowing_rows(np.array([cos]), np.array([1.0]), 0.09)[0] == pytest.approx(1 / (1 + lam))

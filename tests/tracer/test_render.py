@@ -333,7 +333,7 @@ def test_a_rough_metal_reflects_an_emitter_once_whichever_rays_find_it(monkeypat
     # Its glossy rays and the emitter shadow rays both find the panel, weighed by multiple importance
     # sampling (balance heuristic); each alone, with many samples, must give the same, and the two weighed
     # together too: once, not twice or partly.
-    from tracer import integrator
+    from tracer import integrator, shading
     radiance = 2.0
     scene = floor_scene([])
     scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), quad((0, 0, 1), (1, 0, 0), (0, 1, 0), material=1))
@@ -347,12 +347,10 @@ def test_a_rough_metal_reflects_an_emitter_once_whichever_rays_find_it(monkeypat
     # at the default Light and Glossy Samples one pixel's estimate spreads by about 2.6 %: 64 camera samples
     both = value(samples=8, light_samples=3, glossy_samples=4)
     with monkeypatch.context() as patch:     # the glossy rays alone
-        patch.setattr(integrator, "_emission_weight", lambda ctx, hits, budget: np.ones(len(hits.rays), np.float32))
-        patch.setattr(integrator, "_glossy_count", lambda budget, depth: np.full(len(depth), np.inf, np.float32))
+        patch.setitem(integrator.TECHNIQUES, "emission_mis", shading.MIS_GLOSSY_ONLY)
         by_glossy_rays = value(light_samples=1, glossy_samples=64)
     with monkeypatch.context() as patch:     # the shadow rays alone
-        patch.setattr(integrator, "_emission_weight", lambda ctx, hits, budget: np.zeros(len(hits.rays), np.float32))
-        patch.setattr(integrator, "_glossy_count", lambda budget, depth: np.zeros(len(depth), np.float32))
+        patch.setitem(integrator.TECHNIQUES, "emission_mis", shading.MIS_SHADOW_ONLY)
         by_shadow_rays = value(light_samples=32, glossy_samples=4)
     assert by_glossy_rays == pytest.approx(by_shadow_rays, rel=0.01)
     assert both == pytest.approx(by_shadow_rays, rel=0.01)
@@ -591,7 +589,7 @@ def test_glass_standing_on_a_floor_shows_the_floor_through_its_bottom():
 def test_the_glass_probe_keeps_every_opaque_triangle_that_touches_glass():
     # _boxes_touching (which opaque triangles go into the probe BVH) against brute force: it may keep
     # more than needed, never fewer; with small boxes scattered in a large scene it keeps few.
-    from tracer.integrator import _boxes_touching
+    from tracer.coincident import _boxes_touching
     rng = np.random.default_rng(3)
     for big_targets in (0, 5):
         centres = rng.uniform(-50, 50, (400, 3))

@@ -112,23 +112,25 @@ def test_stats_split_the_tiles_time_between_the_camera_samples_and_adaptive_supe
     assert off["primary_rays"] == 64 * 48 * 4
 
 
-def test_rays_keep_their_escape_weight_through_take_and_concatenate():
-    from tracer.integrator import _Rays
+def test_ray_queues_keep_every_field_through_head_copy_and_concatenate():
+    from tracer import queues
 
     def batch(n, escape):
-        keys = np.arange(n, dtype=np.uint32)
-        return _Rays(np.zeros((n, 3), np.float32), np.tile(np.float32([0, 0, 1]), (n, 1)),
-                     np.full(n, np.inf, np.float32), np.full((n, 3), 0.5, np.float32), np.arange(n, dtype=np.int32),
-                     np.zeros(n, np.int32), np.zeros(n, bool), np.zeros(n, np.float32), keys, keys,
-                     np.zeros(n, np.int32), escape)
+        rays = queues.ray_queue(n)
+        for field in rays:
+            field.fill(0)
+        rays.throughput.fill(0.5)
+        rays.escape.fill(escape)
+        rays.sample[:] = np.arange(n)
+        return rays
 
-    plain, cut = batch(2, None), batch(3, np.full((3, 3), 0.9, np.float32))
-    assert plain.direct is plain.throughput and plain.take([1]).escape is None
-    assert _Rays.concatenate([plain, batch(1, None)]).escape is None
-    both = _Rays.concatenate([plain, cut])
-    # a batch without its own escape weight escapes with its throughput
-    np.testing.assert_allclose(both.direct[:, 0], [0.5, 0.5, 0.9, 0.9, 0.9], rtol=1e-6)
-    np.testing.assert_allclose(both.take([4, 0]).direct[:, 0], [0.9, 0.5], rtol=1e-6)
+    plain, cut = batch(2, 0.5), batch(3, 0.9)
+    both = queues.concatenate([queues.copy(queues.head(plain, 2)), queues.head(cut, 3), queues.head(cut, 0)])
+    # the escape weight travels apart from the throughput
+    np.testing.assert_allclose(both.escape[:, 0], [0.5, 0.5, 0.9, 0.9, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(both.throughput[:, 0], 0.5)
+    assert both.sample.tolist() == [0, 1, 0, 1, 2]
+    assert queues.concatenate([queues.head(plain, 0)]) is None
 
 
 def test_cancel_stops_promptly_and_keeps_finished_tiles():

@@ -3,7 +3,8 @@ smooth low-poly mesh start on the smooth surface the corner normals describe, no
 import numpy as np
 
 from tracer import Lights, Materials, Scene, Settings, World, material_row
-from tracer.integrator import _Context, _curved_triangles, _Hits, _Rays
+from tracer.hits import curved_triangles, hit_batch, hit_points, smooth_offsets
+from tracer.integrator import _Context
 from tracer.shapes import look_at, merge, sphere
 
 
@@ -14,7 +15,7 @@ def _sphere_scene(segments, rings, smooth=True, distance=6):
 
 
 def _hits_from_outside(ctx, count=4000, seed=1):
-    """_Hits of rays shot at the unit sphere's centre from every direction."""
+    """(HitBatch, smooth offsets (n, 3)) of rays shot at the unit sphere's centre from every direction."""
     rng = np.random.default_rng(seed)
     outward = rng.normal(size=(count, 3))
     outward /= np.linalg.norm(outward, axis=1, keepdims=True)
@@ -22,21 +23,19 @@ def _hits_from_outside(ctx, count=4000, seed=1):
     direction = (-outward).astype(np.float32)
     triangle, t, u, v, normal = ctx.accel.intersect(origin, direction, np.full(count, np.inf, np.float32))
     assert np.all(triangle >= 0)
-    n = count
-    keys = np.arange(n, dtype=np.uint32)
-    rays = _Rays(origin, direction, np.full(n, np.inf, np.float32), np.ones((n, 3), np.float32),
-                 np.arange(n, dtype=np.int32), np.zeros(n, np.int32), np.ones(n, bool), np.ones(n, np.float32),
-                 keys, keys, np.zeros(n, np.int32))
-    return _Hits(ctx, rays, triangle, t, u, v, normal)
+    hits = hit_batch(count)
+    hit_points(ctx.tables.geometry, origin, direction, np.arange(count), triangle, t, u, v, normal, ctx.offset_scene,
+               ctx.offset_relative, hits)
+    return hits, smooth_offsets(ctx.tables.geometry, hits, count)
 
 
 def test_the_offset_moves_facet_points_of_a_low_poly_sphere_onto_the_sphere():
     # 12 x 6 sphere: a facet's centre sags up to 1 - cos(15 deg) ~ 3.4% of the radius below the sphere.
     ctx = _Context(_sphere_scene(12, 6), Settings())
-    assert ctx.curved_triangles.all()
-    hits = _hits_from_outside(ctx)
+    assert ctx.tables.geometry.curved.all()
+    hits, offset = _hits_from_outside(ctx)
     radius_facet = np.linalg.norm(hits.position, axis=1)
-    radius_smooth = np.linalg.norm(hits.position + hits.smooth_offset, axis=1)
+    radius_smooth = np.linalg.norm(hits.position + offset, axis=1)
     sag = 1 - radius_facet
     assert sag.mean() > 0.01
     # As in Cycles the height is the corners' tangent-plane envelope where that exceeds half the quadratic
@@ -44,28 +43,27 @@ def test_the_offset_moves_facet_points_of_a_low_poly_sphere_onto_the_sphere():
     # inside), and no higher than the facets sag.
     assert radius_smooth.min() > 1 - 0.02 * sag.mean()
     assert radius_smooth.max() - 1 < sag.max()
-    # the bound _curved_triangles relies on: |offset| <= 2 max |(V_j - V_i).N_i| of the hit's triangle
+    # the bound curved_triangles relies on: |offset| <= 2 max |(V_j - V_i).N_i| of the hit's triangle
     mesh = ctx.scene.mesh
     corners = mesh.vertices[mesh.triangles[hits.triangle]]
     normals = mesh.normals[hits.triangle]
     bound = np.max([np.abs(np.einsum("nd,nd->n", corners[:, j] - corners[:, i], normals[:, i]))
                     for i in range(3) for j in range(3) if i != j], axis=0)
-    assert np.all(np.linalg.norm(hits.smooth_offset, axis=1) <= 2 * bound * (1 + 1e-5) + 1e-7)
+    assert np.all(np.linalg.norm(offset, axis=1) <= 2 * bound * (1 + 1e-5) + 1e-7)
 
 
 def test_flat_faces_and_dense_meshes_need_no_offset():
     flat = _Context(_sphere_scene(12, 6, smooth=False), Settings())
-    assert not flat.curved_triangles.any()
-    hits = _hits_from_outside(flat, 500)
-    assert np.all(hits.smooth_offset == 0)
+    assert not flat.tables.geometry.curved.any()
+    _, offset = _hits_from_outside(flat, 500)
+    assert np.all(offset == 0)
     # A 1024 x 512 sphere: its corner normals tilt ~2e-5 radii out of a facet's plane (b), so the patch
     # stays within 2 b = 4e-5; seen from 100 radii away the ordinary ray offset is 2e-3 and 5% of it
     # (the tolerance) is 1e-4: nothing to offset. From 6 radii away the tolerance is 7e-6: every facet is.
     far = _Context(_sphere_scene(1024, 512, distance=100), Settings())
-    assert not far.curved_triangles.any()
+    assert not far.tables.geometry.curved.any()
     near = _Context(_sphere_scene(1024, 512, distance=6), Settings())
-    assert near.curved_triangles.all()
-    # the flag is exactly the bound against the tolerance, chunk by chunk
+    assert near.tables.geometry.curved.all()
+    # the flag is exactly the bound against the tolerance
     mesh = _sphere_scene(40, 20).mesh
-    assert np.array_equal(_curved_triangles(mesh, 1e-3, chunk=7), _curved_triangles(mesh, 1e-3))
-    assert _curved_triangles(mesh, 1e-3).all() and not _curved_triangles(mesh, 1.0).any()
+    assert curved_triangles(mesh, 1e-3).all() and not curved_triangles(mesh, 1.0).any()

@@ -10,8 +10,8 @@ from tracer import Materials, Mesh, Scene, World, material_row
 from tracer.scene import (COORDS_UV, EXTEND_CLIP, EXTEND_EXTEND, EXTEND_REPEAT, INTERP_CLOSEST, INTERP_LINEAR,
                           Textures, checker_texture, image_texture)
 from tracer.shapes import look_at
-from tracer.textures import (EnvironmentSampler, InverseCdf, checker, decode_srgb, encode_srgb,
-                             equirectangular_direction, equirectangular_uv, sample_textures, world_average,
+from tracer.textures import (EnvironmentSampler, checker, decode_srgb, encode_srgb,
+                             equirectangular_uv, sample_textures, world_average,
                              world_radiance, world_uv)
 
 
@@ -144,7 +144,8 @@ def test_world_image_srgb_is_decoded_after_interpolation():
     image[:, 1::2] = (0.18, 0.09, 0.045)
     srgb, plain = srgb_world(image, strength=2.0)
     u = np.array([0.125, 0.25, 0.3125])                     # texel centre, midway, a quarter of the way on
-    directions = equirectangular_direction(u, np.full(3, 0.5))
+    phi = (0.5 - u) * 2 * np.pi                             # on the horizon (v = 0.5)
+    directions = np.stack([np.cos(phi), np.sin(phi), np.zeros(3)], axis=1)
     weight = ((u - 0.125) * 4)[:, None]
     expected = 2.0 * decode_srgb((1 - weight) * srgb.image[0, 0] + weight * srgb.image[0, 1])
     np.testing.assert_allclose(world_radiance(srgb, directions), expected, rtol=1e-5)
@@ -187,34 +188,6 @@ def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
     loaded = Scene.load(old)
     assert loaded.textures.srgb.tolist() == [0] and loaded.world.image_srgb is False
     np.testing.assert_array_equal(loaded.textures.texels, scene.textures.texels)
-
-
-@pytest.mark.parametrize("shape", ["random", "spike", "flat_ends", "rows_end_to_end"])
-def test_inverse_cdf_answers_exactly_as_searchsorted(shape):
-    """The guide table must give searchsorted(cdf, x, "right") - 1 for every key: on a random CDF, on one
-    whose mass is one spike among 2,000 near-empty cells (cells of the guide spanning many entries), on one
-    with runs of equal entries, and on rows' CDFs laid end to end over [0, rows) as the environment sampler
-    keeps them; keys at, just below and just above every entry, and outside the range."""
-    rng = np.random.default_rng(11)
-    low, high = 0.0, 1.0
-    if shape == "random":
-        cdf = np.concatenate([[0.0], np.cumsum(rng.random(300))])
-    elif shape == "spike":
-        cdf = np.concatenate([[0.0], np.cumsum(np.r_[np.full(1000, 1e-9), [1.0], np.full(1000, 1e-9)])])
-    elif shape == "flat_ends":
-        cdf = np.concatenate([[0.0] * 5, np.cumsum(rng.random(50)), [0.0] * 5])
-        cdf[-5:] = cdf[-6]
-    else:
-        rows = np.cumsum(rng.random((6, 9)) ** 4, axis=1)
-        rows = np.concatenate([np.zeros((6, 1)), rows / rows[:, -1:]], axis=1)
-        cdf = (rows + np.arange(6)[:, None]).ravel()
-        high = 6.0
-    if shape != "rows_end_to_end":
-        cdf = cdf / cdf[-1]
-    inverse = InverseCdf(cdf, low, high)
-    keys = np.concatenate([low + (high - low) * rng.random(20000), cdf, np.nextafter(cdf, -np.inf),
-                           np.nextafter(cdf, np.inf), [low - 0.5, high, high + 0.5]])
-    np.testing.assert_array_equal(inverse(keys), np.searchsorted(cdf, keys, side="right") - 1)
 
 
 def test_directions_drawn_from_the_world_image_keep_their_image_coordinates():

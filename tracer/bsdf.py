@@ -1,0 +1,251 @@
+"""The surfaces' response: a hit's lobes from its surface row, the GGX highlight, glossy and rough-glass
+sampling, and Cycles' closure selection on layered surfaces.
+
+A hit's response is the sum of these lobes (tracer.scene.Materials): emission, Lambert diffuse, the
+Principled dielectric layer (coat: Fresnel at coat_ior, tinted; what it reflects the diffuse base does not
+get), metal (Schlick with F0 = metal_color), the plain mirror (Glossy BSDF), and glass (the dielectric
+Fresnel split into reflection and refraction, tinted). At roughness above Cycles' sharp limit the
+specular lobes are GGX, with the light single scattering loses between microfacets put back
+(multiscatter_factor, Cycles' multiscatter GGX).
+"""
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from . import optics, surface as columns, vector
+from .jit import device, kernel
+from .scene import TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION
+from .textures import texture_lookup
+
+# Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
+SHARP_ALPHA2 = 5e-7
+# Columns of MaterialTable.lobe_tables.
+LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
+
+MaterialTable = namedtuple("MaterialTable", "surface texture texture_mask lobe_grid lobe_tables energy_average "
+                                            "coat_average_fresnel area_pdf radiance emission_texture")
+MaterialTable.__doc__ = """Per material (M rows), what the kernels read: surface (M, SURFACE_WIDTH) float32 its
+constant surface row (tracer.surface); texture, texture_mask (M,) its texture and the TEX_* colours it
+multiplies; on the cos_o grid lobe_grid (K,) float64, lobe_tables (M, K, 3) float32 (its rough layer's
+directional albedo with its Fresnel, E(cos_o) of its GGX lobe with F = 1, Schlick's edge term E5), with
+energy_average (M,) E_avg and coat_average_fresnel (M, 3) the layer's F_avg x Specular Tint; as an emitter,
+area_pdf (M,) the area density points are drawn on it with (0 where it does not emit), radiance (M, 3)
+what it emits (x alpha), emission_texture (M,) the texture on its emission or -1."""
+
+Closure = namedtuple("Closure", "diffuse reflectance rough alpha coat coat_boost metal_boost metal_albedo "
+                                "glass_fresnel eta glass_tint")
+Closure.__doc__ = """A hit's lobes towards its viewer: diffuse albedo (x alpha, less what the layer reflects) and
+the specular reflectance of all lobes together (x alpha) as 3-tuples; rough: GGX, not a mirror; alpha =
+roughness^2; coat the layer's reflectance (its albedo when rough); coat_boost, metal_boost the multiple
+scattering factors; metal_albedo a rough metal's single-scattering albedo; for glass its Fresnel per channel,
+relative IOR per channel (inverted on the way out) and tint (transmission weight x colour)."""
+
+
+@device
+def texture_at(textures, geometry, texture, tri, w0, w1, w2):
+    """RGBA of texture `texture` at the point of triangle tri with barycentric weights w0, w1, w2: its UVs
+    and Generated coordinates interpolated (zeros where the mesh has none)."""
+    uv = (0.0, 0.0)
+    if len(geometry.uvs):
+        uvs = geometry.uvs
+        uv = (w0 * uvs[tri, 0, 0] + w1 * uvs[tri, 1, 0] + w2 * uvs[tri, 2, 0],
+              w0 * uvs[tri, 0, 1] + w1 * uvs[tri, 1, 1] + w2 * uvs[tri, 2, 1])
+    generated = (0.0, 0.0, 0.0)
+    if len(geometry.generated):
+        g = geometry.generated
+        generated = (w0 * g[tri, 0, 0] + w1 * g[tri, 1, 0] + w2 * g[tri, 2, 0],
+                     w0 * g[tri, 0, 1] + w1 * g[tri, 1, 1] + w2 * g[tri, 2, 1],
+                     w0 * g[tri, 0, 2] + w1 * g[tri, 1, 2] + w2 * g[tri, 2, 2])
+    return texture_lookup(textures, texture, uv, generated)
+
+
+@kernel
+def surface_rows(materials, textures, geometry, hits, count, out):
+    """Each hit's surface row (out[j], tracer.surface's columns): its material's constants, with the
+    colours its texture multiplies looked up at the hit."""
+    width = out.shape[1]
+    for j in range(count):
+        m = hits.material[j]
+        for c in range(width):
+            out[j, c] = materials.surface[m, c]
+        texture = materials.texture[m]
+        if texture < 0:
+            continue
+        w = hits.weights
+        rgba = texture_at(textures, geometry, texture, hits.triangle[j], float(w[j, 0]), float(w[j, 1]),
+                          float(w[j, 2]))
+        mask = materials.texture_mask[m]
+        for bit, column in ((TEX_DIFFUSE, columns.DIFFUSE), (TEX_METAL, columns.METAL),
+                            (TEX_MIRROR, columns.MIRROR), (TEX_TRANSMISSION, columns.TRANSMISSION_COLOR),
+                            (TEX_EMISSION, columns.EMISSION)):
+            if mask & bit:
+                for c in range(3):
+                    out[j, column + c] *= rgba[c]
+
+
+@device
+def color(row, column):
+    """Three columns of a surface row from `column` on, as a 3-tuple."""
+    return float(row[column]), float(row[column + 1]), float(row[column + 2])
+
+
+@device
+def _table_at(materials, m, cos):
+    """Material m's lobe table row at cos (linear between the grid's points): (layer, energy, edge)."""
+    grid = materials.lobe_grid
+    last = len(grid) - 1
+    cos = min(max(cos, grid[0]), 1.0)
+    cell = min(max(np.int64(cos * last), 0), last - 1)
+    # the grid is uniform except its first point (1e-4): step back where cos lies below the cell
+    while cell > 0 and grid[cell] > cos:
+        cell -= 1
+    fraction = (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+    table = materials.lobe_tables
+    return (table[m, cell, 0] * (1.0 - fraction) + table[m, cell + 1, 0] * fraction,
+            table[m, cell, 1] * (1.0 - fraction) + table[m, cell + 1, 1] * fraction,
+            table[m, cell, 2] * (1.0 - fraction) + table[m, cell + 1, 2] * fraction)
+
+
+@device
+def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
+    """The Closure of a hit on material m with surface row `row`, seen at cos_o from the front or back."""
+    alpha_coverage = row[columns.ALPHA]
+    reflectance = color(row, columns.MIRROR)
+    alpha = float(row[columns.ROUGHNESS]) ** 2
+    rough = alpha * alpha > SHARP_ALPHA2
+    coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
+    one = (1.0, 1.0, 1.0)
+    coat_boost, metal_boost, metal_albedo = one, one, (0.0, 0.0, 0.0)
+    layer_albedo = 0.0
+    lobed = rough and rough_lobes and (coat_weight > 0.0 or metal_weight > 0.0)
+    if lobed:
+        layer_albedo, energy, edge = _table_at(materials, m, cos_o)
+        average = float(materials.energy_average[m])
+        fresnel_average = materials.coat_average_fresnel[m]
+        coat_boost = (optics.multiscatter(energy, average, fresnel_average[0]),
+                      optics.multiscatter(energy, average, fresnel_average[1]),
+                      optics.multiscatter(energy, average, fresnel_average[2]))
+        # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
+        f0 = color(row, columns.METAL)
+        f0 = (min(max(f0[0], 0.0), 1.0), min(max(f0[1], 0.0), 1.0), min(max(f0[2], 0.0), 1.0))
+        metal_boost = (optics.multiscatter(energy, average, f0[0] + (1.0 - f0[0]) / 21.0),
+                       optics.multiscatter(energy, average, f0[1] + (1.0 - f0[1]) / 21.0),
+                       optics.multiscatter(energy, average, f0[2] + (1.0 - f0[2]) / 21.0))
+        metal_albedo = (f0[0] * energy + (1.0 - f0[0]) * edge, f0[1] * energy + (1.0 - f0[1]) * edge,
+                        f0[2] * energy + (1.0 - f0[2]) * edge)
+    coat = 0.0
+    if coat_weight > 0.0:
+        # a rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse base
+        # below gets the rest (Cycles' Principled layering)
+        coat = coat_weight * (layer_albedo if lobed else optics.fresnel(cos_o, row[columns.COAT_IOR], schlick))
+        reflectance = vector.add(reflectance, vector.mul(vector.scale(color(row, columns.SPECULAR), coat),
+                                                         coat_boost))
+    # what the dielectric layer takes from the base: its albedo, multiple scattering included
+    layer = coat * vector.max3(coat_boost)
+    if metal_weight > 0.0:
+        # sharp: Schlick's F(cos_o); rough: the lobe's albedo (as the layer's), multiple scattering included
+        if lobed:
+            metal_fresnel = vector.mul(metal_albedo, metal_boost)
+        else:
+            metal_fresnel = optics.fresnel_schlick3(cos_o, color(row, columns.METAL))
+        reflectance = vector.madd(reflectance, metal_fresnel, metal_weight)
+    glass_fresnel, eta, glass_tint = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    transmission = float(row[columns.TRANSMISSION])
+    if transmission > 0.0:
+        # entering or leaving is the side of the face the ray arrives on; eta inverts on the way out
+        ior = color(row, columns.IOR)
+        eta = ior if front else (1.0 / ior[0], 1.0 / ior[1], 1.0 / ior[2])
+        # the Refraction BSDF has no reflection lobe and refracts everything (glass_reflection 0)
+        share = float(row[columns.GLASS_REFLECTION])
+        f = optics.fresnel(cos_o, eta[0], schlick) * share
+        glass_fresnel = (f, f, f)
+        if eta[1] != eta[0] or eta[2] != eta[0]:
+            glass_fresnel = (f, optics.fresnel(cos_o, eta[1], schlick) * share,
+                             optics.fresnel(cos_o, eta[2], schlick) * share)
+        glass_tint = vector.scale(color(row, columns.TRANSMISSION_COLOR), transmission)
+        reflectance = vector.add(reflectance, vector.mul(glass_tint, glass_fresnel))
+    # alpha < 1 lets the rest through; every lobe keeps only alpha of the light
+    reflectance = vector.scale(reflectance, alpha_coverage)
+    diffuse = vector.scale(color(row, columns.DIFFUSE), alpha_coverage * max(1.0 - layer, 0.0))
+    return Closure(diffuse, reflectance, rough, alpha, coat, coat_boost, metal_boost, metal_albedo, glass_fresnel,
+                   eta, glass_tint)
+
+
+@device
+def ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
+    """GGX D * G2 / (4 cos_i cos_o) with the height-correlated Smith G2 (Cycles')."""
+    a2 = alpha * alpha
+    return (optics.ggx_distribution(cos_n_h, a2) * optics.ggx_masking_shadowing(cos_n_i, cos_n_o, a2)
+            / (4.0 * cos_n_i * cos_n_o))
+
+
+@device
+def drawn_pdf(cos_n_h, cos_o_h, a2):
+    """Solid-angle pdf of a glossy ray's direction drawn by D(h) cos(n, h) (sample_ggx_normal) and
+    reflected: D cos(n, h) / (4 |wo.h|)."""
+    return optics.ggx_distribution(cos_n_h, a2) * cos_n_h / (4.0 * cos_o_h)
+
+
+@device
+def sample_ggx_normal(normal, alpha, u, v):
+    """A microfacet normal drawn with density D(h) cos(theta_h) around a unit normal."""
+    tan2 = alpha * alpha * u / max(1.0 - u, 1e-7)
+    cos_theta = 1.0 / math.sqrt(1.0 + tan2)
+    sin_theta = math.sqrt(max(1.0 - cos_theta * cos_theta, 0.0))
+    cos_phi, sin_phi = vector.turn(v)
+    return vector.to_world(normal, sin_theta * cos_phi, sin_theta * sin_phi, cos_theta)
+
+
+@device
+def highlight(row, lobes, direction, wo, shading, cos_o, cos_s, front, schlick):
+    """GGX highlight (3-tuple) of a hit's rough specular lobes towards a light direction (cos_s: with the
+    smooth normal)."""
+    half = vector.normalize(vector.add(direction, wo))
+    cos_h = min(max(vector.dot(shading, half), 0.0), 1.0)
+    cos_lh = min(max(vector.dot(direction, half), 0.0), 1.0)
+    # each lobe's Fresnel at the half vector, multiple scattering put back (boost 1 on lobes without it)
+    fresnel = color(row, columns.MIRROR)
+    coat_weight = float(row[columns.COAT_WEIGHT])
+    if coat_weight > 0.0:
+        coat = coat_weight * optics.fresnel(cos_lh, row[columns.COAT_IOR], schlick)
+        fresnel = vector.add(fresnel, vector.mul(vector.scale(color(row, columns.SPECULAR), coat), lobes.coat_boost))
+    metal_weight = float(row[columns.METAL_WEIGHT])
+    if metal_weight > 0.0:
+        metal = vector.scale(optics.fresnel_schlick3(cos_lh, color(row, columns.METAL)), metal_weight)
+        fresnel = vector.add(fresnel, vector.mul(metal, lobes.metal_boost))
+    glass = float(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
+    if glass > 0.0:
+        ior = float(row[columns.IOR])
+        glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick)
+        fresnel = vector.madd(fresnel, color(row, columns.TRANSMISSION_COLOR), glass)
+    lobe = ggx(cos_h, max(cos_s, 1e-6), max(cos_o, 1e-6), max(lobes.alpha, 1e-4))
+    return vector.scale(fresnel, row[columns.ALPHA] * lobe)
+
+
+@device
+def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2, share):
+    """What Cycles' one-closure-per-bounce sampling with Diffuse Bounces 0 leaves of the light that a glossy
+    ray of a diffuse-and-glossy surface (a Principled base under a rough specular layer) brings from other
+    surfaces. At such a hit Cycles picks the glossy closure with probability p_g (its share of the closures'
+    albedo) or the diffuse one, draws the bounce from the picked closure and weighs it by both BSDFs over
+    p_g pdf_g + p_d pdf_d; the diffuse-picked paths then stop at the bounce limit. In expectation the glossy
+    ray's light from surfaces comes in weighted by w_g = p_g pdf_g / (p_g pdf_g + p_d pdf_d), and the diffuse
+    BSDF adds f_d cos w_g along it (the floor next to an object takes its colour), with Cycles' pdfs (pdf_g
+    of its visible-normal sampling). Whitted's glossy rays are drawn by D(h) cos(h) instead, so that part is
+    divided by that pdf (drawn). The world and emitters the ray reaches directly are Cycles' direct light,
+    uncut (the ray's escape weight).
+
+    diffuse, reflectance: the hit's albedos (x alpha); throughput: the hit's; the ray's cos_i, cos_h,
+    cos_o, alpha^2 and share (1 / rays per hit). Returns (applies, w_g, the diffuse part (3-tuple)).
+    """
+    albedo_d, albedo_g = vector.mean3(diffuse), vector.mean3(reflectance)
+    if not (albedo_d > 0.0 and albedo_g > 0.0):
+        return False, 1.0, (0.0, 0.0, 0.0)
+    p_g = albedo_g / (albedo_g + albedo_d)
+    # Cycles' visible-normal pdf of the reflected direction, D(h) G1(wo) / (4 cos_o)
+    pdf_g = optics.ggx_distribution(cos_h, a2) / (1.0 + optics.ggx_lambda(cos_o, a2)) / (4.0 * cos_o)
+    pdf_d = cos_i / math.pi
+    factor = p_g * pdf_g / max(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
+    bleed = vector.scale(vector.mul(diffuse, throughput), pdf_d * factor / max(drawn, 1e-30) * share)
+    return True, factor, bleed

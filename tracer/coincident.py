@@ -1,0 +1,168 @@
+"""Glass standing on an opaque surface: the opaque surface wins where the two coincide, as in Cycles.
+
+Embree picks either of two coincident faces; a ray inside the glass that got the glass's bottom face would
+refract out past the table (or reflect) and see what lies under it. Cycles shows the table there: its ray
+leaves the glass onto the table at t ~ 0. So the opaque triangles that come within a few ray offsets of a
+glass triangle get a second, small BVH (Embree cannot leave one face out of a query), and glass hits are
+probed in it over a few ray offsets around the hit.
+"""
+import numpy as np
+
+from . import optics
+from .accel import Accelerator
+from .optics import scale_rows
+
+
+def opaque_near_glass(mesh, transmissive, offset_scene, offset_relative):
+    """(triangle ids (k,) int32, their Accelerator) of the opaque triangles near glass ones, or (None, None).
+
+    transmissive (M,) bool: which materials are glass."""
+    if not mesh.triangle_count:
+        return None, None
+    glass_triangles = transmissive[mesh.material_index]
+    if not glass_triangles.any() or glass_triangles.all():
+        return None, None
+    glass, opaque = np.flatnonzero(glass_triangles), np.flatnonzero(~glass_triangles)
+    glass_union = _vertex_bounds(mesh, glass)
+    margin = np.float32(4 * (offset_scene + offset_relative * float(np.abs(glass_union).max())))
+    # Only triangles near the other side's common bounds need their own bounds (per-vertex outcodes cut
+    # the rest): a million-triangle glass on a small floor keeps the few glass triangles at the floor.
+    opaque = opaque[_not_outside(mesh, opaque, glass_union[0] - margin, glass_union[1] + margin)]
+    ids = np.zeros(0, np.int32)
+    if len(opaque):
+        opaque_low, opaque_high = _triangle_bounds(mesh, opaque)
+        glass = glass[_not_outside(mesh, glass, opaque_low.min(axis=0) - margin, opaque_high.max(axis=0) + margin)]
+        glass_low, glass_high = _triangle_bounds(mesh, glass)
+        near = _boxes_touching((opaque_low, opaque_high), (glass_low - margin, glass_high + margin))
+        ids = opaque[near].astype(np.int32)
+    if not len(ids):
+        return None, None
+    return ids, Accelerator(_TriangleSet(mesh.vertices, mesh.triangles[ids]))
+
+
+def _vertex_bounds(mesh, rows):
+    """(2, 3) float32: the common bounds (low, high) of triangles `rows` of mesh, from the vertices they use."""
+    used = np.zeros(len(mesh.vertices), bool)
+    used[mesh.triangles[rows].ravel()] = True
+    points = mesh.vertices[used]
+    return np.stack([points.min(axis=0), points.max(axis=0)])
+
+
+def _not_outside(mesh, rows, low, high):
+    """(len(rows),) bool: triangles `rows` not wholly on the far side of one face of the box (low, high),
+    by Cohen-Sutherland outcodes of the vertices (a triangle whose three corners share an outside bit
+    cannot touch the box; the others might)."""
+    vertices = mesh.vertices
+    code = np.zeros(len(vertices), np.uint8)
+    for axis in range(3):
+        code |= (vertices[:, axis] < low[axis]).astype(np.uint8) << np.uint8(2 * axis)
+        code |= (vertices[:, axis] > high[axis]).astype(np.uint8) << np.uint8(2 * axis + 1)
+    corners = mesh.triangles[rows]
+    return (np.take(code, corners[:, 0]) & np.take(code, corners[:, 1]) & np.take(code, corners[:, 2])) == 0
+
+
+def _triangle_bounds(mesh, rows, chunk=1 << 18):
+    """Axis-aligned bounds (low (n, 3), high (n, 3)) of triangles `rows` of mesh."""
+    low, high = np.empty((len(rows), 3), np.float32), np.empty((len(rows), 3), np.float32)
+    for start in range(0, len(rows), chunk):
+        corners = mesh.vertices[mesh.triangles[rows[start:start + chunk]]]
+        low[start:start + chunk], high[start:start + chunk] = corners.min(axis=1), corners.max(axis=1)
+    return low, high
+
+
+def _boxes_touching(boxes, targets, max_big=256):
+    """(n,) bool: which of boxes (low, high) (n, 3) overlap at least one of targets (low, high) (m, 3).
+
+    Conservative and vectorised. Each side is first cut down to what overlaps the other's common bounds
+    (a million-triangle glass standing on a two-triangle floor leaves only the glass triangles near the
+    floor: the grid of the full sets took 1.4 s and 270 MB there); then targets and boxes no wider than
+    two cells of a grid sized by the targets are matched through the cells they cover (8 per box at
+    most), wider ones against every box (up to max_big of them) or, beyond that and for wide boxes,
+    against the targets' common bounds.
+    """
+    low, high = boxes
+    target_low, target_high = targets
+    near = np.zeros(len(low), bool)
+    if not len(low) or not len(target_low):
+        return near
+    candidates = np.flatnonzero(np.all((low <= target_high.max(axis=0)) & (high >= target_low.min(axis=0)), axis=1))
+    if not len(candidates):
+        return near
+    candidate_low, candidate_high = low[candidates].min(axis=0), high[candidates].max(axis=0)
+    kept = np.flatnonzero(np.all((target_low <= candidate_high) & (target_high >= candidate_low), axis=1))
+    if len(kept):
+        near[candidates] = _boxes_touching_grid((low[candidates], high[candidates]),
+                                                (target_low[kept], target_high[kept]), max_big)
+    return near
+
+
+def _boxes_touching_grid(boxes, targets, max_big):
+    """_boxes_touching after the cut: the grid match."""
+    low, high = boxes
+    target_low, target_high = targets
+    union_low, union_high = target_low.min(axis=0), target_high.max(axis=0)
+    in_union = np.all((low <= union_high) & (high >= union_low), axis=1)
+    size = float(np.median((target_high - target_low).max(axis=1)))
+    cell = max(2.0 * size, float((union_high - union_low).max()) / 2 ** 20, 1e-30)
+
+    def cells(lo, hi):
+        first = np.floor((lo - union_low) / cell).astype(np.int64)
+        last = np.floor((hi - union_low) / cell).astype(np.int64)
+        return first, last, np.all(last - first <= 1, axis=1)
+
+    def keys(first, last):
+        """The up to 8 cells (as int64 keys) of boxes spanning at most 2 cells per axis: (8, n)."""
+        ends = (first, last)
+        out = []
+        for corner in range(8):
+            ix, iy, iz = (np.clip(ends[(corner >> axis) & 1][:, axis], -1, (1 << 21) - 2) + 1 for axis in range(3))
+            out.append(ix | (iy << 21) | (iz << 42))
+        return np.stack(out)
+
+    t_first, t_last, t_small = cells(target_low, target_high)
+    near = np.zeros(len(low), bool)
+    big_targets = np.flatnonzero(~t_small)
+    if len(big_targets) > max_big:
+        return in_union
+    for target in big_targets:
+        near |= np.all((low <= target_high[target]) & (high >= target_low[target]), axis=1)
+    b_first, b_last, b_small = cells(low, high)
+    target_keys = np.unique(keys(t_first[t_small], t_last[t_small]))
+    small = np.flatnonzero(b_small & in_union)
+    near[small] |= np.isin(keys(b_first[small], b_last[small]), target_keys).any(axis=0)
+    near[~b_small & in_union] = True
+    return near
+
+
+class _TriangleSet:
+    """The part of a Mesh an Accelerator reads."""
+
+    def __init__(self, vertices, triangles):
+        self.vertices, self.triangles = vertices, triangles
+
+
+def prefer_opaque(ids, probe, transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t,
+                  u, v, raw_normal):
+    """Where a ray (origin, direction (n, 3)) hit glass with an opaque surface coincident with it, the opaque
+    surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe:
+    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials. Probes over a
+    few ray offsets around the hit, never behind the origin."""
+    rows = np.flatnonzero(triangle >= 0)
+    rows = rows[transmissive_triangle[np.take(triangle, rows)]]
+    if not len(rows):
+        return
+    direction, origin = np.take(direction, rows, axis=0), np.take(origin, rows, axis=0)
+    distance = t[rows]
+    point = origin + scale_rows(direction, distance)
+    offset = offset_scene + offset_relative * np.abs(point).max(axis=1)
+    cos = np.abs(optics.dot(direction, optics.normalize(np.take(raw_normal, rows, axis=0))))
+    reach = 2 * offset / np.maximum(cos, np.float32(0.05))
+    first = np.maximum(distance - reach, 0)
+    start = origin + scale_rows(direction, first)
+    found, found_t, found_u, found_v, found_normal = probe.intersect(start, direction,
+                                                                     (distance + reach - first).astype(np.float32))
+    hit = np.flatnonzero(found >= 0)
+    rows = rows[hit]
+    triangle[rows] = ids[found[hit]]
+    t[rows] = first[hit] + found_t[hit]
+    u[rows], v[rows], raw_normal[rows] = found_u[hit], found_v[hit], found_normal[hit]

@@ -1,0 +1,96 @@
+"""How the tracer's kernels are compiled and cached: the one place that configures numba.
+
+Every per-ray, per-hit and per-sample loop of the tracer is a `@kernel` function: compiled by numba to
+machine code on its first call, with the GIL released (the tile threads run kernels at the same time) and
+cached on disk, so the compile happens once per install. No numba threading layer is used (see FACTS.md:
+none is safe inside every Blender); the tile threads are the parallelism.
+
+error_model="numpy": a float division by zero gives inf / nan as numpy does, instead of raising (the
+Python model also adds a test to every division).
+
+_nrt=False: without numba's runtime, arrays passed between compiled functions carry no reference counts.
+With it, every call of a function that takes arrays (or tuples of them: the tables and queues) increments
+and decrements each array's count atomically, which LLVM does not remove across calls it does not inline:
+measured here, 58 ns per call of a world lookup taking a 6-array table, 9 ns without. The price: kernels
+cannot allocate arrays; every array is made by the caller (numpy) and passed in.
+"""
+import hashlib
+import os
+import re
+
+import numba
+from numba.core import caching
+
+kernel = numba.njit(nogil=True, cache=True, error_model="numpy", _nrt=False)
+
+# What kernels call per ray or per hit: inlined into the caller by LLVM (its alwaysinline attribute).
+# A call that is not inlined passes each array of its tables and queues as its 7 to 9 fields, by value:
+# measured, a light lookup taking the 15-array light table cost 53 ns called and 9 ns inlined.
+device = numba.njit(nogil=True, cache=True, error_model="numpy", _nrt=False, forceinline=True)
+
+
+# -- the cache ----------------------------------------------------------------------------------------------
+# numba's own cache is keyed per source file by its time stamp, and a kernel's entry holds the functions it
+# inlined from other files: edit one of those and the stale kernel would still load. Its entries also name
+# the tables' namedtuple classes by module path, which differs between the add-on inside Blender
+# (bl_ext.user_default.whitted.tracer) and `python -m tracer` in the same folder: one could not read the
+# other's entries (an import error, not a cache miss). So the tracer's kernels are cached under their own
+# locator: one stamp for all the tracer's sources, one folder per package name.
+
+TRACER_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
+def _source_stamp():
+    digest = hashlib.sha1()
+    for name in sorted(os.listdir(TRACER_DIR)):
+        if name.endswith(".py"):
+            with open(os.path.join(TRACER_DIR, name), "rb") as source:
+                digest.update(name.encode() + b"\0" + source.read())
+    return digest.hexdigest()
+
+
+SOURCE_STAMP = _source_stamp()
+CACHE_FOLDER = "numba-" + re.sub(r"[^A-Za-z0-9]+", "_", __package__ or "tracer")
+
+
+def cache_folders():
+    """Where the kernels are cached, in order of preference: next to the sources, else the user's cache."""
+    from numba.misc.appdirs import AppDirs
+    user = AppDirs(appname="whitted", appauthor=False).user_cache_dir
+    return [os.path.join(TRACER_DIR, "__pycache__", CACHE_FOLDER),
+            os.path.join(user, hashlib.sha1(TRACER_DIR.encode()).hexdigest()[:16], CACHE_FOLDER)]
+
+
+class TracerCacheLocator(caching._CacheLocator):
+    """numba cache locator for the functions of this folder's modules only (see above)."""
+
+    def __init__(self, py_func, folder):
+        self._lineno = py_func.__code__.co_firstlineno
+        self._cache_path = folder
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        return SOURCE_STAMP
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if os.path.dirname(os.path.abspath(py_file)) != TRACER_DIR:
+            return None
+        for folder in cache_folders():
+            locator = cls(py_func, folder)
+            try:
+                locator.ensure_cache_path()
+            except OSError:
+                continue          # not writable: the next one
+            return locator
+        return None
+
+
+_IMPL = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+if not any(getattr(locator, "__module__", None) == __name__ for locator in _IMPL._locator_classes):
+    _IMPL._locator_classes.insert(0, TracerCacheLocator)

@@ -1,0 +1,106 @@
+"""The work queues between Embree's queries: rays to intersect, shadow rays to test, emitter probes.
+
+Each queue is a namedtuple of arrays, structure of arrays; kernels append to a queue through a cursor
+(the next free row) and the integrator hands the filled rows to Embree.
+"""
+from collections import namedtuple
+
+import numpy as np
+
+from . import vector
+from .jit import device
+
+RayQueue = namedtuple("RayQueue", "origin direction tmax throughput escape sampled sample depth camera cover key "
+                                  "group stratum")
+RayQueue.__doc__ = """Rays to intersect: origin, direction (n, 3) float32 (unit), tmax (n,) float32;
+throughput (n, 3) float32 (from the ray to its camera sample); escape (n, 3) float32, the weight of the light
+the ray itself finds (the world where it escapes, the emission of what it hits): the throughput, except on
+glossy rays of diffuse-and-glossy surfaces, whose light from other surfaces Cycles cuts (bsdf.closure_cut);
+sampled (n,) float32: for glossy rays their count per hit x the pdf they were drawn with (for the multiple
+importance sampling of the emitters they find), else 0; sample (n,) int32 the camera sample (row of the
+film); depth (n,) int32 specular bounces so far; camera (n,) bool reached straight from the camera (alpha
+pass-through only); cover (n,) float32 the share of the sample's coverage carried; key (n,) uint32 the ray's
+random key, group (n,) uint32 the key shared by the pixel's samples on the same path, stratum (n,) int32
+which of the pixel's camera samples the ray serves (sampling.py)."""
+
+ShadowQueue = namedtuple("ShadowQueue", "origin direction tmax light sample")
+ShadowQueue.__doc__ = """Shadow rays: origin, direction (n, 3) float32, tmax (n,) float32, light (n, 3) float32
+what reaches the camera sample (n,) int32 if nothing blocks the ray."""
+
+ProbeQueue = namedtuple("ProbeQueue", "origin direction weight cos_s sample")
+ProbeQueue.__doc__ = """Rays of a diffuse lobe that look for emitters (traced to their closest hit): origin,
+direction (n, 3) float32, weight (n, 3) float32 (throughput x albedo / rays per hit), cos_s (n,) float32 with
+the smooth normal, sample (n,) int32."""
+
+
+def ray_queue(count):
+    return RayQueue(np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
+                    np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
+                    np.empty(count, np.int32), np.empty(count, np.int32), np.empty(count, np.bool_),
+                    np.empty(count, np.float32), np.empty(count, np.uint32), np.empty(count, np.uint32),
+                    np.empty(count, np.int32))
+
+
+def shadow_queue(count):
+    return ShadowQueue(np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
+                       np.empty((count, 3), np.float32), np.empty(count, np.int32))
+
+
+def probe_queue(count):
+    return ProbeQueue(np.empty((count, 3), np.float32), np.empty((count, 3), np.float32),
+                      np.empty((count, 3), np.float32), np.empty(count, np.float32), np.empty(count, np.int32))
+
+
+def head(queue, count):
+    """The first `count` rows of a queue (views)."""
+    return type(queue)(*(field[:count] for field in queue))
+
+
+def concatenate(queues):
+    """One RayQueue of the rows of several (copies); None when they hold no rows."""
+    queues = [queue for queue in queues if len(queue.sample)]
+    if not queues:
+        return None
+    if len(queues) == 1:
+        return queues[0]
+    return RayQueue(*(np.concatenate(fields) for fields in zip(*queues)))
+
+
+def copy(queue):
+    return type(queue)(*(field.copy() for field in queue))
+
+
+@device
+def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, depth, camera, cover, key, group,
+             stratum):
+    vector.store(queue.origin, k, origin)
+    vector.store(queue.direction, k, direction)
+    queue.tmax[k] = np.inf
+    vector.store(queue.throughput, k, throughput)
+    vector.store(queue.escape, k, escape)
+    queue.sampled[k] = sampled
+    queue.sample[k] = sample
+    queue.depth[k] = depth
+    queue.camera[k] = camera
+    queue.cover[k] = cover
+    queue.key[k] = key
+    queue.group[k] = group
+    queue.stratum[k] = stratum
+
+
+@device
+def push_shadow(queue, k, origin, direction, tmax, light, sample):
+    vector.store(queue.origin, k, origin)
+    vector.store(queue.direction, k, direction)
+    queue.tmax[k] = tmax
+    vector.store(queue.light, k, light)
+    queue.sample[k] = sample
+
+
+@device
+def push_probe(queue, k, origin, direction, weight, cos_s, sample):
+    vector.store(queue.origin, k, origin)
+    vector.store(queue.direction, k, direction)
+    vector.store(queue.weight, k, weight)
+    queue.cos_s[k] = cos_s
+    queue.sample[k] = sample

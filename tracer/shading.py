@@ -1,0 +1,471 @@
+"""Shading a bounce: what each hit adds to its camera sample, and the rays it sends on.
+
+For every hit of a batch (hits.py's geometry, bsdf.py's surface row and lobes), one kernel pass: its
+emission and (classic) ambient light go to the film at once; its light from lamps, from emissive triangles
+and from the world becomes shadow rays (ShadowQueue) whose light reaches the film where Embree finds them
+unblocked; its diffuse lobe's rays that look for emitters become probes (ProbeQueue); its reflection,
+glossy, refraction and pass-through rays become the next bounce (RayQueue). The integrator traces the
+queues between kernels.
+"""
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from . import bsdf, hits as hit_geometry, optics, queues, sampling, surface as columns, vector
+from .bsdf import color
+from .jit import device, kernel
+from .lights import emitter_point, illuminate
+from .textures import texture_lookup, world_map_uv, world_pdf, world_radiance1, world_radiance_uv, world_sample
+
+SceneTables = namedtuple("SceneTables", "geometry materials textures lights emitters world")
+
+Strata = namedtuple("Strata", "light world world_deep world_image world_image_deep glossy glossy_deep")
+Strata.__doc__ = """The joint stratification tables (sampling.joint_tables) a pass uses, each (columns, rows,
+column table, row table) for its count of camera samples per pixel and points per sample: light (Light
+Samples^2: lamps, emitter points and emitter probes), world and world_image (the world rays by the cosine
+and by the image, at camera hits and below specular bounces), glossy (at camera hits and deeper)."""
+
+Params = namedtuple("Params", "offset_scene offset_relative schlick shadows env_sampling ambient has_emission "
+                              "has_emitters has_alpha rough_lobes cosine_rays min_contribution max_depth "
+                              "light_samples glossy_samples env_samples deep_env_samples image_world strata "
+                              "emission_mis closure_cut escape_uncut emitter_light")
+Params.__doc__ = """A pass's scalars: ray offsets; Fresnel (schlick), shadows; env_sampling (world light by rays,
+else the classic ambient term of colour ambient); which kinds of work the scene has; the tree's limits; the
+pass's budget per camera sample (Light Samples per axis, glossy rays at camera hits, world rays at camera
+hits and below specular bounces, image_world: half of them drawn from the world image; strata: camera
+samples per pixel stratified jointly); and switches of the estimators that tests turn to compare one
+technique against another: emission_mis (0 balance heuristic, 1 glossy rays alone, 2 emitter shadow rays
+alone), closure_cut, escape_uncut (the world and emitters seen by glossy rays keep the uncut weight),
+emitter_light (the emitters' shadow rays and probes)."""
+
+MIS_BALANCE, MIS_GLOSSY_ONLY, MIS_SHADOW_ONLY = 0, 1, 2
+
+
+@device
+def _add(film, sample, light):
+    film[sample, 0] += light[0]
+    film[sample, 1] += light[1]
+    film[sample, 2] += light[2]
+
+
+@device
+def _lift_above(direction, normal):
+    """A unit direction that lies below or on the plane of normal bent back above it."""
+    minimum = 0.01
+    below = vector.dot(direction, normal)
+    if below >= minimum:
+        return direction
+    return vector.normalize(vector.madd(direction, normal, minimum - below))
+
+
+@device
+def _cosine_direction(normal, u, v):
+    """A cosine-distributed unit direction about a unit normal."""
+    radius = math.sqrt(u)
+    cos_phi, sin_phi = vector.turn(v)
+    return vector.to_world(normal, radius * cos_phi, radius * sin_phi, math.sqrt(max(1.0 - u, 0.0)))
+
+
+@device
+def _point(table, group, stratum, purpose, key, k, strata):
+    columns_, rows_, column_table, row_table = table
+    u, v = sampling.joint_point(group, stratum, purpose, key, k, columns_, rows_, column_table, row_table, strata)
+    return float(u), float(v)
+
+
+@kernel
+def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, coverage, passes, depth_pass,
+          normal_pass, camera_position, forward, shadows, probes, spawned, cursor):
+    """Shade hits[0:count] of the rays rows[j] of `rays`, with their surface rows `surfaces`.
+
+    Adds emission and ambient light to film (samples, 3) and coverage to coverage (samples,), records the
+    first hit's depth and normal (passes), and appends shadow rays, emitter probes and the next bounce's
+    rays to the queues at cursor[0], cursor[1], cursor[2] (the integrator sizes the queues for the most a
+    hit can add).
+    """
+    materials, lights, emitters, geometry = scene.materials, scene.lights, scene.emitters, scene.geometry
+    per_light = params.light_samples * params.light_samples
+    schlick = params.schlick
+    for j in range(count):
+        r = rows[j]
+        m = hits.material[j]
+        row = surfaces[j]
+        position = vector.load(hits.position, j)
+        geometric = vector.load(hits.geometric, j)
+        shading = vector.load(hits.shading, j)
+        smooth = vector.load(hits.smooth, j)
+        cos_o = float(hits.cos_o[j])
+        front = hits.front[j]
+        offset = float(hits.offset[j])
+        tri = hits.triangle[j]
+        direction = vector.load(rays.direction, r)
+        wo = vector.neg(direction)
+        throughput = vector.load(rays.throughput, r)
+        sample, depth, key, group, stratum = rays.sample[r], rays.depth[r], rays.key[r], rays.group[r], rays.stratum[r]
+        alpha = float(row[columns.ALPHA])
+        lobes = bsdf.closure(materials, row, m, cos_o, front, schlick, params.rough_lobes)
+        diffuse, reflectance = lobes.diffuse, lobes.reflectance
+
+        if rays.camera[r]:
+            coverage[sample] += rays.cover[r] * alpha
+        if passes:
+            depth_pass[sample] = vector.dot(vector.sub(position, camera_position), forward)
+            vector.store(normal_pass, sample, shading)
+
+        lifted = vector.madd(position, geometric, offset)
+        curved = geometry.curved[tri]
+        patch = (0.0, 0.0, 0.0)
+        if curved:
+            patch = hit_geometry.smooth_offset(geometry, tri, front, hits.weights[j], position, geometric)
+        diffusing = vector.max3(diffuse) > 0.0
+        rough = lobes.rough and vector.max3(reflectance) > 0.0
+
+        if not params.env_sampling:
+            _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
+        if params.has_emission:
+            seen = vector.scale(vector.mul(color(row, columns.EMISSION), vector.load(rays.escape, r)), alpha)
+            drawn = float(rays.sampled[r])
+            if drawn > 0.0 and params.has_emitters and materials.area_pdf[m] > 0.0:
+                # multiple importance sampling against the emitter shadow rays of the hit the glossy ray left
+                # (the balance heuristic: n_g pdf_g / (n_g pdf_g + n_l pdf_l), pdf_l = area pdf x t^2 / cos_l)
+                to_hit = vector.sub(position, vector.load(rays.origin, r))
+                cos_l = abs(vector.dot(direction, geometric))
+                light_pdf = materials.area_pdf[m] * vector.dot(to_hit, to_hit) / max(cos_l, 1e-6)
+                mis_weight = drawn / (drawn + per_light * light_pdf)
+                if params.emission_mis == MIS_GLOSSY_ONLY:
+                    mis_weight = 1.0
+                elif params.emission_mis == MIS_SHADOW_ONLY:
+                    mis_weight = 0.0
+                seen = vector.scale(seen, mis_weight)
+            _add(film, sample, seen)
+
+        # -- lamps: Lambert and the GGX highlight, behind shadow rays (N x N for lights with a size) --------
+        if rough or diffusing:
+            for light in range(len(lights.kind)):
+                soft = lights.soft[light] and per_light * params.strata > 1
+                repeat = per_light if soft else 1
+                share = 1.0 / repeat
+                for k in range(repeat):
+                    u, v = 0.0, 0.0
+                    if soft:
+                        u, v = _point(strata.light, group, stratum, sampling.LIGHT + 16 * light, key, k,
+                                      params.strata)
+                    to_light, distance, irradiance = illuminate(lights, light, position, soft, u, v)
+                    # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
+                    # the smooth surface) decides what reaches it
+                    cos_s = vector.dot(smooth, to_light)
+                    if cos_s <= 0.0 or vector.max3(irradiance) <= 0.0:
+                        continue
+                    response = vector.scale(diffuse, 1.0 / math.pi)
+                    if rough:
+                        response = vector.add(response, bsdf.highlight(row, lobes, to_light, wo, shading, cos_o,
+                                                                       cos_s, front, schlick))
+                    light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance), cos_s * share)
+                    if not params.shadows:
+                        _add(film, sample, light_in)
+                        continue
+                    reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
+                    queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                        lifted, curved, patch, geometric, smooth, to_light), to_light, reach, light_in, sample)
+                    cursor[0] += 1
+
+        # -- emissive triangles: points drawn by power, and the diffuse lobe's probes ------------------------
+        glossy_emitters = rough and params.glossy_samples > 0
+        if params.has_emitters and params.emitter_light and (diffusing or glossy_emitters):
+            # the diffuse lobe's other half: cosine-distributed rays that find emitters (not behind alpha
+            # surfaces, where shadow rays alone serve), so that a large or close emitter is not left to
+            # points drawn by area
+            if params.cosine_rays and diffusing:
+                probe_weight = vector.scale(vector.mul(throughput, diffuse), 1.0 / per_light)
+                for k in range(per_light):
+                    u, v = _point(strata.light, group, stratum, sampling.EMITTER_COSINE, key, k, params.strata)
+                    toward = _cosine_direction(smooth, u, v)
+                    queues.push_probe(probes, cursor[1], hit_geometry.shadow_origin(
+                        lifted, curved, patch, geometric, smooth, toward), toward, probe_weight,
+                        vector.dot(smooth, toward), sample)
+                    cursor[1] += 1
+            glossy_count = params.glossy_samples if depth == 0 else min(params.glossy_samples, 1)
+            for k in range(per_light):
+                u, v = _point(strata.light, group, stratum, sampling.EMITTER, key, k, params.strata)
+                chosen, point, s, t = emitter_point(emitters, u, v)
+                to_point = vector.sub(point, position)
+                distance = vector.length(to_point)
+                toward = vector.scale(to_point, 1.0 / max(distance, 1e-30))
+                cos_s = vector.dot(smooth, toward)
+                cos_l = abs(vector.dot(vector.load(emitters.normal, chosen), toward))
+                if not (cos_s > 0.0 and cos_l > 1e-6 and distance > 0.0):
+                    continue
+                emitter_material = emitters.material[chosen]
+                area_pdf = float(materials.area_pdf[emitter_material])
+                # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l in solid angle
+                point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / per_light
+                light_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
+                response = vector.scale(diffuse, 1.0 / math.pi)
+                if params.cosine_rays:
+                    # balance heuristic against the probes (as many per hit): pdf_l / (pdf_l + cos_s / pi)
+                    response = vector.scale(response, light_pdf / (light_pdf + cos_s / math.pi))
+                if glossy_emitters:
+                    # the rough lobes' share, weighed against the glossy rays that could have found the point
+                    half = vector.normalize(vector.add(wo, toward))
+                    cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
+                    cos_oh = max(abs(vector.dot(wo, half)), 1e-6)
+                    glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, cos_oh, lobes.alpha * lobes.alpha)
+                    shadow_pdf = per_light * light_pdf
+                    share = shadow_pdf / (shadow_pdf + glossy_pdf)
+                    if params.emission_mis == MIS_GLOSSY_ONLY:
+                        share = 0.0
+                    elif params.emission_mis == MIS_SHADOW_ONLY:
+                        share = 1.0
+                    response = vector.madd(response, bsdf.highlight(row, lobes, toward, wo, shading, cos_o, cos_s,
+                                                                    front, schlick), share)
+                radiance = vector.load(emitters.radiance, chosen)
+                texture = materials.emission_texture[emitter_material]
+                if texture >= 0:
+                    # the emission texture at the drawn point, by its barycentric weights
+                    rgba = bsdf.texture_at(scene.textures, geometry, texture, emitters.triangle[chosen], 1.0 - s,
+                                           s * (1.0 - t), s * t)
+                    radiance = vector.mul(radiance, (rgba[0], rgba[1], rgba[2]))
+                light_in = vector.scale(vector.mul(vector.mul(throughput, response), radiance), point_weight)
+                if not params.shadows:
+                    _add(film, sample, light_in)
+                    continue
+                # the shadow ray stops short of the emitter's own surface
+                reach = distance * (1.0 - 1e-4) - 2.0 * offset
+                queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                    lifted, curved, patch, geometric, smooth, toward), toward, reach, light_in, sample)
+                cursor[0] += 1
+
+        # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
+        if params.env_sampling and diffusing:
+            camera_hit = depth == 0
+            samples = params.env_samples if camera_hit else params.deep_env_samples
+            by_image = samples // 2 if params.image_world else 0
+            by_cosine = samples - by_image
+            cosine_table = strata.world if camera_hit else strata.world_deep
+            image_table = strata.world_image if camera_hit else strata.world_image_deep
+            albedo = vector.mul(throughput, diffuse)
+            for k in range(samples):
+                # each technique stratifies its own set of points over the whole square, jointly for the pixel
+                if k < by_cosine:
+                    u, v = _point(cosine_table, group, stratum, sampling.WORLD, key, k, params.strata)
+                    toward = _cosine_direction(smooth, u, v)
+                    image_u, image_v = 0.0, 0.0
+                    if params.image_world:
+                        image_u, image_v = world_map_uv(scene.world, toward)
+                else:
+                    u, v = _point(image_table, group, stratum, sampling.WORLD_IMAGE, key, k - by_cosine,
+                                  params.strata)
+                    toward, image_u, image_v = world_sample(scene.world, u, v)
+                cos = vector.dot(toward, smooth)
+                if cos <= 0.0:
+                    continue
+                # the balance heuristic over both techniques: each ray adds f L cos / sum_k n_k p_k
+                density = by_cosine * cos / math.pi
+                if by_image:
+                    density += by_image * world_pdf(scene.world, image_u, image_v)
+                if params.image_world:
+                    radiance = world_radiance_uv(scene.world, image_u, image_v)
+                else:
+                    radiance = world_radiance1(scene.world, toward)
+                light_in = vector.scale(vector.mul(radiance, albedo), cos / math.pi / density)
+                if vector.max3(light_in) <= 0.0:
+                    continue
+                queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                    lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
+                cursor[0] += 1
+
+        # -- the rays the hit sends on ----------------------------------------------------------------------
+        minimum = params.min_contribution
+        deeper = depth < params.max_depth
+        reflect_throughput = vector.mul(throughput, reflectance)
+        reflecting = deeper and vector.max3(reflect_throughput) >= minimum
+        glossy = reflecting and lobes.rough and params.glossy_samples > 0
+        if reflecting and not glossy:
+            mirrored = _lift_above(optics.reflect(wo, shading), geometric)
+            queues.push_ray(spawned, cursor[2], lifted, mirrored, reflect_throughput, reflect_throughput, 0.0,
+                            sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, 0),
+                            sampling.child_key(group, sampling.BRANCH_REFLECT, 0), stratum)
+            cursor[2] += 1
+        if glossy:
+            _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput,
+                         reflect_throughput, sample, depth, key, group, stratum, spawned, cursor, schlick)
+        transmission = float(row[columns.TRANSMISSION])
+        if transmission > 0.0:
+            refract_weight = vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
+                                        vector.sub((1.0, 1.0, 1.0), lobes.glass_fresnel))
+            if deeper and vector.max3(refract_weight) >= minimum:
+                eta = lobes.eta
+                dispersive = eta[1] != eta[0] or eta[2] != eta[0]
+                normal = shading
+                if lobes.rough and params.glossy_samples > 0:
+                    # rough glass: refract about a microfacet normal drawn from the GGX lobe
+                    normal = bsdf.sample_ggx_normal(shading, lobes.alpha,
+                                                    sampling.uniform(key, sampling.REFRACT, 0, 0),
+                                                    sampling.uniform(key, sampling.REFRACT, 0, 1))
+                    if vector.dot(wo, normal) <= 0.0:
+                        normal = shading
+                below = vector.madd(position, geometric, -offset)
+                # where the IOR differs per colour channel, each channel refracts on its own ray
+                for channel in range(3 if dispersive else 1):
+                    channel_weight = refract_weight
+                    if dispersive:
+                        channel_weight = (refract_weight[0] if channel == 0 else 0.0,
+                                          refract_weight[1] if channel == 1 else 0.0,
+                                          refract_weight[2] if channel == 2 else 0.0)
+                    total_internal, refracted, _ = optics.refract(wo, normal, eta[channel])
+                    if total_internal or vector.max3(channel_weight) < minimum:
+                        continue
+                    refracted = _lift_above(refracted, vector.neg(geometric))
+                    branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
+                    queues.push_ray(spawned, cursor[2], below, refracted, channel_weight, channel_weight, 0.0,
+                                    sample, depth + 1,
+                                    False, 0.0, sampling.child_key(key, branch, channel),
+                                    sampling.child_key(group, branch, channel), stratum)
+                    cursor[2] += 1
+        transparent = color(row, columns.TRANSPARENT)
+        if vector.max3(transparent) > 0.0:
+            through_weight = vector.mul(throughput, transparent)
+            if vector.max3(through_weight) >= minimum:
+                # a glossy ray keeps its pdf through alpha (the emitter it then finds is weighed by the
+                # distance from the alpha surface on: a little more than its share, not all of it)
+                queues.push_ray(spawned, cursor[2], vector.madd(position, geometric, -offset), direction,
+                                through_weight,
+                                vector.mul(vector.load(rays.escape, r), transparent), rays.sampled[r], sample, depth,
+                                rays.camera[r], rays.cover[r] * (1.0 - alpha),
+                                sampling.child_key(key, sampling.BRANCH_THROUGH, 0),
+                                sampling.child_key(group, sampling.BRANCH_THROUGH, 0), stratum)
+                cursor[2] += 1
+
+
+@device
+def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput, reflect_throughput,
+                 sample, depth, key, group, stratum, spawned, cursor, schlick):
+    """Distributed reflection over the GGX lobe: Glossy Samples rays at camera hits, one deeper down, their
+    microfacet normals stratified jointly over the pixel's camera samples.
+
+    reflect_throughput holds every lobe at its reflectance towards the viewer; of it the dielectric
+    layer's part (its albedo) is replaced by its Fresnel at each ray's microfacet, and so is a rough
+    metal's (Schlick's F(wo.h) with F0 its colour). Rays of surfaces with a diffuse base take the light
+    Cycles' closure selection lets through them (bsdf.closure_cut).
+    """
+    count = params.glossy_samples if depth == 0 else 1
+    table = strata.glossy if depth == 0 else strata.glossy_deep
+    share = 1.0 / count
+    alpha = float(row[columns.ALPHA])
+    coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
+    coat_color = vector.mul(vector.scale(vector.mul(throughput, color(row, columns.SPECULAR)), alpha * coat_weight),
+                            lobes.coat_boost)
+    coat_part = vector.scale(coat_color, lobes.coat / max(coat_weight, 1e-30))
+    metal_color = vector.mul(vector.scale(throughput, alpha * metal_weight), lobes.metal_boost)
+    metal_part = vector.mul(metal_color, lobes.metal_albedo)
+    rough_metal = metal_weight > 0.0 and params.rough_lobes
+    a2 = lobes.alpha * lobes.alpha
+    cos_o = max(cos_o, 1e-6)
+    for k in range(count):
+        u, v = _point(table, group, stratum, sampling.GLOSSY, key, k, params.strata)
+        normal = bsdf.sample_ggx_normal(shading, lobes.alpha, u, v)
+        direction = optics.reflect(wo, normal)
+        cos_i = vector.dot(direction, shading)
+        if not (cos_i > 0.0 and vector.dot(direction, geometric) > 0.0):
+            continue
+        cos_oh = abs(vector.dot(wo, normal))
+        cos_h = max(vector.dot(normal, shading), 1e-6)
+        # sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h)
+        weight = optics.ggx_masking_shadowing(max(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
+        fresnel = optics.fresnel(cos_oh, row[columns.COAT_IOR], schlick)
+        lobe = vector.madd(vector.sub(reflect_throughput, coat_part), coat_color, fresnel)
+        if rough_metal:
+            lobe = vector.add(lobe, vector.sub(vector.mul(metal_color, optics.fresnel_schlick3(
+                cos_oh, color(row, columns.METAL))), metal_part))
+        ray_throughput = vector.scale(lobe, weight)
+        escape = ray_throughput
+        drawn = bsdf.drawn_pdf(cos_h, max(cos_oh, 1e-6), a2)
+        if params.closure_cut:
+            applies, factor, bleed = bsdf.closure_cut(lobes.diffuse, lobes.reflectance, throughput, max(cos_i, 1e-6),
+                                                      cos_h, cos_o, drawn, a2, share)
+            if applies:
+                ray_throughput = vector.add(vector.scale(ray_throughput, factor), bleed)
+        if not params.escape_uncut:
+            escape = ray_throughput
+        # count per hit x the pdf the direction was drawn with, for the emitters it finds
+        sampled = drawn / share if params.has_emitters else 0.0
+        queues.push_ray(spawned, cursor[2], lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
+                        False, 0.0, sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
+                        sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum)
+        cursor[2] += 1
+
+
+@kernel
+def escaped(world, rays, rows, film, coverage, film_transparent):
+    """Rays rows[j] that missed everything: the world they see (x their escape weight); camera-path rays
+    count as covered unless the film is transparent."""
+    for j in range(len(rows)):
+        r = rows[j]
+        light = vector.mul(world_radiance1(world, vector.load(rays.direction, r)), vector.load(rays.escape, r))
+        if rays.camera[r]:
+            if film_transparent:
+                continue
+            coverage[rays.sample[r]] += rays.cover[r]
+        _add(film, rays.sample[r], light)
+
+
+@kernel
+def add_unblocked(shadows, count, blocked, film):
+    """The light of shadow rays [0, count) that nothing blocked (blocked (count,) bool)."""
+    for i in range(count):
+        if not blocked[i]:
+            _add(film, shadows.sample[i], vector.load(shadows.light, i))
+
+
+@kernel
+def pass_through(geometry, materials, shadows, active, triangle, t, step, transmittance, still):
+    """One layer of transparent shadows: shadow rays active[j] found triangle[j] at t[j] (-1: nothing more
+    in the way). Their transmittance takes the surface's transparent colour, they move past it (step
+    beyond), and still[j] says whether they go on looking (else: through, or fully blocked)."""
+    for j in range(len(active)):
+        i = active[j]
+        still[j] = False
+        if triangle[j] < 0:
+            continue
+        row = materials.surface[geometry.material_index[triangle[j]]]
+        for c in range(3):
+            transmittance[i, c] *= row[columns.TRANSPARENT + c]
+        advance = t[j] + step
+        vector.store(shadows.origin, i, vector.madd(vector.load(shadows.origin, i), vector.load(shadows.direction, i),
+                                                    advance))
+        shadows.tmax[i] -= advance
+        still[j] = vector.max3(vector.load(transmittance, i)) > 0.0 and shadows.tmax[i] > 0.0
+
+
+@kernel
+def add_transmitted(shadows, count, transmittance, film):
+    for i in range(count):
+        _add(film, shadows.sample[i], vector.mul(vector.load(shadows.light, i), vector.load(transmittance, i)))
+
+
+@kernel
+def add_probes(scene, probes, count, triangle, t, u, v, raw_normal, film):
+    """Probes [0, count) that found an emitter (triangle, t, u, v, Embree's Ng): its emission (its texture
+    looked up there) x their weight, by the balance heuristic cos / pi / (cos / pi + pdf_l) against the
+    emitter shadow rays (pdf_l = area pdf x t^2 / cos_l)."""
+    materials, geometry = scene.materials, scene.geometry
+    for i in range(count):
+        tri = triangle[i]
+        if tri < 0:
+            continue
+        m = geometry.material_index[tri]
+        area_pdf = float(materials.area_pdf[m])
+        if area_pdf <= 0.0:
+            continue
+        direction = vector.load(probes.direction, i)
+        cos_l = abs(vector.dot(direction, vector.normalize(vector.load(raw_normal, i))))
+        cos_s = max(float(probes.cos_s[i]), 0.0)
+        light_pdf = area_pdf * t[i] * t[i] / max(cos_l, 1e-6)
+        weight = cos_s / math.pi / max(cos_s / math.pi + light_pdf, 1e-30)
+        radiance = vector.load(materials.radiance, m)
+        texture = materials.emission_texture[m]
+        if texture >= 0:
+            rgba = bsdf.texture_at(scene.textures, geometry, texture, tri, 1.0 - u[i] - v[i], float(u[i]), float(v[i]))
+            radiance = vector.mul(radiance, (rgba[0], rgba[1], rgba[2]))
+        _add(film, probes.sample[i], vector.scale(vector.mul(radiance, vector.load(probes.weight, i)), weight))

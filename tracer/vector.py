@@ -1,0 +1,134 @@
+"""3-vectors as tuples of three floats inside kernels: the vocabulary of the per-ray code.
+
+Kernels compute in float64 (numba's scalar float64 is as fast as float32 and needs no casts next to
+Python literals) and store float32 arrays; load / store move a row between the two.
+"""
+import math
+
+import numpy as np
+
+from .jit import device
+
+
+@device
+def load(array, row):
+    """Row `row` of an (n, 3) array as a float64 3-tuple."""
+    return float(array[row, 0]), float(array[row, 1]), float(array[row, 2])
+
+
+@device
+def store(array, row, v):
+    array[row, 0], array[row, 1], array[row, 2] = v[0], v[1], v[2]
+
+
+@device
+def add(a, b):
+    return a[0] + b[0], a[1] + b[1], a[2] + b[2]
+
+
+@device
+def sub(a, b):
+    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
+
+
+@device
+def mul(a, b):
+    """Component-wise product (colours)."""
+    return a[0] * b[0], a[1] * b[1], a[2] * b[2]
+
+
+@device
+def scale(a, s):
+    return a[0] * s, a[1] * s, a[2] * s
+
+
+@device
+def madd(a, b, s):
+    """a + b * s."""
+    return a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s
+
+
+@device
+def neg(a):
+    return -a[0], -a[1], -a[2]
+
+
+@device
+def dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@device
+def cross(a, b):
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+@device
+def length(a):
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@device
+def normalize(a):
+    """a / |a|; the zero vector stays zero."""
+    size = length(a)
+    if size > 0.0:
+        return a[0] / size, a[1] / size, a[2] / size
+    return a
+
+
+@device
+def max3(a):
+    return max(a[0], max(a[1], a[2]))
+
+
+@device
+def mean3(a):
+    return (a[0] + a[1] + a[2]) / 3.0
+
+
+@device
+def luminance(a):
+    return 0.2126 * a[0] + 0.7152 * a[1] + 0.0722 * a[2]
+
+
+@device
+def frame(normal):
+    """(tangent, bitangent) completing a unit normal to a right-handed orthonormal frame (Duff et al.)."""
+    sign = 1.0 if normal[2] >= 0.0 else -1.0
+    a = -1.0 / (sign + normal[2])
+    b = normal[0] * normal[1] * a
+    tangent = (1.0 + sign * normal[0] * normal[0] * a, sign * b, -sign * normal[0])
+    bitangent = (b, sign + normal[1] * normal[1] * a, -normal[1])
+    return tangent, bitangent
+
+
+@device
+def to_world(normal, x, y, z):
+    """The direction with coordinates x, y, z in frame(normal) (tangent, bitangent, normal)."""
+    tangent, bitangent = frame(normal)
+    return (tangent[0] * x + bitangent[0] * y + normal[0] * z,
+            tangent[1] * x + bitangent[1] * y + normal[1] * z,
+            tangent[2] * x + bitangent[2] * y + normal[2] * z)
+
+
+@device
+def turn(t):
+    """(cos 2 pi t, sin 2 pi t) for t in [0, 1), by quadrant and polynomials (error below 1e-9): libm's sincos
+    took 20 ns a call, a third of a world ray's shading."""
+    quarter = t * 4.0
+    q = np.int64(quarter)
+    a = (quarter - q - 0.5) * (math.pi / 2.0)       # in [-pi / 4, pi / 4): the angle from the quadrant's middle
+    a2 = a * a
+    s = a * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0 * (1.0 - a2 / 72.0))))
+    c = 1.0 - a2 / 2.0 * (1.0 - a2 / 12.0 * (1.0 - a2 / 30.0 * (1.0 - a2 / 56.0 * (1.0 - a2 / 90.0))))
+    # the middle of the quadrant is at pi / 4: rotate by it, then by the quadrant
+    x, y = (c - s) * math.sqrt(0.5), (c + s) * math.sqrt(0.5)
+    q &= 3
+    if q == 0:
+        return x, y
+    if q == 1:
+        return -y, x
+    if q == 2:
+        return -x, -y
+    return y, -x
