@@ -8,9 +8,9 @@ probed in it over a few ray offsets around the hit.
 """
 import numpy as np
 
-from . import optics
+from . import vector
 from .accel import Accelerator
-from .optics import scale_rows
+from .jit import kernel
 
 
 def opaque_near_glass(mesh, transmissive, offset_scene, offset_relative):
@@ -141,28 +141,56 @@ class _TriangleSet:
         self.vertices, self.triangles = vertices, triangles
 
 
+@kernel
+def _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t, raw_normal,
+                rows, start, toward, reach, first):
+    """The probes of the rays that hit glass: from a few ray offsets before the hit (never behind the ray's
+    origin) to as far beyond it. Fills rows, start, toward, reach, first [0, count) and returns count."""
+    count = 0
+    for r in range(len(triangle)):
+        tri = triangle[r]
+        if tri < 0 or not transmissive_triangle[tri]:
+            continue
+        d = vector.load(direction, r)
+        o = vector.load(origin, r)
+        point = vector.madd(o, d, t[r])
+        offset = offset_scene + offset_relative * max(abs(point[0]), max(abs(point[1]), abs(point[2])))
+        cos = abs(vector.dot(d, vector.normalize(vector.load(raw_normal, r))))
+        around = 2.0 * offset / max(cos, 0.05)
+        first[count] = max(t[r] - around, 0.0)
+        rows[count] = r
+        vector.store(start, count, vector.madd(o, d, first[count]))
+        vector.store(toward, count, d)
+        reach[count] = t[r] + around - first[count]
+        count += 1
+    return count
+
+
+@kernel
+def _take_probe_hits(rows, first, count, found, found_t, found_u, found_v, found_normal, ids, triangle, t, u, v,
+                     raw_normal):
+    for i in range(count):
+        if found[i] < 0:
+            continue
+        r = rows[i]
+        triangle[r] = ids[found[i]]
+        t[r] = first[i] + found_t[i]
+        u[r], v[r] = found_u[i], found_v[i]
+        raw_normal[r, 0], raw_normal[r, 1], raw_normal[r, 2] = found_normal[i, 0], found_normal[i, 1], found_normal[i, 2]
+
+
 def prefer_opaque(ids, probe, transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t,
                   u, v, raw_normal):
     """Where a ray (origin, direction (n, 3)) hit glass with an opaque surface coincident with it, the opaque
     surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe:
-    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials. Probes over a
-    few ray offsets around the hit, never behind the origin."""
-    rows = np.flatnonzero(triangle >= 0)
-    rows = rows[transmissive_triangle[np.take(triangle, rows)]]
-    if not len(rows):
+    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials."""
+    n = len(triangle)
+    rows, first, reach = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32)
+    start, toward = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    count = _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t,
+                        raw_normal, rows, start, toward, reach, first)
+    if not count:
         return
-    direction, origin = np.take(direction, rows, axis=0), np.take(origin, rows, axis=0)
-    distance = t[rows]
-    point = origin + scale_rows(direction, distance)
-    offset = offset_scene + offset_relative * np.abs(point).max(axis=1)
-    cos = np.abs(optics.dot(direction, optics.normalize(np.take(raw_normal, rows, axis=0))))
-    reach = 2 * offset / np.maximum(cos, np.float32(0.05))
-    first = np.maximum(distance - reach, 0)
-    start = origin + scale_rows(direction, first)
-    found, found_t, found_u, found_v, found_normal = probe.intersect(start, direction,
-                                                                     (distance + reach - first).astype(np.float32))
-    hit = np.flatnonzero(found >= 0)
-    rows = rows[hit]
-    triangle[rows] = ids[found[hit]]
-    t[rows] = first[hit] + found_t[hit]
-    u[rows], v[rows], raw_normal[rows] = found_u[hit], found_v[hit], found_normal[hit]
+    found, found_t, found_u, found_v, found_normal = probe.intersect(start[:count], toward[:count], reach[:count])
+    _take_probe_hits(rows, first, count, found, found_t, found_u, found_v, found_normal, ids, triangle, t, u, v,
+                     raw_normal)

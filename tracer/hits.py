@@ -37,19 +37,19 @@ def hit_batch(count):
 @kernel
 def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal, offset_scene, offset_relative,
                hits):
-    """Fill hits[j] for the ray rows[j] (of origin, direction (n, 3)) that hit triangle[j] at t[j] with
-    barycentrics u[j], v[j] and Embree's unnormalised geometric normal raw_normal[j]."""
+    """Fill hits[j] for the ray r = rows[j] (of origin, direction (n, 3)) that hit triangle[r] at t[r] with
+    barycentrics u[r], v[r] and Embree's unnormalised geometric normal raw_normal[r]."""
     for j in range(len(rows)):
         r = rows[j]
         d = vector.load(direction, r)
-        position = vector.madd(vector.load(origin, r), d, t[j])
+        position = vector.madd(vector.load(origin, r), d, t[r])
         # the geometric normal towards the incoming ray; its side says entering or leaving
-        geometric = vector.normalize(vector.load(raw_normal, j))
+        geometric = vector.normalize(vector.load(raw_normal, r))
         front = vector.dot(d, geometric) < 0.0
         side = 1.0 if front else -1.0
         geometric = vector.scale(geometric, side)
-        w0, w1, w2 = 1.0 - u[j] - v[j], float(u[j]), float(v[j])
-        tri = triangle[j]
+        w0, w1, w2 = 1.0 - u[r] - v[r], float(u[r]), float(v[r])
+        tri = triangle[r]
         normals = geometry.normals
         smooth = (w0 * normals[tri, 0, 0] + w1 * normals[tri, 1, 0] + w2 * normals[tri, 2, 0],
                   w0 * normals[tri, 0, 1] + w1 * normals[tri, 1, 1] + w2 * normals[tri, 2, 1],

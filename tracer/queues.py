@@ -70,9 +70,21 @@ def copy(queue):
     return type(queue)(*(field.copy() for field in queue))
 
 
+def check_fill(queue, count, what):
+    """count rows were pushed into queue: more than it holds is a bug in the sizing (the pushes past its end
+    were not written), never a wrong image."""
+    if count > len(queue.sample):
+        raise RuntimeError(f"internal error: {count} {what} for a queue of {len(queue.sample)}")
+
+
+# The pushes write nothing past a queue's end (the integrator sizes queues for the most a batch can add, and
+# treats a count past the end as the bug it is): a kernel must never write outside its arrays.
+
 @device
 def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, depth, camera, cover, key, group,
              stratum):
+    if k >= len(queue.sample):
+        return
     vector.store(queue.origin, k, origin)
     vector.store(queue.direction, k, direction)
     queue.tmax[k] = np.inf
@@ -90,6 +102,8 @@ def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, d
 
 @device
 def push_shadow(queue, k, origin, direction, tmax, light, sample):
+    if k >= len(queue.sample):
+        return
     vector.store(queue.origin, k, origin)
     vector.store(queue.direction, k, direction)
     queue.tmax[k] = tmax
@@ -99,6 +113,8 @@ def push_shadow(queue, k, origin, direction, tmax, light, sample):
 
 @device
 def push_probe(queue, k, origin, direction, weight, cos_s, sample):
+    if k >= len(queue.sample):
+        return
     vector.store(queue.origin, k, origin)
     vector.store(queue.direction, k, direction)
     vector.store(queue.weight, k, weight)

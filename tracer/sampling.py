@@ -73,17 +73,29 @@ def child_key(key, branch, index):
 
 
 @device
+def joint_rows(group, stratum, purpose, columns, rows, count):
+    """The rows of joint_tables' column and row tables that a sample with `stratum` (of `count`) in the
+    pixel with key `group` reads: the pixel's rotation of the grid (whole columns and rows) for `purpose`."""
+    shift_u = np.int64(draw(group, purpose, 0, 2) % np.uint64(columns))
+    shift_v = np.int64(draw(group, purpose, 0, 3) % np.uint64(rows))
+    return shift_u * count + stratum, shift_v * count + stratum
+
+
+@device
+def joint_point_at(column_row, row_row, purpose, key, k, columns, rows, column_table, row_table):
+    """Point k of joint() for a sample whose table rows joint_rows gave: (u, v) float32."""
+    jitter = draw(key, purpose, k, 0)
+    u = column_table[column_row, k] + np.float32(jitter >> np.uint64(16)) * np.float32(1.0 / 65536.0 / columns)
+    v = row_table[row_row, k] + np.float32(jitter & np.uint64(0xFFFF)) * np.float32(1.0 / 65536.0 / rows)
+    return u, v
+
+
+@device
 def joint_point(group, stratum, purpose, key, k, columns, rows, column_table, row_table, count):
     """Point k (of per_sample) of joint(): (u, v) float32 of the sample with `stratum` (of `count`) in the
     pixel with key `group`; column_table, row_table, columns, rows from joint_tables(count, per_sample)."""
-    shift_u = np.int64(draw(group, purpose, 0, 2) % np.uint64(columns))
-    shift_v = np.int64(draw(group, purpose, 0, 3) % np.uint64(rows))
-    jitter = draw(key, purpose, k, 0)
-    u = column_table[shift_u * count + stratum, k] + np.float32(jitter >> np.uint64(16)) * np.float32(
-        1.0 / 65536.0 / columns)
-    v = row_table[shift_v * count + stratum, k] + np.float32(jitter & np.uint64(0xFFFF)) * np.float32(
-        1.0 / 65536.0 / rows)
-    return u, v
+    column_row, row_row = joint_rows(group, stratum, purpose, columns, rows, count)
+    return joint_point_at(column_row, row_row, purpose, key, k, columns, rows, column_table, row_table)
 
 
 def grid_shape(cells):

@@ -68,9 +68,17 @@ def _cosine_direction(normal, u, v):
 
 
 @device
-def _point(table, group, stratum, purpose, key, k, strata):
+def _strata_rows(table, group, stratum, purpose, strata):
+    """The rows of a Strata table (columns, rows, column table, row table) a sample reads for `purpose`."""
+    columns_, rows_, _, _ = table
+    return sampling.joint_rows(group, stratum, purpose, columns_, rows_, strata)
+
+
+@device
+def _point(table, at, purpose, key, k):
+    """Point k of a sample's joint stratification (at: its _strata_rows), (u, v) float64."""
     columns_, rows_, column_table, row_table = table
-    u, v = sampling.joint_point(group, stratum, purpose, key, k, columns_, rows_, column_table, row_table, strata)
+    u, v = sampling.joint_point_at(at[0], at[1], purpose, key, k, columns_, rows_, column_table, row_table)
     return float(u), float(v)
 
 
@@ -87,6 +95,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
     materials, lights, emitters, geometry = scene.materials, scene.lights, scene.emitters, scene.geometry
     per_light = params.light_samples * params.light_samples
     schlick = params.schlick
+    # the queues' fill counts in locals: a store into a queue could alias cursor's memory as far as LLVM
+    # knows, and would make it reload the count after every ray
+    n_shadows, n_probes, n_spawned = cursor[0], cursor[1], cursor[2]
     for j in range(count):
         r = rows[j]
         m = hits.material[j]
@@ -146,11 +157,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 soft = lights.soft[light] and per_light * params.strata > 1
                 repeat = per_light if soft else 1
                 share = 1.0 / repeat
+                purpose = sampling.LIGHT + 16 * light
+                at = _strata_rows(strata.light, group, stratum, purpose, params.strata)
                 for k in range(repeat):
                     u, v = 0.0, 0.0
                     if soft:
-                        u, v = _point(strata.light, group, stratum, sampling.LIGHT + 16 * light, key, k,
-                                      params.strata)
+                        u, v = _point(strata.light, at, purpose, key, k)
                     to_light, distance, irradiance = illuminate(lights, light, position, soft, u, v)
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it
@@ -166,9 +178,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         _add(film, sample, light_in)
                         continue
                     reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
-                    queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                    queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
                         lifted, curved, patch, geometric, smooth, to_light), to_light, reach, light_in, sample)
-                    cursor[0] += 1
+                    n_shadows += 1
 
         # -- emissive triangles: points drawn by power, and the diffuse lobe's probes ------------------------
         glossy_emitters = rough and params.glossy_samples > 0
@@ -178,16 +190,18 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             # points drawn by area
             if params.cosine_rays and diffusing:
                 probe_weight = vector.scale(vector.mul(throughput, diffuse), 1.0 / per_light)
+                at = _strata_rows(strata.light, group, stratum, sampling.EMITTER_COSINE, params.strata)
                 for k in range(per_light):
-                    u, v = _point(strata.light, group, stratum, sampling.EMITTER_COSINE, key, k, params.strata)
+                    u, v = _point(strata.light, at, sampling.EMITTER_COSINE, key, k)
                     toward = _cosine_direction(smooth, u, v)
-                    queues.push_probe(probes, cursor[1], hit_geometry.shadow_origin(
+                    queues.push_probe(probes, n_probes, hit_geometry.shadow_origin(
                         lifted, curved, patch, geometric, smooth, toward), toward, probe_weight,
                         vector.dot(smooth, toward), sample)
-                    cursor[1] += 1
+                    n_probes += 1
             glossy_count = params.glossy_samples if depth == 0 else min(params.glossy_samples, 1)
+            at = _strata_rows(strata.light, group, stratum, sampling.EMITTER, params.strata)
             for k in range(per_light):
-                u, v = _point(strata.light, group, stratum, sampling.EMITTER, key, k, params.strata)
+                u, v = _point(strata.light, at, sampling.EMITTER, key, k)
                 chosen, point, s, t = emitter_point(emitters, u, v)
                 to_point = vector.sub(point, position)
                 distance = vector.length(to_point)
@@ -232,9 +246,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     continue
                 # the shadow ray stops short of the emitter's own surface
                 reach = distance * (1.0 - 1e-4) - 2.0 * offset
-                queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
                     lifted, curved, patch, geometric, smooth, toward), toward, reach, light_in, sample)
-                cursor[0] += 1
+                n_shadows += 1
 
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
         if params.env_sampling and diffusing:
@@ -245,17 +259,31 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             cosine_table = strata.world if camera_hit else strata.world_deep
             image_table = strata.world_image if camera_hit else strata.world_image_deep
             albedo = vector.mul(throughput, diffuse)
+            # each technique stratifies its own set of points over the whole square, jointly for the pixel
+            cosine_at = _strata_rows(cosine_table, group, stratum, sampling.WORLD, params.strata)
+            image_at = _strata_rows(image_table, group, stratum, sampling.WORLD_IMAGE, params.strata)
+            tangent, bitangent = vector.frame(smooth)
+            # a uniform world, sampled by the cosine alone: every ray brings albedo x L / rays, only whether it
+            # gets through differs
+            uniform_light = vector.scale(vector.mul(world_radiance1(scene.world, smooth), albedo), 1.0 / samples)
+            if not params.image_world and vector.max3(uniform_light) <= 0.0:
+                samples = 0
             for k in range(samples):
-                # each technique stratifies its own set of points over the whole square, jointly for the pixel
                 if k < by_cosine:
-                    u, v = _point(cosine_table, group, stratum, sampling.WORLD, key, k, params.strata)
-                    toward = _cosine_direction(smooth, u, v)
-                    image_u, image_v = 0.0, 0.0
-                    if params.image_world:
-                        image_u, image_v = world_map_uv(scene.world, toward)
+                    # cosine-distributed about the smooth normal
+                    u, v = _point(cosine_table, cosine_at, sampling.WORLD, key, k)
+                    radius = math.sqrt(u)
+                    cos_phi, sin_phi = vector.turn(v)
+                    toward = vector.madd(vector.madd(vector.scale(smooth, math.sqrt(max(1.0 - u, 0.0))), tangent,
+                                                     radius * cos_phi), bitangent, radius * sin_phi)
+                    if not params.image_world:
+                        queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
+                            lifted, curved, patch, geometric, smooth, toward), toward, 1e30, uniform_light, sample)
+                        n_shadows += 1
+                        continue
+                    image_u, image_v = world_map_uv(scene.world, toward)
                 else:
-                    u, v = _point(image_table, group, stratum, sampling.WORLD_IMAGE, key, k - by_cosine,
-                                  params.strata)
+                    u, v = _point(image_table, image_at, sampling.WORLD_IMAGE, key, k - by_cosine)
                     toward, image_u, image_v = world_sample(scene.world, u, v)
                 cos = vector.dot(toward, smooth)
                 if cos <= 0.0:
@@ -271,30 +299,32 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 light_in = vector.scale(vector.mul(radiance, albedo), cos / math.pi / density)
                 if vector.max3(light_in) <= 0.0:
                     continue
-                queues.push_shadow(shadows, cursor[0], hit_geometry.shadow_origin(
+                queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
                     lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
-                cursor[0] += 1
+                n_shadows += 1
 
         # -- the rays the hit sends on ----------------------------------------------------------------------
         minimum = params.min_contribution
         deeper = depth < params.max_depth
         reflect_throughput = vector.mul(throughput, reflectance)
-        reflecting = deeper and vector.max3(reflect_throughput) >= minimum
+        # (rays that carry nothing are not traced, also at Min Contribution 0)
+        reflecting = deeper and vector.max3(reflect_throughput) > 0.0 and vector.max3(reflect_throughput) >= minimum
         glossy = reflecting and lobes.rough and params.glossy_samples > 0
         if reflecting and not glossy:
             mirrored = _lift_above(optics.reflect(wo, shading), geometric)
-            queues.push_ray(spawned, cursor[2], lifted, mirrored, reflect_throughput, reflect_throughput, 0.0,
+            queues.push_ray(spawned, n_spawned, lifted, mirrored, reflect_throughput, reflect_throughput, 0.0,
                             sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, 0),
                             sampling.child_key(group, sampling.BRANCH_REFLECT, 0), stratum)
-            cursor[2] += 1
+            n_spawned += 1
         if glossy:
-            _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput,
-                         reflect_throughput, sample, depth, key, group, stratum, spawned, cursor, schlick)
+            n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput,
+                                     reflect_throughput, sample, depth, key, group, stratum, spawned, n_spawned,
+                                     schlick)
         transmission = float(row[columns.TRANSMISSION])
         if transmission > 0.0:
             refract_weight = vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
                                         vector.sub((1.0, 1.0, 1.0), lobes.glass_fresnel))
-            if deeper and vector.max3(refract_weight) >= minimum:
+            if deeper and vector.max3(refract_weight) > 0.0 and vector.max3(refract_weight) >= minimum:
                 eta = lobes.eta
                 dispersive = eta[1] != eta[0] or eta[2] != eta[0]
                 normal = shading
@@ -314,43 +344,45 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                                           refract_weight[1] if channel == 1 else 0.0,
                                           refract_weight[2] if channel == 2 else 0.0)
                     total_internal, refracted, _ = optics.refract(wo, normal, eta[channel])
-                    if total_internal or vector.max3(channel_weight) < minimum:
+                    if total_internal or vector.max3(channel_weight) < minimum or vector.max3(channel_weight) <= 0.0:
                         continue
                     refracted = _lift_above(refracted, vector.neg(geometric))
                     branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
-                    queues.push_ray(spawned, cursor[2], below, refracted, channel_weight, channel_weight, 0.0,
+                    queues.push_ray(spawned, n_spawned, below, refracted, channel_weight, channel_weight, 0.0,
                                     sample, depth + 1,
                                     False, 0.0, sampling.child_key(key, branch, channel),
                                     sampling.child_key(group, branch, channel), stratum)
-                    cursor[2] += 1
+                    n_spawned += 1
         transparent = color(row, columns.TRANSPARENT)
         if vector.max3(transparent) > 0.0:
             through_weight = vector.mul(throughput, transparent)
-            if vector.max3(through_weight) >= minimum:
+            if vector.max3(through_weight) > 0.0 and vector.max3(through_weight) >= minimum:
                 # a glossy ray keeps its pdf through alpha (the emitter it then finds is weighed by the
                 # distance from the alpha surface on: a little more than its share, not all of it)
-                queues.push_ray(spawned, cursor[2], vector.madd(position, geometric, -offset), direction,
+                queues.push_ray(spawned, n_spawned, vector.madd(position, geometric, -offset), direction,
                                 through_weight,
                                 vector.mul(vector.load(rays.escape, r), transparent), rays.sampled[r], sample, depth,
                                 rays.camera[r], rays.cover[r] * (1.0 - alpha),
                                 sampling.child_key(key, sampling.BRANCH_THROUGH, 0),
                                 sampling.child_key(group, sampling.BRANCH_THROUGH, 0), stratum)
-                cursor[2] += 1
+                n_spawned += 1
+    cursor[0], cursor[1], cursor[2] = n_shadows, n_probes, n_spawned
 
 
 @device
 def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput, reflect_throughput,
-                 sample, depth, key, group, stratum, spawned, cursor, schlick):
+                 sample, depth, key, group, stratum, spawned, n_spawned, schlick):
     """Distributed reflection over the GGX lobe: Glossy Samples rays at camera hits, one deeper down, their
     microfacet normals stratified jointly over the pixel's camera samples.
 
     reflect_throughput holds every lobe at its reflectance towards the viewer; of it the dielectric
     layer's part (its albedo) is replaced by its Fresnel at each ray's microfacet, and so is a rough
     metal's (Schlick's F(wo.h) with F0 its colour). Rays of surfaces with a diffuse base take the light
-    Cycles' closure selection lets through them (bsdf.closure_cut).
+    Cycles' closure selection lets through them (bsdf.closure_cut). Returns the queue's new fill count.
     """
     count = params.glossy_samples if depth == 0 else 1
     table = strata.glossy if depth == 0 else strata.glossy_deep
+    at = _strata_rows(table, group, stratum, sampling.GLOSSY, params.strata)
     share = 1.0 / count
     alpha = float(row[columns.ALPHA])
     coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
@@ -363,7 +395,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     a2 = lobes.alpha * lobes.alpha
     cos_o = max(cos_o, 1e-6)
     for k in range(count):
-        u, v = _point(table, group, stratum, sampling.GLOSSY, key, k, params.strata)
+        u, v = _point(table, at, sampling.GLOSSY, key, k)
         normal = bsdf.sample_ggx_normal(shading, lobes.alpha, u, v)
         direction = optics.reflect(wo, normal)
         cos_i = vector.dot(direction, shading)
@@ -390,10 +422,11 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
             escape = ray_throughput
         # count per hit x the pdf the direction was drawn with, for the emitters it finds
         sampled = drawn / share if params.has_emitters else 0.0
-        queues.push_ray(spawned, cursor[2], lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
+        queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
                         False, 0.0, sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
                         sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum)
-        cursor[2] += 1
+        n_spawned += 1
+    return n_spawned
 
 
 @kernel
