@@ -94,9 +94,10 @@ def main():
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "compare"))
     import engines   # scripts/compare/engines.py: Cycles set to Whitted's light paths, shared with make compare
     import bench_scenes
+    import blender_env
 
     # Blender loads the user preferences (the enabled extension) at startup; the bpy module does not.
-    bpy.ops.wm.read_userpref()
+    blender_env.load_user_preferences(bpy)
     engine = importlib.import_module(ENGINE_MODULE)
     started = time.perf_counter()
     scene = bench_scenes.build(arguments.scene)

@@ -1,16 +1,20 @@
-"""bpy with the built extension installed into a throwaway Blender user folder (as scripts/demo.py does).
+"""bpy with the built extension installed into a throwaway Blender user folder (as scripts/demo.py does), and
+the Blender-version differences the scripts meet (4.2 LTS to the newest), in one place.
 
     import blender_env
     with blender_env.installed("dist/whitted-0.1.0-linux_x64.zip") as bpy:
         ...
 
 Blender reads its user folder when bpy is first imported, so call this before anything imports bpy.
+A fresh process that shares such a folder (BLENDER_USER_RESOURCES) calls load_user_preferences(bpy) first.
 """
 import contextlib
 import os
 import pathlib
 import shutil
 import tempfile
+
+EXTENSION_MODULE = "bl_ext.user_default.whitted"
 
 
 @contextlib.contextmanager
@@ -28,3 +32,19 @@ def installed(zip_path):
         yield bpy
     finally:
         shutil.rmtree(user_folder, ignore_errors=True)
+
+
+def load_user_preferences(bpy, module=EXTENSION_MODULE):
+    """Enable what the user folder's preferences enable, the installed extension among them, as Blender does at
+    startup and the bpy module does not.
+
+    Blender 4.2's bpy module crashes in bpy.ops.wm.read_userpref() in background mode (4.3 and later do not);
+    there the extension is enabled by its module name instead.
+    """
+    if bpy.app.version < (4, 3, 0):
+        import addon_utils
+        addon_utils.enable(module, default_set=True, handle_error=None)
+    else:
+        bpy.ops.wm.read_userpref()
+    if module not in bpy.context.preferences.addons:
+        raise RuntimeError(f"{module} is not enabled in {os.environ.get('BLENDER_USER_RESOURCES')}")

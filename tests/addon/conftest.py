@@ -103,11 +103,24 @@ def default_file(whitted):
     return _reset(use_empty=False)
 
 
+# What Blender does at startup and the bpy module does not: load the user preferences, which enable the
+# installed extension (scripts/compare/blender_env.py knows how on each Blender).
+LOAD_USER_PREFERENCES = f"""
+import sys
+import bpy
+sys.path.insert(0, {str(REPO / "scripts" / "compare")!r})
+import blender_env
+blender_env.load_user_preferences(bpy)
+sys.path.remove({str(REPO / "scripts" / "compare")!r})
+"""
+
+
 @pytest.fixture
 def blender_subprocess(whitted, user_resources):
-    """Run Python code in a fresh process with bpy and the same user folder (the extension installed)."""
+    """Run Python code in a fresh process with bpy and the same user folder, its preferences loaded (the
+    extension installed and enabled) before the code runs."""
     def run(code, timeout=300):
         env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
-        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                              timeout=timeout, cwd=tempfile.gettempdir())
+        return subprocess.run([sys.executable, "-c", LOAD_USER_PREFERENCES + code], env=env, capture_output=True,
+                              text=True, timeout=timeout, cwd=tempfile.gettempdir())
     return run

@@ -203,8 +203,6 @@ def test_blend_renders_in_a_fresh_process(default_file, tmp_path, blender_subpro
     # -o //frame_#### -f 1` does (an animation render of frame 1 with # replaced by the frame number).
     code = textwrap.dedent(f"""
         import bpy
-        # Blender loads the user preferences (enabled extensions) at startup; the bpy module does not.
-        bpy.ops.wm.read_userpref()
         bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
         scene = bpy.context.scene
         assert scene.render.engine == "WHITTED", scene.render.engine
@@ -320,7 +318,6 @@ def test_bundled_embreex_wheel_is_installed_and_renders(tmp_path, blender_subpro
     code = textwrap.dedent(f"""
         import sys
         import bpy
-        bpy.ops.wm.read_userpref()
         bundled = [path for path in sys.path if path.startswith({str(user_resources)!r})
                    and path.endswith("site-packages")]
         assert bundled, sys.path
