@@ -6,10 +6,12 @@ import math
 
 import bpy
 
+import blender_env  # scripts/compare/blender_env.py (Blender-version differences); the callers put it on sys.path
+
 
 def _material(name, build_nodes):
     material = bpy.data.materials.new(name)
-    material.use_nodes = True
+    blender_env.use_nodes(material)
     nodes, links = material.node_tree.nodes, material.node_tree.links
     nodes.clear()
     output = nodes.new("ShaderNodeOutputMaterial")
@@ -89,7 +91,7 @@ def build(width=640, height=360, samples=None, max_depth=8):
     scene.camera = camera
 
     world = bpy.data.worlds.new("World")
-    world.use_nodes = True
+    blender_env.use_nodes(world)
     background = world.node_tree.nodes["Background"]
     background.inputs["Color"].default_value = (0.12, 0.16, 0.25, 1)
     background.inputs["Strength"].default_value = 1.0

@@ -9,8 +9,10 @@ import math
 import pathlib
 import sys
 
-# bpy is imported inside the builders: the runner reads SCENES without loading Blender.
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+# bpy is imported inside the builders: the runner reads SCENES without loading Blender. scripts/ has
+# demo_scene.py, scripts/compare the parity scenes and blender_env.py, which both import.
+_SCRIPTS = pathlib.Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(_SCRIPTS), str(_SCRIPTS / "compare")]
 
 # Frame size of every scene that is not about frame size: a quarter of 1080p keeps make bench short.
 SMALL = (960, 540)
@@ -177,7 +179,7 @@ def memory_sphere(triangles):
 
 def compare_scene(name):
     """make compare's scene `name` (scripts/compare/scenes.py) at its frame size, engine WHITTED."""
-    import scenes as compare_scenes   # scripts/compare is on sys.path (render_one.py puts it there)
+    import scenes as compare_scenes   # scripts/compare/scenes.py (on sys.path, above)
     scene = compare_scenes.build(name, *COMPARE_SIZE, COMPARE_OUT / "assets")
     scene.render.engine = "WHITTED"
     return scene

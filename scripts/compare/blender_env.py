@@ -48,3 +48,23 @@ def load_user_preferences(bpy, module=EXTENSION_MODULE):
         bpy.ops.wm.read_userpref()
     if module not in bpy.context.preferences.addons:
         raise RuntimeError(f"{module} is not enabled in {os.environ.get('BLENDER_USER_RESOURCES')}")
+
+
+def use_nodes(id_block):
+    """Give a Material or World its node tree. From Blender 5.0 it always has one and use_nodes is deprecated
+    (setting it warns; it goes in 6.0); before, the tree appears when use_nodes is set."""
+    import bpy
+    if bpy.app.version < (5, 0, 0):
+        id_block.use_nodes = True
+    return id_block.node_tree
+
+
+def openexr_output(image_settings, multilayer=False):
+    """Set a render's output to 32-bit OpenEXR, one layer or multilayer (every pass of every view layer).
+    Blender 5.0 moved the choice between the two to media_type."""
+    import bpy
+    if bpy.app.version >= (5, 0, 0):
+        image_settings.media_type = "MULTI_LAYER_IMAGE" if multilayer else "IMAGE"
+    if bpy.app.version < (5, 0, 0) or not multilayer:
+        image_settings.file_format = "OPEN_EXR_MULTILAYER" if multilayer else "OPEN_EXR"
+    image_settings.color_depth = "32"

@@ -9,6 +9,8 @@ import time
 import numpy as np
 import OpenEXR
 
+import blender_env
+
 # The Cycles settings that compute exactly Whitted's light paths (../../../shared/FACTS.md): no caustics,
 # no diffuse bounces, enough specular bounces for Whitted's default Max Depth 8, no clamping, no denoising,
 # no adaptive sampling (a fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
@@ -62,10 +64,7 @@ def use_whitted(scene):
 def render_exr(bpy, scene, path):
     """Render the scene's camera into a float RGBA OpenEXR at path; returns the wall-clock seconds."""
     settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):     # Blender 5.0+
-        settings.media_type = "IMAGE"
-    settings.file_format = "OPEN_EXR"
-    settings.color_depth = "32"
+    blender_env.openexr_output(settings)
     settings.color_mode = "RGBA"
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

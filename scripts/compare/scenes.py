@@ -14,12 +14,14 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
+import blender_env
+
 # -- materials ---------------------------------------------------------------------------------------
 
 
 def _material(name, build_nodes):
     material = bpy.data.materials.new(name)
-    material.use_nodes = True
+    blender_env.use_nodes(material)
     nodes, links = material.node_tree.nodes, material.node_tree.links
     nodes.clear()
     output = nodes.new("ShaderNodeOutputMaterial")
@@ -196,7 +198,7 @@ def light(scene, kind, location, energy, color=(1, 1, 1), target=None, **setting
 
 def world_color(scene, color, strength=1.0):
     world = bpy.data.worlds.new("World")
-    world.use_nodes = True
+    blender_env.use_nodes(world)
     background = world.node_tree.nodes["Background"]
     background.inputs["Color"].default_value = (*color, 1)
     background.inputs["Strength"].default_value = strength
