@@ -23,6 +23,28 @@ os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)
 atexit.register(shutil.rmtree, USER_RESOURCES, ignore_errors=True)
 
 
+def pytest_configure(config):
+    # Blender's deprecations ("'Material.use_nodes' is expected to be removed in Blender 6.0") met by the add-on,
+    # the scripts or the tests fail the test: the next Blender turns them into errors.
+    config.addinivalue_line("filterwarnings", r"error:.* is expected to be removed in Blender:DeprecationWarning")
+
+
+def pytest_report_header(config):
+    import bpy
+    import numpy
+    return (f"Blender {bpy.app.version_string} (the bpy module), Python {sys.version.split()[0]}, "
+            f"numpy {numpy.__version__}")
+
+
+def pytest_sessionstart(session):
+    """make test names the Blender each run is for (WHITTED_BLENDER=4.2): another one fails the run."""
+    import bpy
+    expected = os.environ.get("WHITTED_BLENDER")
+    if expected and "%d.%d" % bpy.app.version[:2] != expected:
+        pytest.exit(f"WHITTED_BLENDER={expected} but {sys.executable} runs Blender {bpy.app.version_string}",
+                    returncode=1)
+
+
 def manifest_version():
     for line in (REPO / "blender_manifest.toml").read_text().splitlines():
         if line.startswith("version = "):

@@ -11,6 +11,8 @@ import numpy as np
 import OpenEXR
 import pytest
 
+import blender_versions
+
 WIDTH, HEIGHT = 64, 48
 
 
@@ -38,12 +40,7 @@ def read_exr(path):
 
 def render_passes(scene, tmp_path, name="render"):
     """Render the scene with bpy.ops.render.render(write_still=True) and read every pass back."""
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):     # Blender 5.0+
-        settings.media_type = "MULTI_LAYER_IMAGE"
-    else:
-        settings.file_format = "OPEN_EXR_MULTILAYER"
-    settings.color_depth = "32"
+    blender_versions.openexr_output(scene.render.image_settings, multilayer=True)
     path = pathlib.Path(tmp_path) / f"{name}.exr"
     scene.render.filepath = str(path)
     assert bpy.ops.render.render(write_still=True) == {"FINISHED"}

@@ -6,6 +6,9 @@ import bpy
 import numpy as np
 import pytest
 
+import blender_versions
+from blender_versions import use_nodes
+
 
 @pytest.fixture
 def export(whitted):
@@ -622,17 +625,20 @@ def test_point_light_power_is_the_strength(export, fresh_file):
     assert lights.radius[0] == pytest.approx(0.25)
 
 
-def test_light_colour_exposure_and_temperature(export, fresh_file):
-    light = add_light(fresh_file, "POINT", energy=100.0, color=(1.0, 0.5, 0.25))
+def test_light_colour(export, fresh_file):
+    add_light(fresh_file, "POINT", energy=100.0, color=(1.0, 0.5, 0.25))
     assert np.allclose(light_rows(export).strength, (100, 50, 25))
-    if hasattr(light.data, "exposure"):
-        light.data.exposure = 1.0
-        assert np.allclose(light_rows(export).strength, (200, 100, 50))
-        light.data.exposure = 0.0
-    if hasattr(light.data, "use_temperature"):
-        light.data.use_temperature, light.data.temperature = True, 3000.0
-        expected = np.array((100, 50, 25)) * np.array(light.data.temperature_color)
-        assert np.allclose(light_rows(export).strength, expected, rtol=1e-5)
+
+
+@blender_versions.needs_light_exposure_and_temperature
+def test_light_exposure_and_temperature(export, fresh_file):
+    light = add_light(fresh_file, "POINT", energy=100.0, color=(1.0, 0.5, 0.25))
+    light.data.exposure = 1.0
+    assert np.allclose(light_rows(export).strength, (200, 100, 50))
+    light.data.exposure = 0.0
+    light.data.use_temperature, light.data.temperature = True, 3000.0
+    expected = np.array((100, 50, 25)) * np.array(light.data.temperature_color)
+    assert np.allclose(light_rows(export).strength, expected, rtol=1e-5)
 
 
 def test_spot_light_cone_direction_and_scale(export, fresh_file):
@@ -672,10 +678,9 @@ def test_area_light_shapes_with_object_scale(export, fresh_file):
     assert np.allclose(lights.direction, (0, 0, -1))
 
 
+@blender_versions.needs_light_normalize
 def test_unnormalized_area_light_is_not_divided_by_its_area(export, fresh_file):
     light = add_light(fresh_file, "AREA", energy=10.0, shape="RECTANGLE", size=2.0, size_y=0.5)
-    if not hasattr(light.data, "normalize"):
-        pytest.skip("Light.normalize is Blender 4.5+")
     light.data.normalize = False
     lights = light_rows(export)
     # the tracer divides by the area; without normalisation Cycles does not, so the strength carries it
@@ -698,12 +703,6 @@ def test_instanced_lights_are_exported(export, fresh_file):
 
 
 # -- world ----------------------------------------------------------------------------------------
-
-def use_nodes(id_block):
-    """Node trees are always on from Blender 5.0 (use_nodes is deprecated there)."""
-    if bpy.app.version < (5, 0, 0):
-        id_block.use_nodes = True
-
 
 def test_no_world_is_black(export, fresh_file):
     fresh_file.world = None

@@ -5,6 +5,8 @@ import bpy
 import numpy as np
 import pytest
 
+from blender_versions import use_nodes
+
 
 @pytest.fixture
 def materials(whitted):
@@ -27,9 +29,7 @@ class Reports(list):
 def new_material(name="Material"):
     """A material with an empty node tree except its Material Output; returns (material, nodes, link)."""
     material = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
-    tree = material.node_tree
+    tree = use_nodes(material)
     for node in list(tree.nodes):
         if node.type != "OUTPUT_MATERIAL":
             tree.nodes.remove(node)

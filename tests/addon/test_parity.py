@@ -11,6 +11,8 @@ import sys
 import numpy as np
 import pytest
 
+import blender_versions
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "out" / "test-artifacts"
 sys.path.insert(0, str(REPO / "scripts" / "compare"))
@@ -194,6 +196,7 @@ def test_a_rough_layered_floor_before_a_wall_matches_cycles(whitted, tmp_path, m
     assert np.max(np.abs(without - 1.0)) > 0.04
 
 
+@blender_versions.needs_light_exposure_and_temperature
 def test_light_exposure_and_temperature_light_as_in_cycles(whitted, tmp_path):
     # A white-ish diffuse floor under a point light of 100 W at exposure 1 and 3000 K (Blender 4.5+): the
     # frame's mean colour channel by channel against Cycles 256 (measured: within 0.01 %); the light is
@@ -205,8 +208,6 @@ def test_light_exposure_and_temperature_light_as_in_cycles(whitted, tmp_path):
     scene = scenes._new_scene(32, 32)
     scenes.floor(scenes.diffuse("Floor", (0.8, 0.8, 0.8)), size=10.0)
     light = scenes.light(scene, "POINT", (0, 0, 2), 100.0)
-    if not hasattr(light.data, "exposure") or not hasattr(light.data, "use_temperature"):
-        pytest.skip("this Blender has no light exposure or temperature")
     light.data.exposure, light.data.use_temperature, light.data.temperature = 1.0, True, 3000.0
     scenes.world_color(scene, (0, 0, 0))
     scenes.camera(scene, (0, -0.01, 1.5), (0, 0, 0), lens=50.0)

@@ -1,0 +1,29 @@
+"""The Blender-version differences the add-on tests meet (4.2 LTS to the newest), in one place.
+
+The add-on's own are in addon/compat.py; the scripts' (scene builders, the user preferences in a fresh process)
+in scripts/compare/blender_env.py. Differences are keyed on the version, not on whether an attribute exists, so
+that a Blender which should have a feature and lacks it fails instead of skipping.
+"""
+import pathlib
+import sys
+
+import bpy
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "scripts" / "compare"))
+import blender_env  # noqa: E402
+
+VERSION = bpy.app.version
+
+# Light.exposure, Light.use_temperature / temperature and Light.normalize came with Blender 4.5.
+LIGHT_EXPOSURE_AND_TEMPERATURE = VERSION >= (4, 5, 0)
+LIGHT_NORMALIZE = VERSION >= (4, 5, 0)
+needs_light_exposure_and_temperature = pytest.mark.skipif(
+    not LIGHT_EXPOSURE_AND_TEMPERATURE, reason="Light exposure and temperature are Blender 4.5+")
+needs_light_normalize = pytest.mark.skipif(not LIGHT_NORMALIZE, reason="Light.normalize is Blender 4.5+")
+
+# Material / World node trees: always on from 5.0 (use_nodes deprecated), set use_nodes before.
+use_nodes = blender_env.use_nodes
+
+# 32-bit OpenEXR output, multilayer=True for every pass: Blender 5.0 moved that choice to media_type.
+openexr_output = blender_env.openexr_output
