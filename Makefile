@@ -1,5 +1,5 @@
-# Whitted: make demo, make test. Everything runs from the .venv that `make setup` builds.
-PYTHON3 ?= python3
+# Whitted: make demo, make test. Everything runs from the .venv that `make setup` builds (Blender 5.0); the
+# add-on tests also run on Blender 4.2 LTS and the newest Blender, each in a virtual environment of its own.
 VENV := .venv
 PY := $(VENV)/bin/python
 BLENDER_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
@@ -11,14 +11,44 @@ PLATFORMS := linux_x64 windows_x64 macos_arm64 macos_x64
 ZIPS := $(foreach p,$(PLATFORMS),dist/whitted-$(VERSION)-$(p).zip)
 SOURCES := blender_manifest.toml __init__.py $(wildcard addon/*.py tracer/*.py)
 
-.PHONY: setup extension test demo compare bench clean
+# The Blenders `make test` runs the add-on tests on: each the registry's bpy module, with its own Python,
+# numpy and numba, in a virtual environment of its own (requirements-blender-*.txt; 5.0 is .venv itself).
+BLENDERS := 4.2 5.0 5.3
+VENV_4.2 := .venv-4.2
+VENV_5.0 := $(VENV)
+VENV_5.3 := .venv-5.3
+PYTHON_4.2 := 3.11
+PYTHON_5.0 := 3.11
+PYTHON_5.3 := 3.13
+REQUIREMENTS_4.2 := requirements-blender-4.2.txt
+REQUIREMENTS_5.0 := requirements-dev.txt
+REQUIREMENTS_5.3 := requirements-blender-5.3.txt
+# `make test BLENDER=4.2` (or "4.2 5.3") runs the add-on tests on those alone, without the tracer tests. Only
+# a BLENDER given on the command line counts: many people export BLENDER=/path/to/blender.
+ifeq ($(origin BLENDER),command line)
+TEST_BLENDERS := $(BLENDER)
+ifneq ($(filter-out $(BLENDERS),$(BLENDER)),)
+$(error BLENDER=$(BLENDER): the tested Blenders are $(BLENDERS))
+endif
+else
+TEST_BLENDERS := $(BLENDERS)
+TEST_TRACER := test-tracer
+endif
+
+.PHONY: setup extension test test-tracer $(addprefix test-blender-,$(BLENDERS)) demo compare bench clean
 
 setup: $(VENV)/.setup-stamp
 
-$(VENV)/.setup-stamp: requirements-dev.txt
-	test -x $(PY) || $(PYTHON3) -m venv $(VENV)
-	$(PY) -m pip install --quiet -r requirements-dev.txt
-	touch $@
+# One virtual environment per Blender, built once and reused: find_python.sh finds the Python it needs or
+# says what to install.
+define blender_environment
+$$(VENV_$(1))/.setup-stamp: $$(REQUIREMENTS_$(1)) requirements-test.txt
+	test -x $$(VENV_$(1))/bin/python || { python=$$$$(scripts/find_python.sh $$(PYTHON_$(1))) && \
+	  $$$$python -m venv $$(VENV_$(1)); }
+	$$(VENV_$(1))/bin/python -m pip install --quiet -r $$(REQUIREMENTS_$(1))
+	touch $$@
+endef
+$(foreach blender,$(BLENDERS),$(eval $(call blender_environment,$(blender))))
 
 # Blender extension zips, one per platform, built and validated with Blender's own builder.
 extension: $(ZIPS)
@@ -38,9 +68,22 @@ $(ZIPS) &: $(SOURCES) wheels/.stamp | setup
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist --split-platforms
 	for zip in $(ZIPS); do $(PY) $(BLENDER_EXT) validate $$zip || exit 1; done
 
-# numpy's RuntimeWarnings (invalid values, overflow) fail the tests: in Blender they would print in the user's console
-test: setup extension
-	$(PY) -m pytest -W error::RuntimeWarning tests
+# The tracer tests once (.venv), then the add-on tests on each Blender, the extension installed from the linux
+# zip. numpy's RuntimeWarnings (invalid values, overflow) fail the tests: in Blender they would print in the
+# user's console.
+PYTEST := -m pytest -W error::RuntimeWarning
+# Every environment is set up first, so that a missing Python says so before any test runs.
+test: $(foreach blender,$(TEST_BLENDERS),$(VENV_$(blender))/.setup-stamp) extension $(TEST_TRACER) \
+      $(addprefix test-blender-,$(TEST_BLENDERS))
+
+test-tracer: setup
+	$(PY) $(PYTEST) tests/tracer
+
+# WHITTED_BLENDER tells the tests which Blender they are meant to run on (they fail on another one).
+.SECONDEXPANSION:
+$(addprefix test-blender-,$(BLENDERS)): test-blender-%: $$(VENV_$$*)/.setup-stamp extension
+	@echo "== add-on tests on Blender $* ($(VENV_$*))"
+	WHITTED_BLENDER=$* $(VENV_$*)/bin/python $(PYTEST) tests/addon
 
 # Builds the demo scene with bpy, renders out/demo.png and out/demo_depth_strip.png through Blender.
 demo: setup extension
