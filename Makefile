@@ -4,9 +4,6 @@ VENV := .venv
 PY := $(VENV)/bin/python
 BLENDER_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
-EMBREEX := 4.4.0.post1
-# Blender platform -> pip platform tag of the embreex wheels listed in blender_manifest.toml
-WHEEL_PLATFORMS := manylinux_2_28_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
 PLATFORMS := linux_x64 windows_x64 macos_arm64 macos_x64
 ZIPS := $(foreach p,$(PLATFORMS),dist/whitted-$(VERSION)-$(p).zip)
 SOURCES := blender_manifest.toml __init__.py $(wildcard addon/*.py tracer/*.py)
@@ -53,13 +50,8 @@ $(foreach blender,$(BLENDERS),$(eval $(call blender_environment,$(blender))))
 # Blender extension zips, one per platform, built and validated with Blender's own builder.
 extension: $(ZIPS)
 
-wheels/.stamp: blender_manifest.toml | setup
-	mkdir -p wheels
-	for platform in $(WHEEL_PLATFORMS); do for python in 3.11 3.13; do \
-	  $(PY) -m pip download --quiet --no-deps --only-binary=:all: --python-version $$python \
-	    --platform $$platform --dest wheels embreex==$(EMBREEX) || exit 1; done; done
-	for wheel in $$(sed -n 's|^ *"\./wheels/\(.*\.whl\)",*|\1|p' blender_manifest.toml); do \
-	  test -f wheels/$$wheel || { echo "missing wheels/$$wheel (named in blender_manifest.toml)"; exit 1; }; done
+wheels/.stamp: blender_manifest.toml scripts/download_wheels.py | setup
+	$(PY) scripts/download_wheels.py --manifest blender_manifest.toml --dest wheels
 	touch $@
 
 $(ZIPS) &: $(SOURCES) wheels/.stamp | setup

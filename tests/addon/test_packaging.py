@@ -1,4 +1,7 @@
-"""The extension zips `make extension` builds: one per platform, the right wheels, no development files."""
+"""The extension zips `make extension` builds: one per platform, exactly its wheels, no development files."""
+import importlib.metadata
+import importlib.util
+import pathlib
 import re
 import subprocess
 import sys
@@ -9,14 +12,34 @@ import pytest
 
 from conftest import REPO, build_extension, zip_path
 
-PLATFORM_WHEEL_TAG = {
-    "linux_x64": "manylinux_2_28_x86_64",
-    "windows_x64": "win_amd64",
-    "macos_arm64": "macosx_13_0_arm64",
-    "macos_x64": "macosx_13_0_x86_64",
+# What the zips bundle for each Python: Blender 4.2-5.0 run 3.11, 5.1 and later 3.13.
+BUNDLED = {
+    "cp311": {"embreex": "4.4.0.post1", "numba": "0.62.1", "llvmlite": "0.45.1"},
+    "cp313": {"embreex": "4.4.0.post1", "numba": "0.68.1", "llvmlite": "0.50.0"},
 }
-BLENDER_EXT = next((REPO / ".venv" / "lib").glob("python3.*/site-packages/bpy/*/scripts/addons_core/bl_pkg/cli/"
-                                                   "blender_ext.py"), None)
+# Each zip: the Pythons of the Blenders built for that platform, and the wheel platform tags it may carry.
+PLATFORMS = {
+    "linux_x64": (("cp311", "cp313"), r"manylinux(2014|_2_\d+)_x86_64"),
+    "windows_x64": (("cp311", "cp313"), r"win_amd64"),
+    "macos_arm64": (("cp311", "cp313"), r"macosx_\d+_\d+_arm64"),
+    # Blender 5.x has no Intel-mac build: Python 3.11 only
+    "macos_x64": (("cp311",), r"macosx_\d+_\d+_x86_64"),
+}
+
+
+def blender_ext():
+    """Blender's own extension builder, from the bpy module of the Blender these tests run on."""
+    spec = importlib.util.find_spec("bpy")
+    found = sorted(pathlib.Path(spec.submodule_search_locations[0]).glob(
+        "*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+    assert len(found) == 1, found
+    return found[0]
+
+
+def wheel_fields(wheel):
+    """(name, version, python tag, platform tags) from a wheel's file name."""
+    name, version, python, _abi, platforms = pathlib.PurePosixPath(wheel).name.removesuffix(".whl").split("-")
+    return name, version, python, platforms.split(".")
 
 
 @pytest.fixture(scope="module")
@@ -29,39 +52,56 @@ def test_manifest(manifest):
     assert manifest["id"] == "whitted" and manifest["type"] == "add-on"
     assert manifest["blender_version_min"] == "4.2.0"
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
-    assert sorted(manifest["platforms"]) == ["linux-x64", "macos-arm64", "macos-x64", "windows-x64"]
-    wheels = manifest["wheels"]
-    for tag in PLATFORM_WHEEL_TAG.values():
-        for python in ("cp311", "cp313"):
-            assert sum(f"-{python}-{python}-" in wheel and tag in wheel for wheel in wheels) == 1, (python, tag)
-    assert not any("numpy" in wheel for wheel in wheels), "Blender ships numpy"
+    assert sorted(manifest["platforms"]) == sorted(platform.replace("_", "-") for platform in PLATFORMS)
+    assert not any("numpy" in wheel for wheel in manifest["wheels"]), "Blender ships numpy"
+    assert len(manifest["wheels"]) == sum(len(pythons) * 3 for pythons, _tags in PLATFORMS.values())
 
 
-@pytest.mark.parametrize("platform", sorted(PLATFORM_WHEEL_TAG))
-def test_zip_per_platform(manifest, platform):
+@pytest.mark.parametrize("platform", sorted(PLATFORMS))
+def test_zip_carries_exactly_its_platforms_wheels(manifest, platform):
     path = zip_path(platform)
     assert path.is_file(), f"{path} missing"
     names = zipfile.ZipFile(path).namelist()
     wheels = sorted(name for name in names if name.endswith(".whl"))
-    assert len(wheels) == 2 and all(PLATFORM_WHEEL_TAG[platform] in wheel for wheel in wheels), wheels
-    assert {"cp311", "cp313"} == {re.search(r"-(cp3\d+)-", wheel).group(1) for wheel in wheels}
-    for required in ("blender_manifest.toml", "__init__.py", "addon/__init__.py", "addon/engine.py",
-                     "tracer/__init__.py", "tracer/scene.py"):
-        assert required in names, f"{required} not in {path.name}"
-    development = [name for name in names
-                   if re.match(r"(tests|scripts|\.venv|\.ci|\.git|dist|out|wheels/.*\.stamp|build)(/|$)", name)
-                   or name in ("Makefile", "README.md", "requirements-dev.txt")
-                   or "__pycache__" in name or name.endswith((".pyc", ".blend", ".npz", ".exr"))]
-    assert not development, f"development files in {path.name}: {development}"
-    zipped = tomllib.loads(zipfile.ZipFile(path).read("blender_manifest.toml").decode())
+    pythons, platform_tag = PLATFORMS[platform]
+    carried = {}
+    for wheel in wheels:
+        name, version, python, tags = wheel_fields(wheel)
+        assert all(re.fullmatch(platform_tag, tag) for tag in tags), f"{wheel} is not for {platform}"
+        assert (name, python) not in carried, f"two {name} wheels for {python} in {path.name}"
+        carried[name, python] = version
+    expected = {(name, python): version for python in pythons for name, version in BUNDLED[python].items()}
+    assert carried == expected, f"{path.name}: {sorted(carried.items())}"
     # The builder narrows each zip to its platform in a generated [build.generated] table.
+    zipped = tomllib.loads(zipfile.ZipFile(path).read("blender_manifest.toml").decode())
     assert zipped["build"]["generated"]["platforms"] == [platform.replace("_", "-")]
     assert sorted(zipped["build"]["generated"]["wheels"]) == ["./" + wheel for wheel in wheels]
 
 
-@pytest.mark.parametrize("platform", sorted(PLATFORM_WHEEL_TAG))
-def test_blenders_validator_accepts_the_zip(manifest, platform):
-    assert BLENDER_EXT is not None, "Blender's extension builder not found in .venv"
-    finished = subprocess.run([sys.executable, str(BLENDER_EXT), "validate", str(zip_path(platform))],
+@pytest.mark.parametrize("platform", sorted(PLATFORMS))
+def test_zip_has_the_add_on_and_no_development_files(manifest, platform):
+    path = zip_path(platform)
+    names = zipfile.ZipFile(path).namelist()
+    for required in ("blender_manifest.toml", "__init__.py", "addon/__init__.py", "addon/engine.py",
+                     "tracer/__init__.py", "tracer/scene.py"):
+        assert required in names, f"{required} not in {path.name}"
+    development = [name for name in names
+                   if re.match(r"(tests|scripts|\.venv.*|\.ci|\.git|dist|out|wheels/.*\.stamp|build)(/|$)", name)
+                   or name in ("Makefile", "README.md") or name.startswith("requirements")
+                   or "__pycache__" in name or name.endswith((".pyc", ".blend", ".npz", ".exr"))]
+    assert not development, f"development files in {path.name}: {development}"
+
+
+@pytest.mark.parametrize("platform", sorted(PLATFORMS))
+def test_this_blenders_validator_accepts_the_zip(manifest, platform):
+    finished = subprocess.run([sys.executable, str(blender_ext()), "validate", str(zip_path(platform))],
                               capture_output=True, text=True)
     assert finished.returncode == 0, finished.stdout + finished.stderr
+
+
+def test_this_environment_pins_what_the_zip_bundles_for_its_python():
+    """The tests import numba and embreex from the environment too: they must be the bundled versions."""
+    python = "cp%d%d" % sys.version_info[:2]
+    assert python in BUNDLED, f"no Blender runs Python {sys.version.split()[0]}"
+    installed = {name: importlib.metadata.version(name) for name in BUNDLED[python]}
+    assert installed == BUNDLED[python]
