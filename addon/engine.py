@@ -8,7 +8,7 @@ import traceback
 import bpy
 import numpy as np
 
-from . import properties
+from . import dependencies, properties
 
 # The last finished render's numbers (tracer stats plus export_seconds, total_seconds, triangles), for
 # scripts/bench and anyone else scripting Blender: update_stats text is for people, this is for programs.
@@ -91,6 +91,10 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         self.error_set(message)
 
     def _render(self, depsgraph):
+        # A numba the tracer cannot use (refused numpy, another extension's copy) is named before it is imported.
+        if problem := dependencies.problem():
+            self._error(problem)
+            return
         # Imported here so that an extension whose native library fails to load still registers and
         # says why on the first render instead of vanishing from the engine list.
         from .. import tracer

@@ -1,5 +1,9 @@
 """Panels for the WHITTED engine, and the standard Blender panels it borrows."""
+import textwrap
+
 import bpy
+
+from . import dependencies
 
 ENGINE = "WHITTED"
 
@@ -44,6 +48,12 @@ class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.split_layout()
+        # Shown as soon as Whitted is chosen, before any render: a numba the tracer cannot use.
+        if problem := dependencies.problem():
+            box = layout.box()
+            box.alert = True
+            for line in textwrap.wrap(problem, 60):
+                box.label(text=line)
         settings = context.scene.whitted
         column = layout.column()
         column.prop(settings, "samples")

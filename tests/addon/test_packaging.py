@@ -83,7 +83,7 @@ def test_zip_has_the_add_on_and_no_development_files(manifest, platform):
     path = zip_path(platform)
     names = zipfile.ZipFile(path).namelist()
     for required in ("blender_manifest.toml", "__init__.py", "addon/__init__.py", "addon/engine.py",
-                     "tracer/__init__.py", "tracer/scene.py"):
+                     "addon/dependencies.py", "tracer/__init__.py", "tracer/scene.py"):
         assert required in names, f"{required} not in {path.name}"
     development = [name for name in names
                    if re.match(r"(tests|scripts|\.venv.*|\.ci|\.git|dist|out|wheels/.*\.stamp|build)(/|$)", name)
