@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 
 import pytest
 
@@ -21,12 +22,6 @@ USER_RESOURCES = pathlib.Path(tempfile.mkdtemp(prefix="whitted-blender-user-"))
 os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)
 # Removed at exit rather than in a fixture, so runs that never install (test_packaging only) clean up too.
 atexit.register(shutil.rmtree, USER_RESOURCES, ignore_errors=True)
-
-
-def pytest_configure(config):
-    # Blender's deprecations ("'Material.use_nodes' is expected to be removed in Blender 6.0") met by the add-on,
-    # the scripts or the tests fail the test: the next Blender turns them into errors.
-    config.addinivalue_line("filterwarnings", r"error:.* is expected to be removed in Blender:DeprecationWarning")
 
 
 def pytest_report_header(config):
@@ -65,6 +60,25 @@ def build_extension():
     if not path.is_file():
         pytest.exit(f"{path} was not built (run `make extension`)", returncode=1)
     return path
+
+
+@pytest.fixture(autouse=True)
+def no_blender_deprecations():
+    """A Blender deprecation ("'Material.use_nodes' is expected to be removed in Blender 6.0") met by the add-on,
+    the scripts or the tests fails the test: the next Blender turns it into an error.
+
+    Recorded rather than raised: raised inside bpy's attribute access, the warning surfaces later as an unrelated
+    MemoryError or SystemError. Other warnings go on to pytest as usual.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        yield
+    deprecations = [warning for warning in caught if issubclass(warning.category, DeprecationWarning)
+                    and "is expected to be removed in Blender" in str(warning.message)]
+    for warning in caught:
+        if warning not in deprecations:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+    assert not deprecations, "Blender deprecations: " + "; ".join(
+        f"{warning.filename}:{warning.lineno}: {warning.message}" for warning in deprecations)
 
 
 @pytest.fixture(scope="session")
