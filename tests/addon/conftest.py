@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 
 import pytest
 
@@ -21,6 +22,22 @@ USER_RESOURCES = pathlib.Path(tempfile.mkdtemp(prefix="whitted-blender-user-"))
 os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)
 # Removed at exit rather than in a fixture, so runs that never install (test_packaging only) clean up too.
 atexit.register(shutil.rmtree, USER_RESOURCES, ignore_errors=True)
+
+
+def pytest_report_header(config):
+    import bpy
+    import numpy
+    return (f"Blender {bpy.app.version_string} (the bpy module), Python {sys.version.split()[0]}, "
+            f"numpy {numpy.__version__}")
+
+
+def pytest_sessionstart(session):
+    """make test names the Blender each run is for (WHITTED_BLENDER=4.2): another one fails the run."""
+    import bpy
+    expected = os.environ.get("WHITTED_BLENDER")
+    if expected and "%d.%d" % bpy.app.version[:2] != expected:
+        pytest.exit(f"WHITTED_BLENDER={expected} but {sys.executable} runs Blender {bpy.app.version_string}",
+                    returncode=1)
 
 
 def manifest_version():
@@ -43,6 +60,25 @@ def build_extension():
     if not path.is_file():
         pytest.exit(f"{path} was not built (run `make extension`)", returncode=1)
     return path
+
+
+@pytest.fixture(autouse=True)
+def no_blender_deprecations():
+    """A Blender deprecation ("'Material.use_nodes' is expected to be removed in Blender 6.0") met by the add-on,
+    the scripts or the tests fails the test: the next Blender turns it into an error.
+
+    Recorded rather than raised: raised inside bpy's attribute access, the warning surfaces later as an unrelated
+    MemoryError or SystemError. Other warnings go on to pytest as usual.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        yield
+    deprecations = [warning for warning in caught if issubclass(warning.category, DeprecationWarning)
+                    and "is expected to be removed in Blender" in str(warning.message)]
+    for warning in caught:
+        if warning not in deprecations:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+    assert not deprecations, "Blender deprecations: " + "; ".join(
+        f"{warning.filename}:{warning.lineno}: {warning.message}" for warning in deprecations)
 
 
 @pytest.fixture(scope="session")
@@ -103,11 +139,24 @@ def default_file(whitted):
     return _reset(use_empty=False)
 
 
+# What Blender does at startup and the bpy module does not: load the user preferences, which enable the
+# installed extension (scripts/compare/blender_env.py knows how on each Blender).
+LOAD_USER_PREFERENCES = f"""
+import sys
+import bpy
+sys.path.insert(0, {str(REPO / "scripts" / "compare")!r})
+import blender_env
+blender_env.load_user_preferences(bpy)
+sys.path.remove({str(REPO / "scripts" / "compare")!r})
+"""
+
+
 @pytest.fixture
 def blender_subprocess(whitted, user_resources):
-    """Run Python code in a fresh process with bpy and the same user folder (the extension installed)."""
+    """Run Python code in a fresh process with bpy and the same user folder, its preferences loaded (the
+    extension installed and enabled) before the code runs."""
     def run(code, timeout=300):
         env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
-        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                              timeout=timeout, cwd=tempfile.gettempdir())
+        return subprocess.run([sys.executable, "-c", LOAD_USER_PREFERENCES + code], env=env, capture_output=True,
+                              text=True, timeout=timeout, cwd=tempfile.gettempdir())
     return run

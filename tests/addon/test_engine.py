@@ -11,6 +11,8 @@ import numpy as np
 import OpenEXR
 import pytest
 
+import blender_versions
+
 WIDTH, HEIGHT = 64, 48
 
 
@@ -38,12 +40,7 @@ def read_exr(path):
 
 def render_passes(scene, tmp_path, name="render"):
     """Render the scene with bpy.ops.render.render(write_still=True) and read every pass back."""
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):     # Blender 5.0+
-        settings.media_type = "MULTI_LAYER_IMAGE"
-    else:
-        settings.file_format = "OPEN_EXR_MULTILAYER"
-    settings.color_depth = "32"
+    blender_versions.openexr_output(scene.render.image_settings, multilayer=True)
     path = pathlib.Path(tmp_path) / f"{name}.exr"
     scene.render.filepath = str(path)
     assert bpy.ops.render.render(write_still=True) == {"FINISHED"}
@@ -203,8 +200,6 @@ def test_blend_renders_in_a_fresh_process(default_file, tmp_path, blender_subpro
     # -o //frame_#### -f 1` does (an animation render of frame 1 with # replaced by the frame number).
     code = textwrap.dedent(f"""
         import bpy
-        # Blender loads the user preferences (enabled extensions) at startup; the bpy module does not.
-        bpy.ops.wm.read_userpref()
         bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
         scene = bpy.context.scene
         assert scene.render.engine == "WHITTED", scene.render.engine
@@ -320,7 +315,6 @@ def test_bundled_embreex_wheel_is_installed_and_renders(tmp_path, blender_subpro
     code = textwrap.dedent(f"""
         import sys
         import bpy
-        bpy.ops.wm.read_userpref()
         bundled = [path for path in sys.path if path.startswith({str(user_resources)!r})
                    and path.endswith("site-packages")]
         assert bundled, sys.path
