@@ -90,6 +90,20 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         self.report({"ERROR"}, message)
         self.error_set(message)
 
+    def _compile_kernels(self, tracer):
+        """Compile the tracer's kernels if this install has not yet (once: they are cached on disk), saying so
+        in the status bar. Returns the seconds it took (0 when they were ready)."""
+        if tracer.kernels_ready():
+            return 0.0
+        self.update_stats("", "Whitted: compiling its ray tracing kernels, once after installing (about half a "
+                              "minute)")
+        started = time.perf_counter()
+        tracer.warm_up()
+        seconds = time.perf_counter() - started
+        print(f"Whitted: compiled its kernels in {seconds:.1f} s (cached for the next renders)")
+        self.update_stats("", "Tracing")
+        return seconds
+
     def _render(self, depsgraph):
         # A numba the tracer cannot use (refused numpy, another extension's copy) is named before it is imported.
         if problem := dependencies.problem():
@@ -128,6 +142,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         writer = _TileWriter(self, view_layer.name, region, tracer.integrator.tile_size_for(settings, region))
         export_seconds = time.perf_counter() - started
         rss_exported, peak_export = _memory()
+        compile_seconds = self._compile_kernels(tracer)
 
         def progress(fraction):
             self.update_progress(fraction)
@@ -144,6 +159,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         seconds = time.perf_counter() - started
         last_render_stats.clear()
         last_render_stats.update(stats, export_seconds=export_seconds, total_seconds=seconds,
+                                 compile_seconds=compile_seconds,
                                  triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled,
                                  blender_evaluation_seconds=export.last_export_stats.get("blender_evaluation_seconds"))
         if rss_start is not None:

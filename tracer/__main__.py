@@ -48,6 +48,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     from . import imageio
     from .integrator import render
+    from .warmup import kernels_ready, warm_up
 
     try:
         scene = Scene.load(args.scene)
@@ -59,6 +60,10 @@ def main(argv=None):
         if not args.output.lower().endswith((".exr", ".png")):
             raise SceneError(f"{args.output}: unsupported output type (use .exr or .png)")
         progress = None if args.quiet else _progress_bar(sys.stderr)
+        if not kernels_ready():
+            if not args.quiet:
+                print("compiling the kernels, once (they are cached for the next renders) ...", file=sys.stderr)
+            warm_up()
         result = render(scene, settings, progress=progress)
         imageio.write_image(args.output, result.combined)
     except (SceneError, OSError) as error:

@@ -73,8 +73,8 @@ def surface_rows(materials, textures, geometry, hits, count, out):
         if texture < 0:
             continue
         w = hits.weights
-        rgba = texture_at(textures, geometry, texture, hits.triangle[j], float(w[j, 0]), float(w[j, 1]),
-                          float(w[j, 2]))
+        rgba = texture_at(textures, geometry, texture, hits.triangle[j], np.float64(w[j, 0]), np.float64(w[j, 1]),
+                          np.float64(w[j, 2]))
         mask = materials.texture_mask[m]
         for bit, column in ((TEX_DIFFUSE, columns.DIFFUSE), (TEX_METAL, columns.METAL),
                             (TEX_MIRROR, columns.MIRROR), (TEX_TRANSMISSION, columns.TRANSMISSION_COLOR),
@@ -87,7 +87,7 @@ def surface_rows(materials, textures, geometry, hits, count, out):
 @device
 def color(row, column):
     """Three columns of a surface row from `column` on, as a 3-tuple."""
-    return float(row[column]), float(row[column + 1]), float(row[column + 2])
+    return np.float64(row[column]), np.float64(row[column + 1]), np.float64(row[column + 2])
 
 
 @device
@@ -112,20 +112,20 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
     """The Closure of a hit on material m with surface row `row`, seen at cos_o from the front or back."""
     alpha_coverage = row[columns.ALPHA]
     reflectance = color(row, columns.MIRROR)
-    alpha = float(row[columns.ROUGHNESS]) ** 2
+    alpha = np.float64(row[columns.ROUGHNESS]) ** 2
     rough = alpha * alpha > SHARP_ALPHA2
-    coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
+    coat_weight, metal_weight = np.float64(row[columns.COAT_WEIGHT]), np.float64(row[columns.METAL_WEIGHT])
     one = (1.0, 1.0, 1.0)
     coat_boost, metal_boost, metal_albedo = one, one, (0.0, 0.0, 0.0)
     layer_albedo = 0.0
     lobed = rough and rough_lobes and (coat_weight > 0.0 or metal_weight > 0.0)
     if lobed:
         layer_albedo, energy, edge = _table_at(materials, m, cos_o)
-        average = float(materials.energy_average[m])
+        average = np.float64(materials.energy_average[m])
         fresnel_average = materials.coat_average_fresnel[m]
-        coat_boost = (optics.multiscatter(energy, average, fresnel_average[0]),
-                      optics.multiscatter(energy, average, fresnel_average[1]),
-                      optics.multiscatter(energy, average, fresnel_average[2]))
+        coat_boost = (optics.multiscatter(energy, average, np.float64(fresnel_average[0])),
+                      optics.multiscatter(energy, average, np.float64(fresnel_average[1])),
+                      optics.multiscatter(energy, average, np.float64(fresnel_average[2])))
         # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
         f0 = color(row, columns.METAL)
         f0 = (min(max(f0[0], 0.0), 1.0), min(max(f0[1], 0.0), 1.0), min(max(f0[2], 0.0), 1.0))
@@ -138,7 +138,7 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
     if coat_weight > 0.0:
         # a rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse base
         # below gets the rest (Cycles' Principled layering)
-        coat = coat_weight * (layer_albedo if lobed else optics.fresnel(cos_o, row[columns.COAT_IOR], schlick))
+        coat = coat_weight * (layer_albedo if lobed else optics.fresnel(cos_o, np.float64(row[columns.COAT_IOR]), schlick))
         reflectance = vector.add(reflectance, vector.mul(vector.scale(color(row, columns.SPECULAR), coat),
                                                          coat_boost))
     # what the dielectric layer takes from the base: its albedo, multiple scattering included
@@ -151,13 +151,13 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
             metal_fresnel = optics.fresnel_schlick3(cos_o, color(row, columns.METAL))
         reflectance = vector.madd(reflectance, metal_fresnel, metal_weight)
     glass_fresnel, eta, glass_tint = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
-    transmission = float(row[columns.TRANSMISSION])
+    transmission = np.float64(row[columns.TRANSMISSION])
     if transmission > 0.0:
         # entering or leaving is the side of the face the ray arrives on; eta inverts on the way out
         ior = color(row, columns.IOR)
         eta = ior if front else (1.0 / ior[0], 1.0 / ior[1], 1.0 / ior[2])
         # the Refraction BSDF has no reflection lobe and refracts everything (glass_reflection 0)
-        share = float(row[columns.GLASS_REFLECTION])
+        share = np.float64(row[columns.GLASS_REFLECTION])
         f = optics.fresnel(cos_o, eta[0], schlick) * share
         glass_fresnel = (f, f, f)
         if eta[1] != eta[0] or eta[2] != eta[0]:
@@ -206,17 +206,17 @@ def highlight(row, lobes, direction, wo, shading, cos_o, cos_s, front, schlick):
     cos_lh = min(max(vector.dot(direction, half), 0.0), 1.0)
     # each lobe's Fresnel at the half vector, multiple scattering put back (boost 1 on lobes without it)
     fresnel = color(row, columns.MIRROR)
-    coat_weight = float(row[columns.COAT_WEIGHT])
+    coat_weight = np.float64(row[columns.COAT_WEIGHT])
     if coat_weight > 0.0:
-        coat = coat_weight * optics.fresnel(cos_lh, row[columns.COAT_IOR], schlick)
+        coat = coat_weight * optics.fresnel(cos_lh, np.float64(row[columns.COAT_IOR]), schlick)
         fresnel = vector.add(fresnel, vector.mul(vector.scale(color(row, columns.SPECULAR), coat), lobes.coat_boost))
-    metal_weight = float(row[columns.METAL_WEIGHT])
+    metal_weight = np.float64(row[columns.METAL_WEIGHT])
     if metal_weight > 0.0:
         metal = vector.scale(optics.fresnel_schlick3(cos_lh, color(row, columns.METAL)), metal_weight)
         fresnel = vector.add(fresnel, vector.mul(metal, lobes.metal_boost))
-    glass = float(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
+    glass = np.float64(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
     if glass > 0.0:
-        ior = float(row[columns.IOR])
+        ior = np.float64(row[columns.IOR])
         glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick)
         fresnel = vector.madd(fresnel, color(row, columns.TRANSMISSION_COLOR), glass)
     lobe = ggx(cos_h, max(cos_s, 1e-6), max(cos_o, 1e-6), max(lobes.alpha, 1e-4))

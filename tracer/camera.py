@@ -109,14 +109,14 @@ def film_sample(camera, x, y, stratum, samples, salt):
     """Film position (px, py) and keys (key, group) of stratified sample `stratum` of samples x samples in
     pixel (x, y): keys (and so jitter) depend only on the pixel's place in the frame, the sample and salt,
     not on tiles or threads; group is shared by the pixel's samples."""
-    pixel_id = y * camera.width + x
-    key = sampling.hash3(pixel_id, stratum, salt)
-    group = sampling.hash3(pixel_id, salt, 0x5EED)
-    sx = (stratum % samples + sampling.uniform(key, sampling.FILM_X, 0, 0)) / samples
-    sy = (stratum // samples + sampling.uniform(key, sampling.FILM_Y, 0, 0)) / samples
+    pixel_id = np.uint32(y * camera.width + x)
+    key = np.uint32(sampling.hash3(pixel_id, stratum, salt))
+    group = np.uint32(sampling.hash3(pixel_id, salt, np.int64(0x5EED)))
+    sx = (stratum % samples + sampling.uniform(key, sampling.FILM_X, np.int64(0), np.int64(0))) / samples
+    sy = (stratum // samples + sampling.uniform(key, sampling.FILM_Y, np.int64(0), np.int64(0))) / samples
     px = x + 0.5 + filter_offset1(camera.filter, sx)
     py = y + 0.5 + filter_offset1(camera.filter, sy)
-    return px, py, np.uint32(key), np.uint32(group)
+    return px, py, key, group
 
 
 @kernel
@@ -128,8 +128,8 @@ def camera_rays(camera, x, y, samples, salt, origin, direction, tmax, key, group
         for s in range(per_pixel):
             row = i * per_pixel + s
             px, py, key[row], group[row] = film_sample(camera, x[i], y[i], s, samples, salt)
-            lens_u = sampling.uniform(key[row], sampling.LENS, 0, 0)
-            lens_v = sampling.uniform(key[row], sampling.LENS, 0, 1)
+            lens_u = sampling.uniform(key[row], sampling.LENS, np.int64(0), np.int64(0))
+            lens_v = sampling.uniform(key[row], sampling.LENS, np.int64(0), np.int64(1))
             o, d, tmax[row] = primary_ray(camera, px, py, lens_u, lens_v)
             vector.store(origin, row, o)
             vector.store(direction, row, d)

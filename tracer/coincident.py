@@ -159,7 +159,7 @@ def _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, di
         around = 2.0 * offset / max(cos, 0.05)
         first[count] = max(t[r] - around, 0.0)
         rows[count] = r
-        vector.store(start, count, vector.madd(o, d, first[count]))
+        vector.store(start, count, vector.madd(o, d, np.float64(first[count])))
         vector.store(toward, count, d)
         reach[count] = t[r] + around - first[count]
         count += 1

@@ -42,13 +42,13 @@ def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal,
     for j in range(len(rows)):
         r = rows[j]
         d = vector.load(direction, r)
-        position = vector.madd(vector.load(origin, r), d, t[r])
+        position = vector.madd(vector.load(origin, r), d, np.float64(t[r]))
         # the geometric normal towards the incoming ray; its side says entering or leaving
         geometric = vector.normalize(vector.load(raw_normal, r))
         front = vector.dot(d, geometric) < 0.0
         side = 1.0 if front else -1.0
         geometric = vector.scale(geometric, side)
-        w0, w1, w2 = 1.0 - u[r] - v[r], float(u[r]), float(v[r])
+        w0, w1, w2 = 1.0 - u[r] - v[r], np.float64(u[r]), np.float64(v[r])
         tri = triangle[r]
         normals = geometry.normals
         smooth = (w0 * normals[tri, 0, 0] + w1 * normals[tri, 1, 0] + w2 * normals[tri, 2, 0],
@@ -83,7 +83,7 @@ def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal,
 
 @device
 def corner(geometry, tri, k):
-    return vector.load(geometry.vertices, geometry.triangles[tri, k])
+    return vector.load(geometry.vertices, np.int64(geometry.triangles[tri, k]))
 
 
 @device
@@ -120,7 +120,7 @@ def smooth_offset(geometry, tri, front, weights, position, geometric):
     height = max(envelope, 0.5 * height)
     normal = (0.0, 0.0, 0.0)
     for i in range(3):
-        normal = vector.madd(normal, corner_normal(geometry, tri, i, side), weights[i])
+        normal = vector.madd(normal, corner_normal(geometry, tri, i, side), np.float64(weights[i]))
     if not (vector.dot(normal, geometric) > 0.0 and math.isfinite(height)):
         return 0.0, 0.0, 0.0
     return vector.scale(normal, height)
@@ -153,11 +153,11 @@ def _curved_rows(vertices, triangles, normals, tolerance, curved):
     for tri in range(len(triangles)):
         bound = 0.0
         for i in range(3):
-            c = vector.load(vertices, triangles[tri, i])
-            n = (float(normals[tri, i, 0]), float(normals[tri, i, 1]), float(normals[tri, i, 2]))
+            c = vector.load(vertices, np.int64(triangles[tri, i]))
+            n = (np.float64(normals[tri, i, 0]), np.float64(normals[tri, i, 1]), np.float64(normals[tri, i, 2]))
             for j in range(3):
                 if i != j:
-                    height = abs(vector.dot(vector.sub(vector.load(vertices, triangles[tri, j]), c), n))
+                    height = abs(vector.dot(vector.sub(vector.load(vertices, np.int64(triangles[tri, j])), c), n))
                     bound = max(bound, height) if math.isfinite(height) else np.inf
         # non-finite corners (dropped triangles) count as curved
         curved[tri] = not (2.0 * bound <= tolerance)

@@ -94,7 +94,7 @@ def illuminate(lights, index, point, sampled, u, v):
         return toward, np.inf, strength
     position = vector.load(lights.position, index)
     if kind == POINT or kind == SPOT:
-        radius = float(lights.radius[index])
+        radius = np.float64(lights.radius[index])
         offset = vector.sub(position, point)
         center_distance = max(vector.length(offset), 1e-30)
         axis = vector.scale(offset, 1.0 / center_distance)

@@ -76,15 +76,15 @@ def child_key(key, branch, index):
 def joint_rows(group, stratum, purpose, columns, rows, count):
     """The rows of joint_tables' column and row tables that a sample with `stratum` (of `count`) in the
     pixel with key `group` reads: the pixel's rotation of the grid (whole columns and rows) for `purpose`."""
-    shift_u = np.int64(draw(group, purpose, 0, 2) % np.uint64(columns))
-    shift_v = np.int64(draw(group, purpose, 0, 3) % np.uint64(rows))
+    shift_u = np.int64(draw(group, purpose, np.int64(0), np.int64(2)) % np.uint64(columns))
+    shift_v = np.int64(draw(group, purpose, np.int64(0), np.int64(3)) % np.uint64(rows))
     return shift_u * count + stratum, shift_v * count + stratum
 
 
 @device
 def joint_point_at(column_row, row_row, purpose, key, k, columns, rows, column_table, row_table):
     """Point k of joint() for a sample whose table rows joint_rows gave: (u, v) float32."""
-    jitter = draw(key, purpose, k, 0)
+    jitter = draw(key, purpose, np.int64(k), np.int64(0))
     u = column_table[column_row, k] + np.float32(jitter >> np.uint64(16)) * np.float32(1.0 / 65536.0 / columns)
     v = row_table[row_row, k] + np.float32(jitter & np.uint64(0xFFFF)) * np.float32(1.0 / 65536.0 / rows)
     return u, v

@@ -79,7 +79,7 @@ def _point(table, at, purpose, key, k):
     """Point k of a sample's joint stratification (at: its _strata_rows), (u, v) float64."""
     columns_, rows_, column_table, row_table = table
     u, v = sampling.joint_point_at(at[0], at[1], purpose, key, k, columns_, rows_, column_table, row_table)
-    return float(u), float(v)
+    return np.float64(u), np.float64(v)
 
 
 @kernel
@@ -100,21 +100,22 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
     n_shadows, n_probes, n_spawned = cursor[0], cursor[1], cursor[2]
     for j in range(count):
         r = rows[j]
-        m = hits.material[j]
+        m = np.int64(hits.material[j])
         row = surfaces[j]
         position = vector.load(hits.position, j)
         geometric = vector.load(hits.geometric, j)
         shading = vector.load(hits.shading, j)
         smooth = vector.load(hits.smooth, j)
-        cos_o = float(hits.cos_o[j])
+        cos_o = np.float64(hits.cos_o[j])
         front = hits.front[j]
-        offset = float(hits.offset[j])
-        tri = hits.triangle[j]
+        offset = np.float64(hits.offset[j])
+        tri = np.int64(hits.triangle[j])
         direction = vector.load(rays.direction, r)
         wo = vector.neg(direction)
         throughput = vector.load(rays.throughput, r)
-        sample, depth, key, group, stratum = rays.sample[r], rays.depth[r], rays.key[r], rays.group[r], rays.stratum[r]
-        alpha = float(row[columns.ALPHA])
+        sample, depth, stratum = np.int64(rays.sample[r]), np.int64(rays.depth[r]), np.int64(rays.stratum[r])
+        key, group = rays.key[r], rays.group[r]
+        alpha = np.float64(row[columns.ALPHA])
         lobes = bsdf.closure(materials, row, m, cos_o, front, schlick, params.rough_lobes)
         diffuse, reflectance = lobes.diffuse, lobes.reflectance
 
@@ -136,7 +137,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
         if params.has_emission:
             seen = vector.scale(vector.mul(color(row, columns.EMISSION), vector.load(rays.escape, r)), alpha)
-            drawn = float(rays.sampled[r])
+            drawn = np.float64(rays.sampled[r])
             if drawn > 0.0 and params.has_emitters and materials.area_pdf[m] > 0.0:
                 # multiple importance sampling against the emitter shadow rays of the hit the glossy ray left
                 # (the balance heuristic: n_g pdf_g / (n_g pdf_g + n_l pdf_l), pdf_l = area pdf x t^2 / cos_l)
@@ -211,7 +212,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 if not (cos_s > 0.0 and cos_l > 1e-6 and distance > 0.0):
                     continue
                 emitter_material = emitters.material[chosen]
-                area_pdf = float(materials.area_pdf[emitter_material])
+                area_pdf = np.float64(materials.area_pdf[emitter_material])
                 # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l in solid angle
                 point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / per_light
                 light_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
@@ -313,14 +314,14 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         if reflecting and not glossy:
             mirrored = _lift_above(optics.reflect(wo, shading), geometric)
             queues.push_ray(spawned, n_spawned, lifted, mirrored, reflect_throughput, reflect_throughput, 0.0,
-                            sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, 0),
-                            sampling.child_key(group, sampling.BRANCH_REFLECT, 0), stratum)
+                            sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0)),
+                            sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum)
             n_spawned += 1
         if glossy:
             n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput,
                                      reflect_throughput, sample, depth, key, group, stratum, spawned, n_spawned,
                                      schlick)
-        transmission = float(row[columns.TRANSMISSION])
+        transmission = np.float64(row[columns.TRANSMISSION])
         if transmission > 0.0:
             refract_weight = vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
                                         vector.sub((1.0, 1.0, 1.0), lobes.glass_fresnel))
@@ -331,8 +332,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 if lobes.rough and params.glossy_samples > 0:
                     # rough glass: refract about a microfacet normal drawn from the GGX lobe
                     normal = bsdf.sample_ggx_normal(shading, lobes.alpha,
-                                                    sampling.uniform(key, sampling.REFRACT, 0, 0),
-                                                    sampling.uniform(key, sampling.REFRACT, 0, 1))
+                                                    sampling.uniform(key, sampling.REFRACT, np.int64(0), np.int64(0)),
+                                                    sampling.uniform(key, sampling.REFRACT, np.int64(0), np.int64(1)))
                     if vector.dot(wo, normal) <= 0.0:
                         normal = shading
                 below = vector.madd(position, geometric, -offset)
@@ -361,10 +362,10 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 # distance from the alpha surface on: a little more than its share, not all of it)
                 queues.push_ray(spawned, n_spawned, vector.madd(position, geometric, -offset), direction,
                                 through_weight,
-                                vector.mul(vector.load(rays.escape, r), transparent), rays.sampled[r], sample, depth,
-                                rays.camera[r], rays.cover[r] * (1.0 - alpha),
-                                sampling.child_key(key, sampling.BRANCH_THROUGH, 0),
-                                sampling.child_key(group, sampling.BRANCH_THROUGH, 0), stratum)
+                                vector.mul(vector.load(rays.escape, r), transparent), np.float64(rays.sampled[r]),
+                                sample, depth, rays.camera[r], np.float64(rays.cover[r]) * (1.0 - alpha),
+                                sampling.child_key(key, sampling.BRANCH_THROUGH, np.int64(0)),
+                                sampling.child_key(group, sampling.BRANCH_THROUGH, np.int64(0)), stratum)
                 n_spawned += 1
     cursor[0], cursor[1], cursor[2] = n_shadows, n_probes, n_spawned
 
@@ -384,8 +385,8 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     table = strata.glossy if depth == 0 else strata.glossy_deep
     at = _strata_rows(table, group, stratum, sampling.GLOSSY, params.strata)
     share = 1.0 / count
-    alpha = float(row[columns.ALPHA])
-    coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
+    alpha = np.float64(row[columns.ALPHA])
+    coat_weight, metal_weight = np.float64(row[columns.COAT_WEIGHT]), np.float64(row[columns.METAL_WEIGHT])
     coat_color = vector.mul(vector.scale(vector.mul(throughput, color(row, columns.SPECULAR)), alpha * coat_weight),
                             lobes.coat_boost)
     coat_part = vector.scale(coat_color, lobes.coat / max(coat_weight, 1e-30))
@@ -405,7 +406,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
         cos_h = max(vector.dot(normal, shading), 1e-6)
         # sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h)
         weight = optics.ggx_masking_shadowing(max(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
-        fresnel = optics.fresnel(cos_oh, row[columns.COAT_IOR], schlick)
+        fresnel = optics.fresnel(cos_oh, np.float64(row[columns.COAT_IOR]), schlick)
         lobe = vector.madd(vector.sub(reflect_throughput, coat_part), coat_color, fresnel)
         if rough_metal:
             lobe = vector.add(lobe, vector.sub(vector.mul(metal_color, optics.fresnel_schlick3(
@@ -436,11 +437,12 @@ def escaped(world, rays, rows, film, coverage, film_transparent):
     for j in range(len(rows)):
         r = rows[j]
         light = vector.mul(world_radiance1(world, vector.load(rays.direction, r)), vector.load(rays.escape, r))
+        sample = np.int64(rays.sample[r])
         if rays.camera[r]:
             if film_transparent:
                 continue
-            coverage[rays.sample[r]] += rays.cover[r]
-        _add(film, rays.sample[r], light)
+            coverage[sample] += rays.cover[r]
+        _add(film, sample, light)
 
 
 @kernel
@@ -448,7 +450,7 @@ def add_unblocked(shadows, count, blocked, film):
     """The light of shadow rays [0, count) that nothing blocked (blocked (count,) bool)."""
     for i in range(count):
         if not blocked[i]:
-            _add(film, shadows.sample[i], vector.load(shadows.light, i))
+            _add(film, np.int64(shadows.sample[i]), vector.load(shadows.light, i))
 
 
 @kernel
@@ -474,7 +476,7 @@ def pass_through(geometry, materials, shadows, active, triangle, t, step, transm
 @kernel
 def add_transmitted(shadows, count, transmittance, film):
     for i in range(count):
-        _add(film, shadows.sample[i], vector.mul(vector.load(shadows.light, i), vector.load(transmittance, i)))
+        _add(film, np.int64(shadows.sample[i]), vector.mul(vector.load(shadows.light, i), vector.load(transmittance, i)))
 
 
 @kernel
@@ -488,17 +490,17 @@ def add_probes(scene, probes, count, triangle, t, u, v, raw_normal, film):
         if tri < 0:
             continue
         m = geometry.material_index[tri]
-        area_pdf = float(materials.area_pdf[m])
+        area_pdf = np.float64(materials.area_pdf[m])
         if area_pdf <= 0.0:
             continue
         direction = vector.load(probes.direction, i)
         cos_l = abs(vector.dot(direction, vector.normalize(vector.load(raw_normal, i))))
-        cos_s = max(float(probes.cos_s[i]), 0.0)
+        cos_s = max(np.float64(probes.cos_s[i]), 0.0)
         light_pdf = area_pdf * t[i] * t[i] / max(cos_l, 1e-6)
         weight = cos_s / math.pi / max(cos_s / math.pi + light_pdf, 1e-30)
         radiance = vector.load(materials.radiance, m)
         texture = materials.emission_texture[m]
         if texture >= 0:
-            rgba = bsdf.texture_at(scene.textures, geometry, texture, tri, 1.0 - u[i] - v[i], float(u[i]), float(v[i]))
+            rgba = bsdf.texture_at(scene.textures, geometry, texture, tri, 1.0 - u[i] - v[i], np.float64(u[i]), np.float64(v[i]))
             radiance = vector.mul(radiance, (rgba[0], rgba[1], rgba[2]))
-        _add(film, probes.sample[i], vector.scale(vector.mul(radiance, vector.load(probes.weight, i)), weight))
+        _add(film, np.int64(probes.sample[i]), vector.scale(vector.mul(radiance, vector.load(probes.weight, i)), weight))

@@ -106,7 +106,7 @@ def image_lookup(texels, offset, width, height, s, t, interpolation, extension, 
         a = w00 * texels[row0 + i0, 3] + w01 * texels[row0 + i1, 3] + w10 * texels[row1 + i0, 3] + w11 * texels[row1 + i1, 3]
     if srgb:
         r, g, b = decode_srgb1(r), decode_srgb1(g), decode_srgb1(b)
-    return float(r), float(g), float(b), float(a)
+    return np.float64(r), np.float64(g), np.float64(b), np.float64(a)
 
 
 @device
@@ -118,7 +118,7 @@ def checker_lookup(p, scale, color1, color2):
     parity_z = abs(np.int64(math.floor((p[2] * scale + 0.000001) * 0.999999))) % 2
     # Cycles nudges unit coordinates to avoid flicker on integer boundaries; so does this
     color = color1 if (parity_x == parity_y) == (parity_z == 1) else color2
-    return float(color[0]), float(color[1]), float(color[2]), 1.0
+    return np.float64(color[0]), np.float64(color[1]), np.float64(color[2]), 1.0
 
 
 @device
@@ -146,7 +146,7 @@ def _lookup_rows(textures, texture, uv, generated, out):
             out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0, 1.0, 1.0, 1.0
         else:
             out[i, 0], out[i, 1], out[i, 2], out[i, 3] = texture_lookup(
-                textures, texture[i], (float(uv[i, 0]), float(uv[i, 1])), vector.load(generated, i))
+                textures, texture[i], (np.float64(uv[i, 0]), np.float64(uv[i, 1])), vector.load(generated, i))
 
 
 def sample_textures(textures, texture, uv, generated):
@@ -249,7 +249,7 @@ def world_radiance_uv(world, u, v):
 def world_radiance1(world, d):
     """Radiance (3-tuple) seen along world direction d by a ray that misses everything."""
     if world.width == 0:
-        return float(world.color[0]), float(world.color[1]), float(world.color[2])
+        return np.float64(world.color[0]), np.float64(world.color[1]), np.float64(world.color[2])
     u, v = world_map_uv(world, d)
     return world_radiance_uv(world, u, v)
 
@@ -320,7 +320,7 @@ def _world_rows(world, directions, uv, kind, out):
 @kernel
 def _world_sample_rows(world, samples, directions, uv):
     for i in range(len(samples)):
-        d, uv[i, 0], uv[i, 1] = world_sample(world, float(samples[i, 0]), float(samples[i, 1]))
+        d, uv[i, 0], uv[i, 1] = world_sample(world, np.float64(samples[i, 0]), np.float64(samples[i, 1]))
         vector.store(directions, i, d)
 
 

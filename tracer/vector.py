@@ -13,7 +13,7 @@ from .jit import device
 @device
 def load(array, row):
     """Row `row` of an (n, 3) array as a float64 3-tuple."""
-    return float(array[row, 0]), float(array[row, 1]), float(array[row, 2])
+    return np.float64(array[row, 0]), np.float64(array[row, 1]), np.float64(array[row, 2])
 
 
 @device

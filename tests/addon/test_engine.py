@@ -367,3 +367,26 @@ def test_exported_scene_renders_the_same_pixels_outside_blender(whitted, default
     assert finished.returncode == 0, finished.stdout + finished.stderr
     outside = OpenEXR.File(str(output)).parts[0].channels["RGBA"].pixels[::-1]
     np.testing.assert_array_equal(outside, in_blender)
+
+
+def test_the_first_render_after_installing_compiles_the_kernels_and_says_so(whitted, default_file, tmp_path,
+                                                                           capfd):
+    # The installed tracer's kernels are compiled once (tracer.warm_up) and cached beside it: with the marker
+    # that says so removed, the next render compiles (here: loads from the cache), tells the console and the
+    # stats, and leaves the marker; the render after it compiles nothing.
+    from bl_ext.user_default.whitted.addon import engine
+    tracer = whitted.tracer
+    scene = tiny(default_file)
+    render_passes(scene, tmp_path, "first")
+    assert tracer.kernels_ready()
+    folder = pathlib.Path(tracer.jit.cache_folders()[0])
+    assert folder.is_relative_to(pathlib.Path(tracer.__file__).parent), "cached in the installed extension"
+    for marker in folder.glob("ready-*"):
+        marker.unlink()
+    assert not tracer.kernels_ready()
+    capfd.readouterr()
+    render_passes(scene, tmp_path, "again")
+    assert engine.last_render_stats["compile_seconds"] > 0 and tracer.kernels_ready()
+    assert "compiled its kernels" in capfd.readouterr().out
+    render_passes(scene, tmp_path, "warm")
+    assert engine.last_render_stats["compile_seconds"] == 0

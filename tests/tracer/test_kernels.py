@@ -1,0 +1,83 @@
+"""The compiled kernels: compiled once by warm_up(), cached on disk, found again by a new process, and in the
+user's cache folder where the tracer's own folder cannot hold the cache."""
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+# Renders scenes of every kind after warm_up() and counts what numba compiles. Run in a fresh process on a
+# copy of the tracer, so that nothing is cached yet: the count cannot be zero for having run before.
+SCRIPT = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from numba.core import event
+compiled = []
+class Count(event.Listener):
+    def on_start(self, ev): pass
+    def on_end(self, ev): compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+event.register("numba:compile", Count())
+import numpy as np
+import tracer
+from tracer import jit, warmup
+from tracer.scene import COORDS_GENERATED
+from tracer.shapes import box, look_at, merge, quad, sphere
+
+ready_before = tracer.kernels_ready()
+started = time.perf_counter()
+tracer.warm_up()
+warm_seconds = time.perf_counter() - started
+at_warm_up = len(compiled)
+
+def scene(materials, lights, world, **settings):
+    mesh = merge(quad((0, 0, 0), (4, 0, 0), (0, 4, 0)), sphere((0, 0, 1), 0.8, material=1, segments=12, rings=6),
+                 box((1.5, 0, 0.3), 0.3, material=len(materials) - 1))
+    return tracer.Scene(mesh, tracer.Materials.make(materials), look_at((0, -5, 2), (0, 0, 0.5), width=16, height=12),
+                        tracer.Lights.make(lights), world, settings=tracer.Settings(**settings))
+
+row = tracer.material_row
+plain = scene([row(), row(mirror_color=(0.9, 0.9, 0.9)), row(diffuse_color=(0.2, 0.5, 0.8))],
+              [tracer.light_row(position=(0, 0, 4))], tracer.World(color=(0.1, 0.1, 0.1)), samples=1)
+schlick = scene([row(roughness=0.7, coat_weight=0.5, specular_color=(1, 1, 1)),
+                 row(transmission_weight=1, roughness=0.2, diffuse_color=(0, 0, 0)), row(emission=(3, 2, 1))],
+                [tracer.light_row(kind="AREA", position=(0, 0, 3), shape=1)], tracer.World(color=(0, 0, 0)),
+                fresnel="SCHLICK", film_transparent=True, samples=3, depth_pass=True)
+image = tracer.World(image=np.random.default_rng(2).random((8, 16, 3)).astype(np.float32))
+veiled = scene([row(alpha=0.3), row(transmission_weight=1, diffuse_color=(0, 0, 0)), row(metal_weight=1)],
+               [tracer.light_row(kind="SPOT", position=(0, 0, 3), radius=0.3),
+                tracer.light_row(kind="SUN", angle=0.2)], image, samples=2, env_samples=4, normal_pass=True)
+for each in (plain, schlick, veiled):
+    tracer.render(each)
+print(json.dumps({"ready_before": ready_before, "ready_after": tracer.kernels_ready(), "warm_seconds": warm_seconds,
+                  "at_warm_up": at_warm_up, "after_warm_up": compiled[at_warm_up:],
+                  "cache": [str(folder) for folder in jit.cache_folders()]}))
+"""
+
+
+def _run(root, home):
+    env = dict(os.environ, HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"))
+    finished = subprocess.run([sys.executable, "-c", SCRIPT, str(root)], env=env, capture_output=True, text=True,
+                              timeout=600)
+    assert finished.returncode == 0, finished.stderr[-3000:]
+    return json.loads(finished.stdout.strip().splitlines()[-1])
+
+
+def test_warm_up_compiles_every_kernel_once_and_a_new_process_finds_them_in_the_users_cache(tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(ROOT / "tracer", root / "tracer", ignore=shutil.ignore_patterns("__pycache__"))
+    # the tracer's own folder cannot hold a cache here (its __pycache__ is a file), as in an install folder
+    # the user may not write to
+    (root / "tracer" / "__pycache__").write_text("not a folder")
+    home = tmp_path / "home"
+    cold = _run(root, home)
+    assert not cold["ready_before"] and cold["ready_after"]
+    assert cold["at_warm_up"] > 20, "warm_up compiled the kernels"
+    # whatever a render of any kind calls, warm_up compiled already
+    assert cold["after_warm_up"] == []
+    user_cache = pathlib.Path(cold["cache"][1])
+    assert user_cache.is_relative_to(home) and any(user_cache.glob("*.nbi")), "cached in the user's cache folder"
+    warm = _run(root, home)
+    assert warm["ready_before"] and warm["at_warm_up"] == 0 and warm["after_warm_up"] == []
