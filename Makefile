@@ -89,10 +89,15 @@ compare: setup extension
 # Every benchmark scene through Blender with WHITTED and Cycles 64 spp, one process each: table + out/bench.json.
 # BENCH_ROUNDS=2 renders the list twice over and keeps each scene's fastest renders (the machine drifts).
 # BENCH_ARGS passes more flags to scripts/bench/run.py, e.g. "--references --scenes glass_suzanne_1m".
+# Each scene is also rendered with the zip of git commit BENCH_BASELINE (default: the last numpy tracer, before
+# the compiled kernels) for the speed-up column; BENCH_BASELINE= (empty) leaves that out.
 BENCH_ROUNDS ?= 1
 BENCH_ARGS ?=
+BENCH_BASELINE ?= cd87ae5
 bench: setup extension
-	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out --rounds $(BENCH_ROUNDS) $(BENCH_ARGS)
+	$(PY) scripts/bench/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out --rounds $(BENCH_ROUNDS) \
+	  $(if $(BENCH_BASELINE),--baseline-zip $$($(PY) scripts/bench/baseline_zip.py --ref $(BENCH_BASELINE))) \
+	  $(BENCH_ARGS)
 
 clean:
 	rm -rf dist wheels out build .pytest_cache

@@ -135,6 +135,8 @@ def main():
                                            "adaptive_thread_seconds", "adaptive_embree_thread_seconds",
                                            "adaptive_primary_rays", "adaptive_rays")},
         "export_seconds": stats["export_seconds"],
+        # compiling (or loading) the kernels before the render, the first time after installing (0 after it)
+        "compile_seconds": stats.get("compile_seconds"),
         # of it, Blender building what it builds lazily of the evaluated meshes (a Subdivision's result,
         # loop triangles, normals) on their first read
         "blender_evaluation_seconds": stats.get("blender_evaluation_seconds"),

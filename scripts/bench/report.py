@@ -10,9 +10,13 @@ import sys
 
 # Embree's own BVH, measured (FACTS.md): what "bytes per triangle beyond Embree's BVH" leaves out.
 EMBREE_BVH_BYTES_PER_TRIANGLE = 70
-TARGET_EMBREE_RATIO, AIM_EMBREE_RATIO = 2.0, 1.5
+# issue 16: render / Embree on scenes of at least this many triangles, and on the smaller ones
+LARGE_SCENE_TRIANGLES = 100_000
+TARGET_EMBREE_RATIO, TARGET_SMALL_EMBREE_RATIO = 1.5, 3.0
+TARGET_SPEEDUP = 1.5            # over the numpy tracer (the baseline zip), the same image
+TARGET_COLD_SECONDS, TARGET_WARM_SECONDS = 20.0, 1.0
 TARGET_EXPORT_TRIANGLES_PER_SECOND = 5e6
-TARGET_BYTES_PER_TRIANGLE = 200
+TARGET_BYTES_PER_TRIANGLE = 150
 # Rows that export another row's mesh (traced differently): the export verdict counts each mesh once.
 SAME_MESH = {"memory_sphere_1m": "glass_sphere_1m", "memory_sphere_10k": "glass_sphere_10k"}
 
@@ -27,6 +31,7 @@ COLUMNS = [
     ("render s", lambda r: f"{r['render_seconds']:.2f}"),
     ("embree s", lambda r: f"{r['embree_seconds']:.2f}"),
     ("render/embree", lambda r: f"{ratio(r):.1f}"),
+    ("x numpy", lambda r: "-" if r.get("baseline_render_seconds") is None else f"{speedup(r):.1f}"),
     ("adaptive", lambda r: "-" if r.get("adaptive_thread_seconds") is None else f"{_adaptive_share(r):.0%}"),
     ("whitted s", lambda r: f"{r['whitted_wall_seconds']:.1f}"),
     ("cycles64 s", lambda r: "-" if r["cycles_seconds"] is None else f"{r['cycles_seconds']:.1f}"),
@@ -49,6 +54,17 @@ def machine():
 
 def ratio(record):
     return record["render_seconds"] / max(record["embree_seconds"], 1e-9)
+
+
+def speedup(record):
+    """How many times faster the tracer rendered the scene than the baseline version (its render_seconds)."""
+    return record["baseline_render_seconds"] / max(record["render_seconds"], 1e-9)
+
+
+def startup_path(json_path):
+    """Where run.py keeps the start-up measurement beside the scenes' records."""
+    json_path = pathlib.Path(json_path)
+    return json_path.with_name(json_path.stem + "-startup.json")
 
 
 def _pass_ratio(record, name):
@@ -93,7 +109,7 @@ def _added_per_triangle(large, small, value, start):
     return grown * 2**20 / (large["triangles"] - small["triangles"])
 
 
-def targets(records):
+def targets(records, startup=None):
     """The issue's targets, one line each, with the numbers and met / MISSED."""
     named = _by_name(records)
     lines = []
@@ -101,19 +117,30 @@ def targets(records):
     def verdict(ok):
         return "met" if ok else "MISSED"
 
-    for name in ("glass_sphere_1m", "glass_suzanne_1m"):
-        if name in named:
-            value = ratio(named[name])
-            lines.append(f"render/embree on {name}: {value:.1f} (target <= {TARGET_EMBREE_RATIO}, aim "
-                         f"{AIM_EMBREE_RATIO}): {verdict(value <= TARGET_EMBREE_RATIO)}")
+    for large, limit in ((True, TARGET_EMBREE_RATIO), (False, TARGET_SMALL_EMBREE_RATIO)):
+        rows = [r for r in records if (r["triangles"] >= LARGE_SCENE_TRIANGLES) == large]
+        if rows:
+            what = f"{LARGE_SCENE_TRIANGLES:,} triangles or more" if large else "the smaller scenes"
+            lines.append(f"render/embree on {what}: " + ", ".join(f"{r['scene']} {ratio(r):.2f}" for r in rows)
+                         + f" (target <= {limit}): {verdict(all(ratio(r) <= limit for r in rows))}")
     split = [r for r in records if r.get("adaptive_thread_seconds") is not None]
     if split:
         lines.append("  the tiles' thread-seconds over their Embree thread-seconds, camera samples' pass | adaptive "
                      "supersampling's, and the adaptive pass's share of the tiles' time and of the camera rays:")
         lines.extend(f"    {r['scene']}: {_pass_split(r)}" for r in split)
-    others = [r for r in records if r["scene"] not in ("glass_sphere_1m", "glass_suzanne_1m")]
-    if others:
-        lines.append("render/embree elsewhere: " + ", ".join(f"{r['scene']} {ratio(r):.1f}" for r in others))
+    compared = [r for r in records if r.get("baseline_render_seconds") is not None]
+    if compared:
+        lines.append("speed-up over the numpy tracer (its render of the same scene in the same round): "
+                     + ", ".join(f"{r['scene']} {speedup(r):.1f}x" for r in compared)
+                     + f" (target >= {TARGET_SPEEDUP}x on every scene): "
+                     + verdict(all(speedup(r) >= TARGET_SPEEDUP for r in compared)))
+    if startup:
+        cold, warm = startup["cold"], startup["warm"]
+        lines.append(f"kernels' start-up, the demo scene at 160 x 90 in a fresh process: cold (empty cache) first "
+                     f"render {cold['render_seconds']:.1f} s, of it compiling {cold['compile_seconds']:.1f} s "
+                     f"(target <= {TARGET_COLD_SECONDS:.0f} s): {verdict(cold['compile_seconds'] <= TARGET_COLD_SECONDS)}; "
+                     f"warm first render {warm['render_seconds']:.2f} s (target <= {TARGET_WARM_SECONDS:.0f} s): "
+                     f"{verdict(warm['render_seconds'] <= TARGET_WARM_SECONDS)}")
 
     raced = [r for r in records if r["cycles_seconds"]]
     if raced:
@@ -243,10 +270,12 @@ def flip_scores(record, out):
 
 
 def main():
-    records = json.loads(pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench.json").read_text())
+    path = pathlib.Path(next((a for a in sys.argv[1:] if not a.startswith("--")), "out/bench.json"))
+    records = json.loads(path.read_text())
+    startup = json.loads(startup_path(path).read_text()) if startup_path(path).is_file() else None
     print(table(records, markdown="--markdown" in sys.argv))
     print()
-    print(targets(records))
+    print(targets(records, startup))
 
 
 if __name__ == "__main__":

@@ -4,6 +4,14 @@ a fresh process, then write out/bench.json and print the table and the issue's t
     .venv/bin/python scripts/bench/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out
     .venv/bin/python scripts/bench/run.py --zip ... --scenes classic_540p glass_sphere_10k --no-cycles
     .venv/bin/python scripts/bench/run.py --zip ... --rounds 2      # every scene twice, best of each kept
+    .venv/bin/python scripts/bench/run.py --zip ... --baseline-zip dist/baseline/whitted-cd87ae5-linux_x64.zip
+
+--baseline-zip renders every scene again with an earlier version's zip (scripts/bench/baseline_zip.py builds
+it; make bench: the numpy tracer's), right after the current one's in the same round and before it in the
+next, so that both see the same machine: the records get baseline_* times and the table a speed-up column.
+Before the scenes, the kernels' start-up is measured (startup.py): the first render after installing (an
+empty kernel cache, a fresh process: compile and render) and the one after it (a fresh process, warm cache);
+the scenes then render with the kernels compiled (--no-startup: compiled, not measured).
 
 This machine's speed drifts by 10-40 % over minutes (the same code, Embree's own time per ray included), so
 one run's timings can disagree with the next's. --rounds N renders the whole list N times over, round after
@@ -48,6 +56,8 @@ def main():
                              "(Suzanne about 10 min, the instances 17)")
     parser.add_argument("--rounds", type=int, default=1,
                         help="render the list this many times over and keep each scene's fastest renders")
+    parser.add_argument("--baseline-zip", help="also render every scene with this (earlier version's) zip")
+    parser.add_argument("--no-startup", action="store_true", help="skip the kernels' start-up measurement")
     arguments = parser.parse_args()
     unknown = set(arguments.scenes) - set(bench_scenes.SCENES)
     if unknown:
@@ -58,41 +68,90 @@ def main():
     json_path = pathlib.Path(arguments.json).resolve() if arguments.json else out / "bench.json"
 
     started = time.perf_counter()
-    # One throwaway Blender user folder with the extension installed; every scene's process shares it.
-    user_folder = tempfile.mkdtemp(prefix="whitted-bench-user-")
-    # WHITTED_MEASURE_MEMORY: the engine records its own memory (addon/engine.py _memory)
-    env = dict(os.environ, BLENDER_USER_RESOURCES=user_folder, WHITTED_MEASURE_MEMORY="1")
+    # One throwaway Blender user folder with the extension installed; every scene's process shares it, and the
+    # kernels compiled there, first by the start-up measurement (or the warm-up without it).
+    user_folder = install(arguments.zip)
+    baseline_folder = install(arguments.baseline_zip) if arguments.baseline_zip else None
     try:
-        subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(arguments.zip).resolve())], env=env,
-                       check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
+        startup = measure_startup(user_folder, runs=("cold",) if arguments.no_startup else ("cold", "warm"))
+        if arguments.no_startup:
+            startup = None
+        env = environment(user_folder)
         rounds = []
         for round_index in range(max(1, arguments.rounds)):
             rounds.append([])
             for name in arguments.scenes:
+                # alternate which version renders first, round by round
+                baseline = None
+                if baseline_folder and round_index % 2:
+                    baseline = run_scene(name, environment(baseline_folder), images, baseline_folder, arguments,
+                                         baseline=True)
                 record = run_scene(name, env, images, user_folder, arguments)
+                if baseline_folder and not round_index % 2:
+                    baseline = run_scene(name, environment(baseline_folder), images, baseline_folder, arguments,
+                                         baseline=True)
+                if baseline is not None:
+                    record.update({f"baseline_{key}": baseline[key] for key in BASELINE_FIELDS})
                 rounds[-1].append(record)
                 print(f"bench: {name}: whitted {record['whitted_wall_seconds']:.1f} s"
+                      + (f" (baseline {record['baseline_whitted_wall_seconds']:.1f} s)" if baseline else "")
                       + (f", cycles {record['cycles_seconds']:.1f} s" if record["cycles_seconds"] else "")
                       + f", peak {record['peak_rss_mb']:.0f} MB"
                       + (f" (round {round_index + 1})" if arguments.rounds > 1 else ""), flush=True)
         records = merge_rounds(rounds)
     finally:
         shutil.rmtree(user_folder, ignore_errors=True)
+        if baseline_folder:
+            shutil.rmtree(baseline_folder, ignore_errors=True)
 
     for record in records:
         record.update(report.flip_scores(record, out))
     total = time.perf_counter() - started
     json_path.write_text(json.dumps(records, indent=1) + "\n")
+    if startup is not None:
+        report.startup_path(json_path).write_text(json.dumps(startup, indent=1) + "\n")
     print()
     print(report.table(records))
     print()
-    print(report.targets(records))
+    print(report.targets(records, startup))
     best = f" (the best of {arguments.rounds} rounds per scene)" if arguments.rounds > 1 else ""
     print(f"\nbench: {len(records)} scenes{best} in {total / 60:.1f} min on {report.machine()}; records in {json_path}")
 
 
 # times measured in each round; a merged record keeps the best of each and lists them all as <name>_rounds
-ROUND_TIMES = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "cycles_seconds")
+ROUND_TIMES = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "cycles_seconds",
+               "baseline_render_seconds")
+# what a record keeps of the baseline version's render of its scene, as baseline_<field>
+BASELINE_FIELDS = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "rays", "peak_rss_mb",
+                   "load_average")
+
+
+def install(zip_path):
+    """A throwaway Blender user folder with the extension of zip_path installed (its path)."""
+    folder = tempfile.mkdtemp(prefix="whitted-bench-user-")
+    subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(zip_path).resolve())], env=environment(folder),
+                   check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
+    return folder
+
+
+def environment(user_folder):
+    # WHITTED_MEASURE_MEMORY: the engine records its own memory (addon/engine.py _memory)
+    return dict(os.environ, BLENDER_USER_RESOURCES=user_folder, WHITTED_MEASURE_MEMORY="1")
+
+
+def measure_startup(folder, runs=("cold", "warm")):
+    """startup.py in fresh processes on the fresh install in `folder`: the first finds no compiled kernels
+    (cold), the second those the first left (warm). {kind: record}."""
+    result = {}
+    for kind in runs:
+        finished = subprocess.run([sys.executable, str(HERE / "startup.py")], env=environment(folder),
+                                  capture_output=True, text=True, cwd=tempfile.gettempdir())
+        if finished.returncode != 0:
+            sys.exit(f"bench: start-up ({kind}) failed:\n{finished.stdout[-3000:]}\n{finished.stderr[-3000:]}")
+        result[kind] = json.loads(finished.stdout.strip().splitlines()[-1])
+        print(f"bench: start-up {kind}: {result[kind]['process_seconds']:.1f} s in all, first render "
+              f"{result[kind]['render_seconds']:.1f} s (compile {result[kind]['compile_seconds']:.1f} s)", flush=True)
+    return result
 
 
 def merge_rounds(rounds):
@@ -112,17 +171,18 @@ def merge_rounds(rounds):
     return merged
 
 
-def run_scene(name, env, images, user_folder, arguments):
-    """One scene in a fresh process (its own peak RSS); returns its record."""
+def run_scene(name, env, images, user_folder, arguments, baseline=False):
+    """One scene in a fresh process (its own peak RSS); returns its record. baseline: the other version's
+    render of it, Whitted alone, no images kept."""
     record_path = pathlib.Path(user_folder) / f"{name}.json"
     command = [sys.executable, str(HERE / "render_one.py"), name, "--out", str(images), "--record", str(record_path),
                "--cycles-samples", str(arguments.cycles_samples)]
     _, with_cycles, with_images = bench_scenes.SCENES[name]
-    if with_cycles and not arguments.no_cycles:
+    if with_cycles and not arguments.no_cycles and not baseline:
         command.append("--cycles")
-    if not with_images:
+    if not with_images or baseline:
         command.append("--no-images")
-    if arguments.references and with_cycles and with_images:
+    if arguments.references and with_cycles and with_images and not baseline:
         command.append("--make-reference")
     finished = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
     if finished.returncode != 0 or not record_path.is_file():

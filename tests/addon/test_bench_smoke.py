@@ -125,25 +125,25 @@ def test_bench_memory_per_triangle_from_the_memory_rows():
                 "engine_rss_exported_mb": 420.0}
 
     extra = 1_000_000 - 10_000
-    # the 1 M row's engine peak is 250 B/tri x the extra triangles higher: 250 - 70 (Embree's BVH) = 180
+    # the 1 M row's engine peak is 200 B/tri x the extra triangles higher: 200 - 70 (Embree's BVH) = 130
     small = row("memory_sphere_10k", 10_000, 500.0, 900.0)
-    full = row("memory_sphere_1m", 1_000_000, 500.0 + 250 * extra / 2**20, 900.0 + 400 * extra / 2**20)
+    full = row("memory_sphere_1m", 1_000_000, 500.0 + 200 * extra / 2**20, 900.0 + 400 * extra / 2**20)
     noisy = [row("glass_sphere_10k", 10_000, 1500.0, 1500.0), row("glass_sphere_1m", 1_000_000, 1400.0, 1400.0)]
     [line] = [line for line in report.targets(noisy + [small, full]).splitlines() if line.startswith("bytes/triangle")]
     assert line.startswith("bytes/triangle beyond Embree's BVH, what Whitted's render adds (memory_sphere_1m minus "
-                           "memory_sphere_10k, from its start to its peak, minus 70): 180 (target <= 200): met;"), line
+                           "memory_sphere_10k, from its start to its peak, minus 70): 130 (target <= 150): met;"), line
     [process] = [line for line in report.targets([small, full]).splitlines() if "whole process" in line]
     assert ": 330 bytes/triangle beyond Embree's BVH" in process, process
     [line] = [line for line in report.targets(noisy).splitlines() if line.startswith("bytes/triangle")]
     assert "(glass_sphere_1m minus glass_sphere_10k," in line and line.endswith(
-        f"{(-100 * 2**20 / extra) - 70:.0f} (target <= 200): met; of it the export peaks at 0 and keeps 0 "
+        f"{(-100 * 2**20 / extra) - 70:.0f} (target <= 150): met; of it the export peaks at 0 and keeps 0 "
         "(the tracer.Scene)"), line
     # Without the engine's own numbers the verdict is on what the render added to the process's RSS:
     # (peak - before) grew by 400 B/tri x the extra triangles: 400 - 70 = 330.
     bare = [{k: v for k, v in r.items() if not k.startswith("engine_")} for r in (small, full)]
     [line] = [line for line in report.targets(bare).splitlines() if line.startswith("bytes/triangle")]
     assert line.startswith("bytes/triangle beyond Embree's BVH, what the render adds to RSS (memory_sphere_1m minus "
-                           "memory_sphere_10k, peak minus RSS before it, minus 70): 330 (target <= 200") and \
+                           "memory_sphere_10k, peak minus RSS before it, minus 70): 330 (target <= 150") and \
         line.endswith(": MISSED"), line
 
 
@@ -212,3 +212,32 @@ def test_bench_memory_row_traces_one_sample_without_refinement(whitted, user_res
     assert record["samples"] == 1 and record["primary_rays"] == 64 * 36
     assert record["adaptive_primary_rays"] == 0 and record["adaptive_thread_seconds"] == 0
     assert record["whitted_image"] is None and record["cycles_seconds"] is None
+
+
+def test_bench_judges_the_compiled_kernels_targets():
+    """render / Embree against 1.5 on scenes of 100,000 triangles or more and 3 on the others; the speed-up
+    over the baseline (numpy) version's render of the same scene; the kernels' cold and warm start."""
+    sys.path.insert(0, str(BENCH))
+    import report
+
+    def row(scene, triangles, render, embree, baseline):
+        return {"scene": scene, "triangles": triangles, "pixels": 100, "render_seconds": render,
+                "embree_seconds": embree, "whitted_wall_seconds": render, "cycles_seconds": None,
+                "export_seconds": 0.1, "baseline_render_seconds": baseline}
+
+    rows = [row("big", 1_000_000, 1.4, 1.0, 3.0), row("small", 1_000, 2.9, 1.0, 6.0)]
+    startup = {"cold": {"render_seconds": 19.0, "compile_seconds": 18.0}, "warm": {"render_seconds": 0.9}}
+    lines = report.targets(rows, startup).splitlines()
+    assert "render/embree on 100,000 triangles or more: big 1.40 (target <= 1.5): met" in lines
+    assert "render/embree on the smaller scenes: small 2.90 (target <= 3.0): met" in lines
+    [speed] = [line for line in lines if line.startswith("speed-up")]
+    assert speed.endswith(": big 2.1x, small 2.1x (target >= 1.5x on every scene): met"), speed
+    [start] = [line for line in lines if line.startswith("kernels' start-up")]
+    assert "compiling 18.0 s (target <= 20 s): met" in start and start.endswith("(target <= 1 s): met"), start
+    rows[1]["baseline_render_seconds"] = 3.0
+    startup["warm"]["render_seconds"] = 1.2
+    lines = report.targets(rows + [row("slow", 200_000, 1.6, 1.0, 3.0)], startup).splitlines()
+    assert "render/embree on 100,000 triangles or more: big 1.40, slow 1.60 (target <= 1.5): MISSED" in lines
+    assert any(line.startswith("speed-up") and line.endswith("MISSED") for line in lines)
+    assert any(line.startswith("kernels' start-up") and line.endswith("(target <= 1 s): MISSED") for line in lines)
+    assert "x numpy" in report.table([dict(r, width=10, height=10, samples=1, rays=1, peak_rss_mb=1) for r in rows])
