@@ -17,15 +17,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import optics, sampling
+from . import optics, programs, sampling
 from .optics import scale_rows
 from .accel import Accelerator
 from .camera import film_samples, pixel_samples, primary_rays
 from .lights import illuminate, is_soft, orthonormal_basis
-from .scene import (TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION,
-                    SceneError, Settings)
-from .textures import (EnvironmentSampler, linear_world_image, sample_textures, world_average, world_radiance,
-                       world_uv)
+from .scene import PERSPECTIVE, SceneError, Settings
+from .surface import COLUMN, surface_table
+from .textures import EnvironmentSampler, linear_world_image, world_average, world_radiance, world_uv
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
 # this many extra layers are followed at most.
@@ -134,10 +133,11 @@ class _Rays:
 class _Emitters:
     """The triangles of emissive materials as lights (Cycles samples emissive meshes as lights): their rows
     in the mesh and materials, corners, edges, unit normals, areas, emitted radiance (x alpha), and the
-    cumulative distribution by power (area x luminance of the untextured radiance) the samples pick them
+    cumulative distribution by power (area x luminance of the materials' radiance) the samples pick them
     by. Per material (M,): the radiance it emits (material_radiance, (M, 3)), the area density a point is
-    drawn with, luminance / total power (0 where nothing emits), and the emission texture (-1 none), which
-    multiplies the radiance where a point is drawn."""
+    drawn with, luminance / total power (0 where nothing emits), and whether a material program computes
+    its emission (programmed, (M,) bool: then the radiance is that program's where a point is drawn, and
+    the power is the export's estimate of its mean)."""
 
     def __init__(self, triangle, material, corners, materials):
         self.triangle, self.material = triangle, material
@@ -154,8 +154,7 @@ class _Emitters:
         self.cdf = np.cumsum(power, dtype=np.float64)
         self.cdf /= self.cdf[-1]
         self.area_pdf = (luminance / power.sum()).astype(np.float32)
-        textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
-        self.texture = np.where(textured, materials.texture, -1).astype(np.int32)
+        self.programmed = np.zeros(materials.count, bool)
 
     @staticmethod
     def radiance_of(materials):
@@ -173,7 +172,9 @@ class _Emitters:
         keep = np.isfinite(area) & (area > 0)
         if not np.any(keep):
             return None
-        return cls(triangles[keep], mesh.material_index[triangles[keep]], corners[keep], materials)
+        emitters = cls(triangles[keep], mesh.material_index[triangles[keep]], corners[keep], materials)
+        emitters.programmed = (programs.program_channels(scene) & _EMISSION_CHANNELS) != 0
+        return emitters
 
 
 class _Context:
@@ -198,14 +199,20 @@ class _Context:
         world_image = linear_world_image(scene.world) if scene.world.has_image else None
         self.ambient = world_average(scene.world, world_image)
         self.materials = scene.materials
-        self.has_textures = bool(np.any(scene.materials.texture >= 0))
+        self.programs = programs.tables(scene)
+        self.program_channels = programs.program_channels(scene)
+        self.surface_table = surface_table(scene.materials)
+        self.footprint = _pixel_footprint(scene.camera)
         self.lights = scene.lights
         self.schlick = settings.fresnel == "SCHLICK"
         self.camera_position = scene.camera.matrix[:3, 3].astype(np.float32)
         self.cancel_event = threading.Event()
-        self.has_emission = bool(np.any(scene.materials.emission > 0))
+        # a material program may compute what its constants do not have (the flags must not miss it)
+        self.has_emission = bool(np.any(scene.materials.emission > 0)
+                                 or np.any(self.program_channels & _EMISSION_CHANNELS))
         self.emitters = _Emitters.of(scene) if self.has_emission else None
-        self.has_alpha = bool(np.any(scene.materials.transparent_color > 0))
+        self.has_alpha = bool(np.any(scene.materials.transparent_color > 0)
+                              or np.any(self.program_channels & programs.CHANNEL_BIT["transparent_color"]))
         self.env_sampling = settings.env_samples > 0 and bool(np.any(self.ambient > 0))
         self.environment_sampler = EnvironmentSampler(scene.world, world_image) \
             if self.env_sampling and scene.world.has_image else None
@@ -222,9 +229,15 @@ class _Context:
         Cycles' Principled layering), E(cos_o) of the GGX lobe with F = 1, and Schlick's edge term E5 (a
         metal's albedo is F0 E + (1 - F0) E5); with the average E_avg (M,) and the layer's average Fresnel
         F_avg x Specular Tint (M, 3), what multiscatter_factor needs to put back the light single scattering
-        loses (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused."""
-        alpha = materials.roughness.astype(np.float32) ** 2
-        lobed = (materials.coat_weight > 0) | (materials.metal_weight > 0)
+        loses (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused.
+        A material whose program computes its roughness (or layer or metal weight) gets the tables of the
+        export's estimate of its mean roughness (at least 0.05): per-material tables, not per-hit ones."""
+        bits = programs.CHANNEL_BIT
+        varying_roughness = (self.program_channels & bits["roughness"]) != 0
+        roughness = np.where(varying_roughness, np.maximum(materials.roughness, 0.05), materials.roughness)
+        alpha = roughness.astype(np.float32) ** 2
+        lobed = ((materials.coat_weight > 0) | (materials.metal_weight > 0)
+                 | ((self.program_channels & (bits["coat_weight"] | bits["metal_weight"])) != 0))
         rows = np.flatnonzero(lobed & (alpha * alpha > SHARP_ALPHA2))
         self.lobe_grid = grid = optics.ggx_dielectric_albedo_grid()
         self.lobe_tables = np.zeros((materials.count, len(grid), 3), np.float32)
@@ -247,7 +260,8 @@ class _Context:
         for _prefer_opaque: a second, small BVH, as Embree cannot leave one face out of a query."""
         if not mesh.triangle_count:
             return
-        self.transmissive = materials.transmission_weight > 0
+        self.transmissive = (materials.transmission_weight > 0) | (
+            (self.program_channels & programs.CHANNEL_BIT["transmission_weight"]) != 0)
         transmissive = self.transmissive[mesh.material_index]
         if not transmissive.any() or transmissive.all():
             return
@@ -489,14 +503,105 @@ def _lift_above(direction, normal, minimum=0.01):
     return direction
 
 
-def _texture_rgb(ctx, texture, triangle, weights):
-    """(n, 3) colour of texture rows `texture` (n,) at points of triangles (n,) with barycentric weights
-    (n, 3): their UVs and Generated coordinates interpolated (zeros where the mesh has none)."""
+# -- material programs (tracer.programs): the numpy integrator's only calls into them --------------------
+
+_EMISSION_CHANNELS = programs.CHANNEL_BIT["emission"] | programs.CHANNEL_BIT["alpha"]
+
+
+def _pixel_footprint(camera):
+    """(base, spread): a pixel's world-space size at a point is about base + spread x its distance from the
+    camera (the fitted sensor over the larger image side; orthographic cameras: base alone). Material
+    programs take it as the step of Bump's finite differences, where Cycles takes the ray differentials."""
+    pixels = float(max(camera.width, camera.height))
+    if camera.projection == PERSPECTIVE:
+        return np.float32(0.0), np.float32(camera.sensor_width / camera.lens / pixels)
+    return np.float32(camera.ortho_scale / pixels), np.float32(0.0)
+
+
+def _run_programs(ctx, hits, f):
+    """Run the material programs of the hits whose material has one: the channels they compute overwrite
+    the per-hit fields f ({name: (n,) or (n, 3)} gathered from the Materials rows), and a normal they
+    compute (Normal Map, Bump) becomes the hits' shading normal (smooth_normal as it is, as Cycles' diffuse
+    closures take it; shading bent so that the mirror direction stays above the surface, Cycles'
+    ensure_valid_specular_reflection)."""
+    rows = np.flatnonzero(ctx.program_channels[hits.material] != 0)
+    if not len(rows):
+        return
+    material = _gather(hits.material, rows)
+    position = _gather(hits.position, rows)
+    to_camera = position - ctx.camera_position
+    footprint = ctx.footprint[0] + ctx.footprint[1] * np.sqrt(optics.dot(to_camera, to_camera))
+    surface = np.take(ctx.surface_table, material, axis=0)
+    geometric, wo = _gather(hits.geometric, rows), _gather(hits.wo, rows)
+    programs.evaluate(ctx.programs, material, _gather(hits.triangle, rows), _gather(hits.weights, rows), position,
+                      _gather(hits.smooth_normal, rows), geometric, wo, _gather(hits.front, rows),
+                      footprint.astype(np.float32), surface)
+    written = int(np.bitwise_or.reduce(ctx.program_channels[np.unique(material)]))
+    for name, values in f.items():
+        if written & programs.CHANNEL_BIT[name]:
+            column = COLUMN[name]
+            values[rows] = surface[:, column] if values.ndim == 1 else surface[:, column:column + values.shape[1]]
+    if written & programs.CHANNEL_BIT["normal"]:
+        normal = surface[:, COLUMN["normal"]:COLUMN["normal"] + 3]
+        mapped = np.flatnonzero(np.any(normal != 0, axis=1))
+        if len(mapped):
+            at, normal = _gather(rows, mapped), _gather(normal, mapped)
+            if hits.smooth_normal is hits.shading:
+                hits.smooth_normal = hits.shading.copy()
+            hits.smooth_normal[at] = normal
+            hits.shading[at] = _valid_reflection_normal(_gather(geometric, mapped), _gather(wo, mapped), normal)
+            hits.cos_o[at] = np.clip(optics.dot(_gather(hits.wo, at), _gather(hits.shading, at)), 0.0, 1.0)
+
+
+def _valid_reflection_normal(geometric, wo, normal):
+    """Cycles' ensure_valid_specular_reflection: unit normals (n, 3) raised towards the geometric normal just
+    enough that the mirror direction of wo lies above the surface (at least min(0.9 cos, 0.01) above it)."""
+    cos_i = optics.dot(wo, normal)
+    reflected = 2.0 * cos_i[:, None] * normal - wo
+    cos_g = optics.dot(wo, geometric)
+    threshold = np.minimum(0.9 * cos_g, 0.01)
+    bad = np.flatnonzero(optics.dot(geometric, reflected) < threshold)
+    if not len(bad):
+        return normal
+    n, ng, i, t, iz = normal[bad], geometric[bad], wo[bad], threshold[bad], cos_g[bad]
+    x = n - optics.dot(n, ng)[:, None] * ng
+    length = np.sqrt(optics.dot(x, x))
+    x = np.where(length[:, None] > 0, x / np.maximum(length, 1e-30)[:, None], n)
+    ix = optics.dot(i, x)
+    a = ix * ix + iz * iz
+    b = 2.0 * (a + iz * t)
+    c = (t + iz) ** 2
+    root = np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))
+    nz2 = np.where(ix < 0, 0.25 * (b + root), 0.25 * (b - root)) / np.maximum(a, 1e-30)
+    fixed = normal.copy()
+    fixed[bad] = (np.sqrt(np.maximum(1.0 - nz2, 0.0))[:, None] * x + np.sqrt(np.maximum(nz2, 0.0))[:, None] * ng)
+    return fixed.astype(np.float32)
+
+
+def _program_surface(ctx, triangle, weights, wo, channels):
+    """Surface rows (m, SURFACE_WIDTH) at points of triangles (m,) with barycentric weights (m, 3), seen from
+    unit directions wo (m, 3) (an emitter's drawn points, a shadow ray's occluders): their materials'
+    constants, with the given channels of material programs computed there."""
     mesh = ctx.scene.mesh
-    uv, generated = (_interpolate(values, triangle, weights) if len(values) else
-                     np.zeros((len(triangle), width), np.float32)
-                     for values, width in ((mesh.uvs, 2), (mesh.generated, 3)))
-    return sample_textures(ctx.scene.textures, texture, uv, generated)[:, :3]
+    material = np.take(mesh.material_index, triangle)
+    surface = np.take(ctx.surface_table, material, axis=0)
+    corners = np.take(mesh.vertices, np.take(mesh.triangles, triangle, axis=0), axis=0)
+    position = np.einsum("nc,ncd->nd", weights, corners).astype(np.float32)
+    geometric = optics.normalize(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    front = optics.dot(wo, geometric) > 0
+    side = np.where(front, np.float32(1), np.float32(-1))
+    geometric = scale_rows(geometric, side)
+    normal = scale_rows(optics.normalize(np.nan_to_num(_interpolate(mesh.normals, triangle, weights))), side)
+    programs.evaluate(ctx.programs, material, triangle, weights, position, normal, geometric, wo, front,
+                      np.zeros(len(triangle), np.float32), surface, channels)
+    return surface
+
+
+def _emitted(ctx, triangle, weights, wo):
+    """(m, 3) radiance emitted (emission x alpha) at points of triangles with material programs."""
+    surface = _program_surface(ctx, triangle, weights, wo, _EMISSION_CHANNELS)
+    emission = COLUMN["emission"]
+    return surface[:, emission:emission + 3] * surface[:, COLUMN["alpha"], None]
 
 
 def _interpolate(corner_values, triangle, weights):
@@ -714,23 +819,13 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
 
     material = hits.material
     f = {name: np.take(column, material, axis=0) for name, column in ctx.material_columns.items()}
+    if programs.has_programs(ctx.programs):
+        _run_programs(ctx, hits, f)
     diffuse, specular_tint, metal, mirror = f["diffuse_color"], f["specular_color"], f["metal_color"], f["mirror_color"]
     tint, ior, emission = f["transmission_color"], f["ior"], f["emission"]
     roughness, metal_weight, coat_weight, coat_ior = f["roughness"], f["metal_weight"], f["coat_weight"], f["coat_ior"]
     transmission, alpha = f["transmission_weight"], f["alpha"]
     transparent, glass_reflection = f["transparent_color"], f["glass_reflection"]
-    if ctx.has_textures:
-        texture = ctx.materials.texture[material]
-        rows = np.flatnonzero(texture >= 0)
-        if len(rows):
-            rgb = _texture_rgb(ctx, _gather(texture, rows), np.take(triangle, rows),
-                               np.take(hits.weights, rows, axis=0))
-            mask = ctx.materials.texture_mask[_gather(material, rows)]
-            for bit, target in ((TEX_DIFFUSE, diffuse), (TEX_METAL, metal), (TEX_MIRROR, mirror),
-                                (TEX_TRANSMISSION, tint), (TEX_EMISSION, emission)):
-                chosen = np.flatnonzero(mask & bit)
-                if len(chosen):
-                    target[_gather(rows, chosen)] *= np.take(rgb, chosen, axis=0)
 
     # Reflectance of every specular lobe together: they all share the one mirror direction.
     reflectance = mirror.copy()
@@ -1051,10 +1146,21 @@ def _transmittance(ctx, origins, directions, distances):
     for _ in range(TRANSPARENT_LAYERS):
         if not len(active):
             break
-        triangle, t, _, _, _ = ctx.accel.intersect(origins[active], directions[active], remaining[active])
+        triangle, t, u, v, _ = ctx.accel.intersect(origins[active], directions[active], remaining[active])
         hit = triangle >= 0
         active = active[hit]
-        transmittance[active] *= ctx.materials.transparent_color[ctx.scene.mesh.material_index[triangle[hit]]]
+        triangle = triangle[hit]
+        passed = ctx.materials.transparent_color[ctx.scene.mesh.material_index[triangle]]
+        programmed = np.flatnonzero(ctx.program_channels[ctx.scene.mesh.material_index[triangle]]
+                                    & programs.CHANNEL_BIT["transparent_color"])
+        if len(programmed):
+            # the transparency a material program computes where the shadow ray crosses
+            weights = np.stack([1.0 - u[hit] - v[hit], u[hit], v[hit]], axis=1).astype(np.float32)[programmed]
+            column = COLUMN["transparent_color"]
+            passed[programmed] = _program_surface(ctx, triangle[programmed], weights,
+                                                  -directions[active[programmed]],
+                                                  programs.CHANNEL_BIT["transparent_color"])[:, column:column + 3]
+        transmittance[active] *= passed
         step = t[hit] + ctx.offset_scene * 2
         origins[active] += directions[active] * step[:, None]
         remaining[active] -= step
@@ -1205,14 +1311,13 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
         highlight = _highlight(ctx, hits, at, _gather(direction, glossy), _gather(cos_s, glossy), glossy_alpha, fields)
         response[glossy] += scale_rows(highlight, share)
     radiance = np.take(emitters.radiance, chosen, axis=0)
-    texture = np.take(emitters.texture, material)
-    textured = np.flatnonzero(texture >= 0)
-    if len(textured):
-        # the emission texture at the drawn point, by its barycentric weights
-        s, t = _gather(root, lit)[textured], uv[lit, 1][textured]
+    programmed = np.flatnonzero(np.take(emitters.programmed, material))
+    if len(programmed):
+        # the emission its program computes at the drawn point, by its barycentric weights
+        s, t = _gather(root, lit)[programmed], uv[lit, 1][programmed]
         weights = np.stack([1.0 - s, s * (1.0 - t), s * t], axis=1).astype(np.float32)
-        radiance[textured] *= _texture_rgb(ctx, texture[textured], np.take(emitters.triangle, chosen[textured]),
-                                           weights)
+        radiance[programmed] = _emitted(ctx, np.take(emitters.triangle, chosen[programmed]), weights,
+                                        -_gather(direction, programmed))
     contribution = scale_rows(np.take(rays.throughput, rows, axis=0) * response * radiance, weight)
     if not ctx.settings.shadows:
         color.add(_gather(rays.pixel, rows), contribution)
@@ -1228,7 +1333,7 @@ def _emitter_light(ctx, hits, diffuse, rough, glossy_alpha, fields, color, count
 def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
     """The cosine-sampled half of the diffuse lobe's light from emitters: Light Samples^2 rays per diffuse
     hit and camera sample (jointly stratified), traced to their closest hit; where that emits, its
-    emission (its texture looked up there) x albedo, weighed by the balance heuristic cos / pi /
+    emission (its material program evaluated there) x albedo, weighed by the balance heuristic cos / pi /
     (cos / pi + pdf_l) against _emitter_light's shadow rays (pdf_l = area pdf x t^2 / cos_l)."""
     emitters, rays = ctx.emitters, hits.rays
     receiving = np.flatnonzero(_max3(diffuse) > 0)
@@ -1254,12 +1359,11 @@ def _emitter_cosine_light(ctx, hits, diffuse, color, counts, budget):
     light_pdf = area_pdf[found] * t * t / np.maximum(cos_l, 1e-6)
     weight = (cos_s / np.pi / np.maximum(cos_s / np.pi + light_pdf, 1e-30) / per_hit).astype(np.float32)
     radiance = np.take(emitters.material_radiance, material, axis=0)
-    texture = np.take(emitters.texture, material)
-    textured = np.flatnonzero(texture >= 0)
-    if len(textured):
-        hit_u, hit_v = u[found][textured], v[found][textured]
+    programmed = np.flatnonzero(np.take(emitters.programmed, material))
+    if len(programmed):
+        hit_u, hit_v = u[found][programmed], v[found][programmed]
         weights = np.stack([1.0 - hit_u - hit_v, hit_u, hit_v], axis=1).astype(np.float32)
-        radiance[textured] *= _texture_rgb(ctx, texture[textured], triangle[textured], weights)
+        radiance[programmed] = _emitted(ctx, triangle[programmed], weights, -directions[programmed])
     light = scale_rows(np.take(rays.throughput, rows, axis=0) * np.take(diffuse, rows, axis=0) * radiance, weight)
     color.add(_gather(rays.pixel, rows), light)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: material programs (Programs), mesh attributes for them, Materials.absorption
 
 # Light types (Lights.kind)
 POINT, SPOT, SUN, AREA = 0, 1, 2, 3
@@ -31,8 +31,6 @@ COORDS_UV, COORDS_GENERATED = 0, 1
 # Texture interpolation / extension
 INTERP_LINEAR, INTERP_CLOSEST = 0, 1
 EXTEND_REPEAT, EXTEND_EXTEND, EXTEND_CLIP = 0, 1, 2
-# Which material colours a material's texture multiplies (Materials.texture_mask bits)
-TEX_DIFFUSE, TEX_METAL, TEX_TRANSMISSION, TEX_MIRROR, TEX_EMISSION = 1, 2, 4, 8, 16
 
 
 class SceneError(ValueError):
@@ -70,29 +68,70 @@ def _same_length(obj, names, length, what):
 
 @dataclass
 class Mesh:
-    """All triangles of the scene, merged, in world space."""
+    """All triangles of the scene, merged, in world space, and the per-corner attributes material programs
+    read (tracer.programs); the add-on exports an attribute only when some program reads it."""
     vertices: np.ndarray            # (V, 3) float32, world-space positions
     triangles: np.ndarray           # (T, 3) int32, indices into vertices
     normals: np.ndarray             # (T, 3, 3) float32, per-corner unit shading normals
     material_index: np.ndarray      # (T,) int32, row in Materials
-    uvs: np.ndarray = None          # (T, 3, 2) float32 per-corner UVs, or (0, 3, 2) when absent
+    uvs: np.ndarray = None          # (K, T, 3, 2) float32 per-corner UV maps (a (T, 3, 2) array is map 0), or
+    #                                 (0, T, 3, 2) when no program reads one
     generated: np.ndarray = None    # (T, 3, 3) float32 per-corner Generated coords, or (0, 3, 3)
+    uv_names: np.ndarray = None     # (K,) str, each UV map's Blender name; "" = the mesh's active render map
+    tangents: np.ndarray = None     # (J, T, 3, 4) float32 per corner: world-space unit tangent of UV map
+    #                                 tangent_uv[j] (MikkTSpace, as Cycles) and the bitangent sign (+-1)
+    tangent_uv: np.ndarray = None   # (J,) int32, the UV map (index into uvs) each tangent set belongs to
+    colors: np.ndarray = None       # (L, T, 3, 4) float32 per-corner attributes by name (colour attributes in
+    #                                 scene-linear RGBA; other attributes as (x, y, z, 1))
+    color_names: np.ndarray = None  # (L,) str, the attributes' Blender names; "" = the active render colour
+    object_index: np.ndarray = None  # (T,) int32 row of object_matrix each triangle belongs to, or (0,)
+    object_matrix: np.ndarray = None  # (O, 3, 4) float32 object-to-world (Object / Normal coordinates)
 
     def __post_init__(self):
-        if self.uvs is None:
-            self.uvs = np.zeros((0, 3, 2), np.float32)
+        count = len(np.atleast_1d(np.asarray(self.material_index)))
+        uvs = np.zeros((0, count, 3, 2), np.float32) if self.uvs is None else np.asarray(self.uvs, np.float32)
+        if uvs.ndim == 3:               # one map, the active render one (or none when empty)
+            uvs = uvs[None] if len(uvs) else np.zeros((0, count, 3, 2), np.float32)
+        self.uvs = uvs
+        if self.uv_names is None:
+            self.uv_names = np.array([""] * len(self.uvs), dtype=str)
         if self.generated is None:
             self.generated = np.zeros((0, 3, 3), np.float32)
+        if self.tangents is None:
+            self.tangents = np.zeros((0, count, 3, 4), np.float32)
+        if self.tangent_uv is None:
+            self.tangent_uv = np.zeros(len(self.tangents), np.int32)
+        if self.colors is None:
+            self.colors = np.zeros((0, count, 3, 4), np.float32)
+        if self.color_names is None:
+            self.color_names = np.array([""] * len(self.colors), dtype=str)
+        if self.object_index is None:
+            self.object_index = np.zeros(0, np.int32)
+        if self.object_matrix is None:
+            self.object_matrix = np.zeros((0, 3, 4), np.float32)
         _check_fields(self, {
             "vertices": (np.float32, (None, 3)), "triangles": (np.int32, (None, 3)),
             "normals": (np.float32, (None, 3, 3)), "material_index": (np.int32, (None,)),
-            "uvs": (np.float32, (None, 3, 2)), "generated": (np.float32, (None, 3, 3)),
+            "uvs": (np.float32, (None, count, 3, 2)), "generated": (np.float32, (None, 3, 3)),
+            "tangents": (np.float32, (None, count, 3, 4)), "tangent_uv": (np.int32, (None,)),
+            "colors": (np.float32, (None, count, 3, 4)), "object_index": (np.int32, (None,)),
+            "object_matrix": (np.float32, (None, 3, 4)),
         })
+        self.uv_names = np.asarray(self.uv_names, dtype=str).reshape(-1)
+        self.color_names = np.asarray(self.color_names, dtype=str).reshape(-1)
         count = len(self.triangles)
         _same_length(self, ["normals", "material_index"], count, "triangle")
-        for optional in ("uvs", "generated"):
+        for optional in ("generated", "object_index"):
             if len(getattr(self, optional)) not in (0, count):
                 raise SceneError(f"Mesh.{optional}: expected 0 or {count} rows, got {len(getattr(self, optional))}")
+        for names, values in (("uv_names", "uvs"), ("tangent_uv", "tangents"), ("color_names", "colors")):
+            if len(getattr(self, names)) != len(getattr(self, values)):
+                raise SceneError(f"Mesh.{names}: expected one entry per Mesh.{values} set ({len(getattr(self, values))}), "
+                                 f"got {len(getattr(self, names))}")
+        if len(self.tangent_uv) and (self.tangent_uv.min() < 0 or self.tangent_uv.max() >= len(self.uvs)):
+            raise SceneError("Mesh.tangent_uv: refers to a UV map that does not exist")
+        if len(self.object_index) and (self.object_index.min() < 0 or self.object_index.max() >= len(self.object_matrix)):
+            raise SceneError("Mesh.object_index: refers to an object_matrix row that does not exist")
         if count and (self.triangles.min() < 0 or self.triangles.max() >= len(self.vertices)):
             raise SceneError("Mesh.triangles: index out of range of Mesh.vertices")
 
@@ -114,7 +153,12 @@ class Materials:
     + coat (dielectric Fresnel reflection at coat_ior; what it reflects is taken from the diffuse)
     + transmission (glass: exact or Schlick Fresnel split into reflection and refraction, tinted).
     alpha < 1 shades only alpha of the light with these lobes and lets transparent_color pass straight
-    through (also to shadow rays); alpha is the coverage the film sees.
+    through (also to shadow rays); alpha is the coverage the film sees. absorption is the medium inside
+    (Volume Absorption: Beer-Lambert coefficient per metre and channel).
+
+    A material with a program (Programs.material_program >= 0) computes the channels its program writes per
+    hit; its row then holds an estimate of their mean (what per-material set-up such as the emitters' power
+    uses), never what a hit sees.
     """
     names: np.ndarray               # (M,) str, material names (for messages)
     diffuse_color: np.ndarray       # (M, 3) float32, Lambert albedo (weights folded in)
@@ -129,12 +173,11 @@ class Materials:
     ior: np.ndarray                 # (M, 3) float32, glass IOR per colour channel (equal unless dispersive)
     emission: np.ndarray            # (M, 3) float32, emitted radiance
     alpha: np.ndarray               # (M,) float32, coverage; 1 = opaque
-    texture: np.ndarray             # (M,) int32, row in Textures multiplying the colours in texture_mask, -1 none
-    texture_mask: np.ndarray        # (M,) int32, TEX_* bits: which colours the texture multiplies
     metal_weight: np.ndarray = None  # (M,) float32, weight of the metal lobe (Principled Metallic); None = 0
     transparent_color: np.ndarray = None  # (M, 3) float32, light passing straight through; None = 1 - alpha
     glass_reflection: np.ndarray = None  # (M,) float32, 1 = Glass (Fresnel split), 0 = Refraction BSDF (no
     #                                       reflection: all light refracts); None = 1
+    absorption: np.ndarray = None   # (M, 3) float32, Beer-Lambert coefficient per metre inside; None = 0
 
     def __post_init__(self):
         count = len(np.atleast_1d(self.roughness))
@@ -144,6 +187,8 @@ class Materials:
             self.transparent_color = np.repeat(1.0 - np.asarray(self.alpha, np.float32).reshape(-1, 1), 3, axis=1)
         if self.glass_reflection is None:
             self.glass_reflection = np.ones(count, np.float32)
+        if self.absorption is None:
+            self.absorption = np.zeros((count, 3), np.float32)
         _check_fields(self, {
             "diffuse_color": (np.float32, (None, 3)), "specular_color": (np.float32, (None, 3)),
             "roughness": (np.float32, (None,)), "metal_color": (np.float32, (None, 3)),
@@ -151,16 +196,15 @@ class Materials:
             "coat_ior": (np.float32, (None,)), "transmission_weight": (np.float32, (None,)),
             "transmission_color": (np.float32, (None, 3)), "ior": (np.float32, (None, 3)),
             "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
-            "texture": (np.int32, (None,)), "texture_mask": (np.int32, (None,)),
             "metal_weight": (np.float32, (None,)), "transparent_color": (np.float32, (None, 3)),
-            "glass_reflection": (np.float32, (None,)),
+            "glass_reflection": (np.float32, (None,)), "absorption": (np.float32, (None, 3)),
         })
         self.names = np.asarray(self.names, dtype=str).reshape(-1)
         count = len(self.diffuse_color)
         _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
         for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
                      "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight",
-                     "transparent_color", "glass_reflection"):
+                     "transparent_color", "glass_reflection", "absorption"):
             values = getattr(self, name)
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise SceneError(f"Materials.{name}: values must be finite and >= 0")
@@ -182,7 +226,7 @@ class Materials:
 def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=(0, 0, 0), roughness=0.5,
                  metal_color=(0, 0, 0), metal_weight=0.0, mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
                  transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
-                 alpha=1.0, texture=-1, texture_mask=0, transparent_color=None, glass_reflection=1.0):
+                 alpha=1.0, transparent_color=None, glass_reflection=1.0, absorption=(0, 0, 0)):
     """One material row as a dict; the defaults are Blender's default grey diffuse.
 
     transparent_color defaults to (1 - alpha) grey: what Principled's Alpha lets through.
@@ -194,13 +238,13 @@ def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=
                 metal_color=metal_color, metal_weight=metal_weight, mirror_color=mirror_color,
                 coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
-                emission=emission, alpha=alpha, texture=texture, texture_mask=texture_mask,
-                transparent_color=transparent_color, glass_reflection=glass_reflection)
+                emission=emission, alpha=alpha, transparent_color=transparent_color,
+                glass_reflection=glass_reflection, absorption=absorption)
 
 
 # Materials fields with one value per colour channel, (M, 3); the others are (M,).
 MATERIAL_COLOR_FIELDS = frozenset({"diffuse_color", "specular_color", "metal_color", "mirror_color",
-                                   "transmission_color", "ior", "emission", "transparent_color"})
+                                   "transmission_color", "ior", "emission", "transparent_color", "absorption"})
 
 
 def _empty_material_field(name):
@@ -227,7 +271,11 @@ def dispersive_ior(ior, abbe):
 
 @dataclass
 class Textures:
-    """Image and procedural textures. Images are stored back to back in one flat texel array."""
+    """Image and procedural textures. Images are stored back to back in one flat texel array.
+
+    Material programs (Programs) look images up by row with the coordinates they compute themselves (their
+    OP_IMAGE); coordinates, mapping and the checker fields serve textures.sample_textures only.
+    """
     kind: np.ndarray                # (X,) int32, TEXTURE_IMAGE or TEXTURE_CHECKER
     coordinates: np.ndarray         # (X,) int32, COORDS_UV or COORDS_GENERATED
     offset: np.ndarray              # (X,) int64, first texel of the image in texels (images only)
@@ -315,6 +363,163 @@ def image_texture(image, coordinates=COORDS_UV, interpolation=INTERP_LINEAR, ext
 def checker_texture(color1, color2, scale=5.0, coordinates=COORDS_GENERATED, mapping=None):
     return dict(kind=TEXTURE_CHECKER, color1=color1, color2=color2, scale=scale, coordinates=coordinates,
                 mapping=np.eye(3, 4) if mapping is None else mapping)
+
+
+# -- material programs: the format (tracer.programs runs them, the add-on compiles them) ---------------
+# An instruction is one int32 row: [opcode, channel mask, dst, a, b, c, d, param]. Registers hold 4 float32
+# each (a scalar in .x, a vector or colour in .xyz, a texture's alpha in .w); operands a-d are registers or
+# -1 (unused / the default the opcode names); param packs the opcode's options (see the OP_* notes).
+OP, MASK, DST, A, B, C, D, PARAM = range(8)
+INSTRUCTION_WIDTH = 8
+(OP_CONST,          # dst = constants[param]
+ OP_INPUT,          # dst = hit input INPUT_* (param & 0xff), at bump offset param >> 8 (a: filter width)
+ OP_UV,             # dst = (u, v, 0, 0) of Mesh.uvs[param & 0xff] at bump offset param >> 8 (a: filter width)
+ OP_ATTRIBUTE,      # dst = Mesh.colors[param & 0xff] at bump offset param >> 8 (a: filter width)
+ OP_MATH,           # dst[i] = MATH_OPERATIONS[k](a[i], b[i], c[i]) for i < width; param = k | (width - 1) << 8
+ #                    | clamp << 10 | a, b, c scalar (use .x for every i) << 11, 12, 13
+ OP_VECTOR_MATH,    # dst.xyz / dst.w = VECTOR_MATH_OPERATIONS[param](a, b, c; d.x: scale or IOR)
+ OP_MIX,            # dst = a (1 - t) + b t, t = c.x (or c per component with param bit 5); param = width
+ #                    | clamp t << 4 | vector factor << 5
+ OP_MIX_COLOR,      # dst.xyz = BLEND_TYPES[param & 0xff](t = a.x, b, c); clamp t << 8, clamp result << 9
+ OP_RAMP,           # dst = ramps[param & 0xffffff](a.x), interpolated unless param >> 24 == 0 (Constant)
+ OP_HSV,            # dst.xyz = Hue/Saturation/Value of colour a by b = (hue, saturation, value), factor c.x
+ OP_COLOR_SPACE,    # dst.xyz = COLOR_SPACES[param](a.xyz)
+ OP_COMBINE,        # dst = (a.x, b.x, c.x, d.x), -1 operands 0
+ OP_COMPONENT,      # dst = a[param] in every component
+ OP_MAP_RANGE,      # dst.x = Map Range of a.x from (b.x, b.y) to (b.z, b.w), steps c.x; param = MAP_RANGE_*
+ #                    | clamp << 4 | the vector node's rules << 5
+ OP_MAPPING,        # dst.xyz = Mapping MAPPING_* (param) of a by location b, rotation c (Euler XYZ), scale d
+ OP_AFFINE,         # dst.xyz = M a + t, rows (M | t) = constants[k: k + 3], k = param & 0xffffff; normalised when
+ #                    param >> 24
+ OP_IMAGE,          # dst = Textures row param looked up at (a.x, a.y): RGBA
+ OP_CHECKER,        # dst.xyz = Checker of colours b, c at a x d.x, dst.w its factor
+ OP_FRESNEL,        # dst.x = Fresnel of IOR a.x about normal b (-1: the shading normal)
+ OP_LAYER_WEIGHT,   # dst.x, dst.y = Layer Weight Fresnel, Facing of blend a.x about normal b (-1: shading)
+ OP_NORMAL_MAP,     # dst.xyz = Normal Map of colour a, strength b.x; param = NORMAL_MAP_* | (tangent set + 1) << 4
+ OP_BUMP,           # dst.xyz = Bump from heights a = (centre, dx, dy), b = (strength, distance, filter width),
+ #                    normal c (-1: shading); param = invert
+ OP_STORE,          # surface[column: column + width] = a; param = column | width << 8
+ ) = range(23)
+OPCODE_COUNT = 23
+# OP_INPUT kinds; those up to INPUT_OBJECT may be taken at a bump offset
+(INPUT_POSITION, INPUT_NORMAL, INPUT_GENERATED, INPUT_OBJECT, INPUT_TRUE_NORMAL, INPUT_INCOMING,
+ INPUT_BACKFACING, INPUT_OBJECT_NORMAL, INPUT_REFLECTION) = range(9)
+# bump offsets of OP_INPUT / OP_UV / OP_ATTRIBUTE: the shading point, or a filter width along dP/dx, dP/dy
+BUMP_CENTER, BUMP_DX, BUMP_DY = range(3)
+# Blender's Math node operations, then the VM's own (GAMMA: the Gamma node per component; SELECT: b where
+# a > 0, else c; CLAMP_MINMAX / CLAMP_RANGE: the Clamp node's two types)
+MATH_OPERATIONS = (
+    "ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MULTIPLY_ADD", "POWER", "LOGARITHM", "SQRT", "INVERSE_SQRT",
+    "ABSOLUTE", "EXPONENT", "MINIMUM", "MAXIMUM", "LESS_THAN", "GREATER_THAN", "SIGN", "COMPARE", "SMOOTH_MIN",
+    "SMOOTH_MAX", "ROUND", "FLOOR", "CEIL", "TRUNC", "FRACT", "MODULO", "FLOORED_MODULO", "WRAP", "SNAP",
+    "PINGPONG", "SINE", "COSINE", "TANGENT", "ARCSINE", "ARCCOSINE", "ARCTANGENT", "ARCTAN2", "SINH", "COSH",
+    "TANH", "RADIANS", "DEGREES", "GAMMA", "SELECT", "CLAMP_MINMAX", "CLAMP_RANGE")
+MATH = {name: index for index, name in enumerate(MATH_OPERATIONS)}
+# Vector Math operations that are not per component (the others compile to OP_MATH of width 3)
+VECTOR_MATH_OPERATIONS = ("CROSS_PRODUCT", "PROJECT", "REFLECT", "REFRACT", "FACEFORWARD", "DOT_PRODUCT",
+                          "DISTANCE", "LENGTH", "NORMALIZE")
+VECTOR_MATH = {name: index for index, name in enumerate(VECTOR_MATH_OPERATIONS)}
+# The Mix node's colour blend types (and the legacy MixRGB's)
+BLEND_TYPES = ("MIX", "DARKEN", "MULTIPLY", "BURN", "LIGHTEN", "SCREEN", "DODGE", "ADD", "OVERLAY", "SOFT_LIGHT",
+               "LINEAR_LIGHT", "DIFFERENCE", "EXCLUSION", "SUBTRACT", "DIVIDE", "HUE", "SATURATION", "COLOR",
+               "VALUE")
+BLEND = {name: index for index, name in enumerate(BLEND_TYPES)}
+COLOR_SPACES = ("RGB_TO_HSV", "RGB_TO_HSL", "HSV_TO_RGB", "HSL_TO_RGB")
+MAP_RANGE_LINEAR, MAP_RANGE_STEPPED, MAP_RANGE_SMOOTHSTEP, MAP_RANGE_SMOOTHERSTEP = range(4)
+MAPPING_POINT, MAPPING_TEXTURE, MAPPING_VECTOR, MAPPING_NORMAL = range(4)
+NORMAL_MAP_TANGENT, NORMAL_MAP_OBJECT, NORMAL_MAP_WORLD, NORMAL_MAP_BLENDER_OBJECT, NORMAL_MAP_BLENDER_WORLD = range(5)
+# Color Ramp tables: Blender's ramp evaluated at i / (RAMP_SIZE - 1), as Cycles bakes it
+RAMP_SIZE = 257
+
+
+@dataclass
+class Programs:
+    """Per-hit material programs (the idea of Cycles' SVM): each material is its Materials row (constants) or
+    a program that overwrites the surface channels it computes (tracer.surface) for every hit.
+
+    A program is a run of instructions (the format above); an instruction's channel mask (CHANNEL bits of
+    tracer.surface) says which stored channels depend on it, so a caller that needs only some channels
+    (a shadow ray's transparency) skips the rest.
+    """
+    material_program: np.ndarray = None  # (M,) int32, the program of each material, -1 = constants only
+    start: np.ndarray = None        # (P,) int32, first instruction of each program
+    count: np.ndarray = None        # (P,) int32, instructions in it
+    channels: np.ndarray = None     # (P,) int32, CHANNEL bits of the channels it stores
+    registers: np.ndarray = None    # (P,) int32, registers it uses
+    instructions: np.ndarray = None  # (I, 8) int32
+    constants: np.ndarray = None    # (K, 4) float32
+    ramps: np.ndarray = None        # (Q, RAMP_SIZE, 4) float32 Color Ramp tables (RGBA)
+
+    def __post_init__(self):
+        defaults = {"material_program": (0,), "start": (0,), "count": (0,), "channels": (0,), "registers": (0,),
+                    "instructions": (0, INSTRUCTION_WIDTH), "constants": (0, 4), "ramps": (0, RAMP_SIZE, 4)}
+        for name, shape in defaults.items():
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros(shape))
+        _check_fields(self, {
+            "material_program": (np.int32, (None,)), "start": (np.int32, (None,)), "count": (np.int32, (None,)),
+            "channels": (np.int32, (None,)), "registers": (np.int32, (None,)),
+            "instructions": (np.int32, (None, INSTRUCTION_WIDTH)), "constants": (np.float32, (None, 4)),
+            "ramps": (np.float32, (None, RAMP_SIZE, 4)),
+        })
+        _same_length(self, ["start", "count", "channels", "registers"], len(self.start), "program")
+        if not np.all(np.isfinite(self.constants)) or not np.all(np.isfinite(self.ramps)):
+            raise SceneError("Programs.constants / ramps: values must be finite")
+        if len(self.material_program) and (self.material_program.min() < -1
+                                           or self.material_program.max() >= len(self.start)):
+            raise SceneError("Programs.material_program: refers to a program that does not exist")
+        ends = self.start.astype(np.int64) + self.count
+        if np.any(self.start < 0) or np.any(self.count < 0) or (len(ends) and ends.max() > len(self.instructions)):
+            raise SceneError("Programs.start / count: a program lies outside Programs.instructions")
+        if np.any(self.registers < 0):
+            raise SceneError("Programs.registers: must be >= 0")
+        code = self.instructions
+        if len(code) and (code[:, OP].min() < 0 or code[:, OP].max() >= OPCODE_COUNT):
+            raise SceneError("Programs.instructions: unknown opcode")
+        # every register an instruction names lies inside its program's register file
+        limit = np.full(len(code), -1, np.int64)
+        for program in range(len(self.start)):
+            limit[self.start[program]:ends[program]] = self.registers[program]
+        operands = code[:, DST:PARAM]
+        bad = (operands < -1) | (operands >= limit[:, None])
+        bad[:, 0] |= code[:, DST] < 0
+        bad[code[:, OP] == OP_STORE, 0] = False     # a store names a surface column, not a register
+        if np.any(bad[limit >= 0]):
+            raise SceneError("Programs.instructions: a register operand is out of its program's range")
+        from .surface import SURFACE_WIDTH
+        param = code[:, PARAM]
+        checks = ((OP_CONST, param, len(self.constants), "a constant"),
+                  (OP_AFFINE, (param & 0xffffff) + 2, len(self.constants), "a constant"),
+                  (OP_RAMP, param & 0xffffff, len(self.ramps), "a colour ramp"),
+                  (OP_STORE, (param & 0xff) + (param >> 8) - 1, SURFACE_WIDTH, "a surface column"),
+                  (OP_MATH, param & 0xff, len(MATH_OPERATIONS), "a math operation"),
+                  (OP_VECTOR_MATH, param, len(VECTOR_MATH_OPERATIONS), "a vector math operation"),
+                  (OP_MIX_COLOR, param & 0xff, len(BLEND_TYPES), "a blend type"),
+                  (OP_COLOR_SPACE, param, len(COLOR_SPACES), "a colour space"),
+                  (OP_INPUT, param & 0xff, INPUT_REFLECTION + 1, "an input"),
+                  (OP_COMPONENT, param, 4, "a component"))
+        for opcode, value, bound, what in checks:
+            rows = code[:, OP] == opcode
+            if np.any(rows) and (value[rows].min() < 0 or value[rows].max() >= bound):
+                raise SceneError(f"Programs.instructions: opcode {opcode} refers to {what} that does not exist")
+
+    def check_scene(self, mesh, materials, textures):
+        """Errors for references into the rest of the scene: materials, textures, UV maps, attributes."""
+        if len(self.material_program) not in (0, materials.count):
+            raise SceneError(f"Programs.material_program: expected one row per material ({materials.count}), "
+                             f"got {len(self.material_program)}")
+        code, param = self.instructions, self.instructions[:, PARAM]
+        images = code[:, OP] == OP_IMAGE
+        if np.any(images) and (param[images].min() < 0 or param[images].max() >= textures.count
+                               or np.any(textures.kind[param[images]] != TEXTURE_IMAGE)):
+            raise SceneError("Programs.instructions: an image lookup refers to a texture that is not an image")
+        for opcode, available, what in ((OP_UV, len(mesh.uvs), "UV map"), (OP_ATTRIBUTE, len(mesh.colors), "attribute")):
+            rows = code[:, OP] == opcode
+            if np.any(rows) and (np.any(param[rows] & 0xff >= available)):
+                raise SceneError(f"Programs.instructions: a program reads a {what} the mesh does not have")
+        rows = code[:, OP] == OP_NORMAL_MAP
+        if np.any(rows) and np.any((param[rows] >> 4) - 1 >= len(mesh.tangents)):
+            raise SceneError("Programs.instructions: a normal map reads a tangent set the mesh does not have")
 
 
 @dataclass
@@ -503,6 +708,7 @@ class Scene:
     world: World = field(default_factory=World)
     textures: Textures = None
     settings: Settings = field(default_factory=Settings)
+    programs: Programs = None
 
     def __post_init__(self):
         if self.lights is None:
@@ -514,16 +720,15 @@ class Scene:
         if self.mesh.triangle_count and (self.mesh.material_index.min() < 0
                                          or self.mesh.material_index.max() >= self.materials.count):
             raise SceneError("Mesh.material_index: refers to a material row that does not exist")
-        bad = (self.materials.texture >= self.textures.count) | (self.materials.texture < -1)
-        if np.any(bad):
-            raise SceneError(f"Materials.texture: material {self.materials.names[np.flatnonzero(bad)[0]]!r} "
-                             "refers to a texture that does not exist")
+        if self.programs is None:
+            self.programs = Programs()
+        self.programs.check_scene(self.mesh, self.materials, self.textures)
 
     # -- persistence: one .npz of plain arrays and a JSON header; never pickle ----------------------
     def save(self, path):
         arrays = {}
         header = {"format": "whitted-scene", "version": FORMAT_VERSION}
-        for part in ("mesh", "materials", "textures", "lights", "world", "camera", "settings"):
+        for part in ("mesh", "materials", "textures", "lights", "world", "camera", "settings", "programs"):
             obj = getattr(self, part)
             scalars = {}
             for f in dataclasses.fields(obj):
@@ -555,7 +760,7 @@ class Scene:
         if header.get("format") != "whitted-scene" or header.get("version") != FORMAT_VERSION:
             raise SceneError(f"{path}: unsupported scene format {header.get('format')} v{header.get('version')}")
         types = {"mesh": Mesh, "materials": Materials, "textures": Textures, "lights": Lights, "world": World,
-                 "camera": Camera, "settings": Settings}
+                 "camera": Camera, "settings": Settings, "programs": Programs}
         parts = {}
         for part, kind in types.items():
             kwargs = dict(header.get(part, {}))

@@ -306,17 +306,19 @@ def test_an_emission_texture_shapes_the_light_it_casts():
     # checker: half the light) and under the centre of one quarter (2 x 2 checks: that point sees its own
     # quarter's colour most), which a misplaced texture would miss by 20 %.
     from tracer import Textures, checker_texture
-    from tracer.scene import COORDS_UV, TEX_EMISSION
+    from tracer.programs import texture_programs
+    from tracer.scene import COORDS_UV
     from tracer.textures import sample_textures
     radiance, half_u, half_v, height = 3.0, 1.0, 0.5, 1.0
     for scale, point in ((40.0, (0.0, 0.0)), (2.0, (-0.5, -0.25))):
         scene = floor_scene([], center=(*point, 0))
         scene.mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)),
                            quad((0, 0, height), (half_u, 0, 0), (0, half_v, 0), material=1))
-        scene.materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
-                                          material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3,
-                                                       texture=0, texture_mask=TEX_EMISSION)])
+        rows = [material_row(diffuse_color=(1, 1, 1)),
+                material_row(diffuse_color=(0, 0, 0), emission=(radiance,) * 3)]
+        scene.materials = Materials.make(rows)
         scene.textures = Textures.build([checker_texture((1, 1, 1), (0, 0, 0), scale=scale, coordinates=COORDS_UV)])
+        scene.programs = texture_programs(rows, scene.textures, {1: (0, ["emission"])})
         value = render(scene, settings(samples=4, light_samples=32, adaptive_threshold=0)).combined[0, 0, 0]
         n = 1000
         u, v = np.meshgrid((np.arange(2 * n) + 0.5) / (2 * n), (np.arange(n) + 0.5) / n)

@@ -8,23 +8,25 @@ import pytest
 
 from tracer import (Lights, Materials, Mesh, Scene, SceneError, Settings, Textures, World, checker_texture,
                     light_row, material_row, render)
+from tracer.programs import texture_programs
 from tracer.shapes import look_at, merge, quad, sphere
 
 
 def classic_scene(scale=1.0, width=96, height=64):
     """Glass and mirror spheres over a checkerboard, sun light and a blue world; lengths times scale."""
-    materials = Materials.make([
-        material_row(name="floor", texture=0, texture_mask=1, diffuse_color=(1, 1, 1)),
-        material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.5, roughness=0),
-        material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(0.9, 0.9, 0.9), roughness=0)])
+    rows = [material_row(name="floor", diffuse_color=(1, 1, 1)),
+            material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.5, roughness=0),
+            material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(0.9, 0.9, 0.9), roughness=0)]
+    materials = Materials.make(rows)
     textures = Textures.build([checker_texture((0.9, 0.9, 0.9), (0.1, 0.1, 0.1), scale=8, coordinates=0)])
+    floor_program = texture_programs(rows, textures, {0: (0, ["diffuse_color"])})
     mesh = merge(quad((0, 0, 0), (4, 0, 0), (0, 4, 0), 0), sphere((-0.8, 0, 1), 1, 1, 48, 24),
                  sphere((1.5, 1, 1), 1, 2, 48, 24))
     mesh.vertices *= scale
     camera = look_at(np.array((0, -8, 3)) * scale, np.array((0, 0, 0.8)) * scale, width=width, height=height,
                      clip_start=0.1 * scale, clip_end=100 * scale)
     lights = Lights.make([light_row(kind="SUN", direction=(-0.4, 0.3, -0.866), strength=3.0)])
-    return Scene(mesh, materials, camera, lights, World(color=(0.3, 0.4, 0.6)), textures)
+    return Scene(mesh, materials, camera, lights, World(color=(0.3, 0.4, 0.6)), textures, programs=floor_program)
 
 
 def test_scale_invariance(save_images):

@@ -168,7 +168,7 @@ def test_world_average_and_environment_sampler_see_linear_values():
 def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
     mesh = Mesh(np.zeros((3, 3)), [[0, 1, 2]], np.tile(np.eye(3)[2], (1, 3, 1)), [0],
                 uvs=np.zeros((1, 3, 2)))
-    scene = Scene(mesh, Materials.make([material_row(texture=0, texture_mask=1)]), look_at((0, 0, 5), (0, 0, 0)),
+    scene = Scene(mesh, Materials.make([material_row()]), look_at((0, 0, 5), (0, 0, 0)),
                   world=World(image=np.full((2, 4, 3), 0.5, np.float32), image_srgb=True),
                   textures=Textures.build([image_texture(ramp_image(), srgb=True)]))
     path = tmp_path / "new.npz"
