@@ -66,7 +66,7 @@ def export_scene(depsgraph, report):
     lights = export_lights(depsgraph, report)
     world = export_world(depsgraph, report)
     return tracer.Scene(mesh=mesh, materials=table.materials(), camera=camera, lights=lights, world=world,
-                        textures=table.textures())
+                        textures=table.textures(), programs=table.programs())
 
 
 # -- meshes ---------------------------------------------------------------------------------------
@@ -79,13 +79,15 @@ class MeshData:
     positions (V, 3) float32; triangles (T, 3) int32 vertex indices; corners (T, 3) int32 the corners
     (loops) of each triangle, or None when triangle t is corners 3t, 3t+1, 3t+2 (a mesh of triangles
     only); triangle_polygons (T,) int32, or None when triangle t is polygon t; normals (N, 3) float32 on
-    normals_domain (POINT / FACE / CORNER, as Mesh.normals_domain); uvs (C, 2) float32 or None;
+    normals_domain (POINT / FACE / CORNER, as Mesh.normals_domain); attributes {key: (values, domain)}: what
+    material programs read of it (key ("uv", name) (C, 2), ("attribute", name) (N, 4) on its domain,
+    ("tangent", name) (C, 4) local tangent and bitangent sign, or (T, 3, 4) on domain TRIANGLE_CORNER);
     material_slot (T,) int32 or None (all slot 0); texspace_location, texspace_size (3,) float32 for
     Generated coordinates. in_rows: positions and triangles are the merged mesh's own rows (read there
-    for the one instance of the mesh), uvs_in_rows: so are the UVs.
+    for the one instance of the mesh). notes: what the user should hear about (a fallback taken).
     """
-    __slots__ = ("positions", "triangles", "corners", "triangle_polygons", "normals", "normals_domain", "uvs",
-                 "material_slot", "texspace_location", "texspace_size", "_generated", "in_rows", "uvs_in_rows")
+    __slots__ = ("positions", "triangles", "corners", "triangle_polygons", "normals", "normals_domain", "attributes",
+                 "material_slot", "texspace_location", "texspace_size", "_generated", "in_rows", "notes", "has_uvs")
 
     @property
     def triangle_count(self):
@@ -128,13 +130,13 @@ def mesh_size(mesh):
     return len(mesh.vertices), triangle_count, has_uvs
 
 
-def read_mesh(mesh, texspace_mesh=None, rows=None):
+def read_mesh(mesh, texspace_mesh=None, rows=None, wanted=()):
     """Read an evaluated bpy Mesh into a MeshData with foreach_get.
 
     texspace_mesh: the data-block whose texture space defines Generated coordinates (Cycles uses the
     original object's data); defaults to mesh itself. rows: a _Rows of the merged mesh sized by
-    mesh_size(): positions, triangles (local indices) and, for meshes of triangles only, UVs are read
-    straight into them, and the MeshData refers to them.
+    mesh_size(): positions and triangles (local indices) are read straight into them, and the MeshData
+    refers to them. wanted: the attribute keys material programs read (MaterialTable.reads).
     """
     data = MeshData()
     vertex_count, corner_count, polygon_count = len(mesh.vertices), len(mesh.loops), len(mesh.polygons)
@@ -180,20 +182,116 @@ def read_mesh(mesh, texspace_mesh=None, rows=None):
         polygon_material = polygon_material[data.triangle_polygons]
     data.material_slot = polygon_material
 
-    uv_layer = next((layer for layer in mesh.uv_layers if layer.active_render), None)
-    data.uvs = None
-    data.uvs_in_rows = rows is not None and only_triangles and rows.uvs is not None
-    # a mesh read into merged rows without UVs (no texture reads them) needs none either
-    if uv_layer is not None and corner_count and (rows is None or rows.uvs is not None):
-        uvs_out = rows.uvs if data.uvs_in_rows else None
-        data.uvs = _attribute(mesh, uv_layer.name, "CORNER", "FLOAT2", corner_count, 2, out=uvs_out)
-        if data.uvs is None:
-            data.uvs = _read(uv_layer.data, "uv", corner_count, np.float32, 2, out=uvs_out)
+    data.attributes, data.notes = {}, []
+    data.has_uvs = corner_count > 0 and any(layer.active_render for layer in mesh.uv_layers)
+    for key in sorted(wanted, key=str):
+        value = _read_attribute(mesh, data, key, corner_count) if corner_count else None
+        if value is not None:
+            data.attributes[key] = value
 
     data.texspace_location, data.texspace_size = texture_space(texspace_mesh or mesh)
     data._generated = None
     data.in_rows = rows is not None
     return data
+
+
+def _uv_layer(mesh, name):
+    """The UV map called name ("" = the active render one), or None."""
+    if name:
+        return mesh.uv_layers.get(name)
+    return next((layer for layer in mesh.uv_layers if layer.active_render), None)
+
+
+def _read_attribute(mesh, data, key, corner_count):
+    """(values, domain) of one attribute key of read_mesh's, or None when the mesh has no such data (the
+    merged rows then stay zero, as Cycles reads a missing attribute)."""
+    kind = key[0]
+    if kind in ("generated", "object"):
+        return None         # from positions and the placement, not read here
+    if kind == "uv":
+        layer = _uv_layer(mesh, key[1])
+        if layer is None:
+            return None
+        uvs = _attribute(mesh, layer.name, "CORNER", "FLOAT2", corner_count, 2)
+        return (_read(layer.data, "uv", corner_count, np.float32, 2) if uvs is None else uvs), "CORNER"
+    if kind == "tangent":
+        layer = _uv_layer(mesh, key[1])
+        if layer is None:
+            data.notes.append(f"Mesh '{mesh.name}': no UV map {key[1] or '(active)'} for a normal map's tangents; "
+                              "the normal map is flat there")
+            return None
+        return _tangents(mesh, data, layer, corner_count)
+    return _named_attribute(mesh, key[1], data, corner_count)
+
+
+def _tangents(mesh, data, layer, corner_count):
+    """MikkTSpace tangents and bitangent signs of a UV map (Blender's calc_tangents, what Cycles computes):
+    (C, 4) on CORNER; meshes with n-gons, which calc_tangents refuses, get one tangent per triangle from its
+    UV gradient (TRIANGLE_CORNER (T, 3, 4))."""
+    try:
+        mesh.calc_tangents(uvmap=layer.name)
+    except RuntimeError:
+        data.notes.append(f"Mesh '{mesh.name}': has n-gons, so a normal map's tangents are per triangle "
+                          "(triangulate it for Blender's)")
+        return _triangle_tangents(data, _read(layer.data, "uv", corner_count, np.float32, 2)), "TRIANGLE_CORNER"
+    try:
+        values = np.empty((corner_count, 4), np.float32)
+        values[:, :3] = _read(mesh.loops, "tangent", corner_count, np.float32, 3)
+        values[:, 3] = _read(mesh.loops, "bitangent_sign", corner_count, np.float32)
+    finally:
+        mesh.free_tangents()
+    return values, "CORNER"
+
+
+def _triangle_tangents(data, uvs):
+    """(T, 3, 4) tangent (dP/du) and bitangent sign per triangle, the same at its three corners."""
+    corners = data.corners if data.corners is not None else np.arange(3 * len(data.triangles)).reshape(-1, 3)
+    p = data.positions[data.triangles].astype(np.float64)
+    t = uvs[corners].astype(np.float64)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    safe = np.where(np.abs(det) > 1e-20, det, 1.0)
+    tangent = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / safe[:, None]
+    bitangent = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) / safe[:, None]
+    normal = np.cross(e1, e2)
+    length = np.linalg.norm(tangent, axis=1, keepdims=True)
+    out = np.zeros((len(p), 3, 4), np.float32)
+    out[:, :, :3] = (tangent / np.maximum(length, 1e-30))[:, None]
+    out[:, :, 3] = np.where(np.einsum("td,td->t", np.cross(normal, tangent), bitangent) < 0, -1.0, 1.0)[:, None]
+    return out
+
+
+def _named_attribute(mesh, name, data, corner_count):
+    """A colour attribute (linear RGBA) or another attribute by name as (N, 4) (x, y, z, 1) on its domain
+    (POINT / FACE / CORNER); "" = the default colour attribute (what an unnamed Color Attribute reads)."""
+    if not name:
+        colors = getattr(mesh, "color_attributes", None)
+        name = getattr(colors, "default_color_name", "") if colors is not None else ""
+        if not name:
+            return None
+    attribute = mesh.attributes.get(name)
+    if attribute is None or attribute.domain not in ("POINT", "FACE", "CORNER"):
+        layer = mesh.uv_layers.get(name) if attribute is None else None
+        if layer is None:
+            return None
+        uvs = _read(layer.data, "uv", corner_count, np.float32, 2)
+        return np.concatenate([uvs, np.zeros((len(uvs), 1), np.float32), np.ones((len(uvs), 1), np.float32)],
+                              axis=1), "CORNER"
+    count = len(attribute.data)
+    kind = attribute.data_type
+    values = np.ones((count, 4), np.float32)
+    if kind in ("FLOAT_COLOR", "BYTE_COLOR"):
+        attribute.data.foreach_get("color", values.reshape(-1))
+    elif kind == "FLOAT_VECTOR":
+        values[:, :3] = _read(attribute.data, "vector", count, np.float32, 3)
+    elif kind == "FLOAT2":
+        values[:, :2], values[:, 2] = _read(attribute.data, "vector", count, np.float32, 2), 0.0
+    elif kind in ("FLOAT", "INT", "BOOLEAN", "INT8"):
+        values[:, :3] = _read(attribute.data, "value", count, np.float32)[:, None]
+    else:
+        return None
+    return values, attribute.domain
 
 
 def _split_quads(positions, corner_vertices, triangle_polygons, polygon_count):
@@ -277,24 +375,28 @@ BLOCK = 1 << 16
 
 
 class _Rows:
-    """One placement's rows of the merged arrays: vertices (V, 3), the others (T, ...); uvs, generated may be None."""
-    __slots__ = ("vertices", "triangles", "normals", "material_index", "uvs", "generated")
+    """One placement's rows of the merged arrays: vertices (V, 3), the others (T, ...); generated and
+    object_index may be None; attributes {key: rows (T, 3, k)} of the attributes material programs read."""
+    __slots__ = ("vertices", "triangles", "normals", "material_index", "generated", "attributes", "object_index")
 
     def __init__(self, **arrays):
         for name in self.__slots__:
             setattr(self, name, arrays.get(name))
+        if self.attributes is None:
+            self.attributes = {}
 
 
 class _Placement:
     """One instance of a mesh in the world and where it goes in the merged arrays."""
     __slots__ = ("data", "vertex_count", "triangle_count", "has_uvs", "matrix", "determinant", "slot_rows",
-                 "first_vertex", "first_triangle", "failed", "wants_uvs", "wants_generated")
+                 "first_vertex", "first_triangle", "failed", "wants", "index")
 
     def __init__(self, data, size, matrix, determinant, slot_rows):
         self.data, self.matrix, self.determinant, self.slot_rows = data, matrix, determinant, slot_rows
         self.vertex_count, self.triangle_count, self.has_uvs = size
         self.failed = False
-        self.wants_uvs = self.wants_generated = True
+        self.wants = set()      # the attribute keys its materials' programs read
+        self.index = 0          # its row of Mesh.object_matrix
 
 
 class _Batch:
@@ -312,10 +414,12 @@ class _Batch:
         self.waiting = {}           # key -> the placement of a mesh seen once, read in the second walk
         self.vertex_count = self.triangle_count = 0
         self.arrays = None
+        self.keys = {}
+        self.notes = []         # (mesh name, what a reader of the render log should know)
 
     def add(self, data, matrix, slot_rows):
         """Place a read MeshData transformed by matrix (4, 4); slot_rows (S,) int32 maps slots to material rows."""
-        return self._record(data, (len(data.positions), data.triangle_count, data.uvs is not None), matrix, slot_rows)
+        return self._record(data, (len(data.positions), data.triangle_count, data.has_uvs), matrix, slot_rows)
 
     def add_mesh(self, key, mesh, read, matrix, slot_rows):
         """Place the evaluated bpy Mesh under key; read() reads it into a MeshData when it is used again."""
@@ -350,39 +454,52 @@ class _Batch:
         self.vertex_count += sign * placement.vertex_count
         self.triangle_count += sign * placement.triangle_count
 
-    def allocate(self, generated=True, uvs=True, uv_materials=None, generated_materials=None):
-        """Make the merged arrays; generated=False / uvs=False leave out Generated coordinates / UVs (36 / 24
-        bytes a triangle) when no texture reads them. uv_materials / generated_materials: (M,) bool, the
-        material rows whose textures read them; the rows of placements with none of those materials stay
-        zero, never written (np.zeros pages cost no memory until touched). None: every placement's."""
-        for placement in self.placements:
-            if uv_materials is not None:
-                placement.wants_uvs = bool(uv_materials[placement.slot_rows].any())
-            if generated_materials is not None:
-                placement.wants_generated = bool(generated_materials[placement.slot_rows].any())
+    def allocate(self, table):
+        """Make the merged arrays, with the attributes the materials' programs read (MaterialTable: UV maps,
+        tangents, named attributes, Generated and Object coordinates; 24, 48, 48, 36 and 4 bytes a triangle
+        each) and only for them: rows of placements whose materials read none of an attribute stay zero,
+        never written (np.zeros pages cost no memory until touched)."""
+        for index, placement in enumerate(self.placements):
+            placement.wants = set().union(*(table.reads(row) for row in placement.slot_rows))
+            placement.index = index
+        wanted = set().union(*(placement.wants for placement in self.placements)) if self.placements else set()
         count = self.triangle_count
-        any_uvs = uvs and any(placement.has_uvs and placement.wants_uvs for placement in self.placements)
+        self.keys = {("uv", name): index for index, name in enumerate(table.uv_names)}
+        self.keys.update({("tangent", name): index for index, name in enumerate(table.tangent_names)})
+        self.keys.update({("attribute", name): index for index, name in enumerate(table.attribute_names)})
         self.arrays = _Rows(
             vertices=np.empty((self.vertex_count, 3), np.float32), triangles=np.empty((count, 3), np.int32),
             normals=np.empty((count, 3, 3), np.float32), material_index=np.empty(count, np.int32),
-            # np.zeros maps untouched pages lazily: rows of meshes without UVs stay zero without costing memory.
-            uvs=np.zeros((count, 3, 2), np.float32) if any_uvs else None,
-            generated=np.zeros((count, 3, 3), np.float32) if generated else None)
+            generated=np.zeros((count, 3, 3), np.float32) if ("generated",) in wanted else None,
+            object_index=np.zeros(count, np.int32) if ("object",) in wanted else None)
+        self.uvs = np.zeros((len(table.uv_names), count, 3, 2), np.float32)
+        self.tangents = np.zeros((len(table.tangent_names), count, 3, 4), np.float32)
+        self.colors = np.zeros((len(table.attribute_names), count, 3, 4), np.float32)
+        self.tangent_uv = np.array([table.uv_names.index(name) for name in table.tangent_names], np.int32)
+        self.uv_names, self.attribute_names = list(table.uv_names), list(table.attribute_names)
         first_vertex = first_triangle = 0
         for placement in self.placements:
             placement.first_vertex, placement.first_triangle = first_vertex, first_triangle
             first_vertex += placement.vertex_count
             first_triangle += placement.triangle_count
 
+    def wanted(self):
+        """Every attribute key some placement reads (what a mesh read once for several placements reads)."""
+        return set(self.keys) | {("generated",), ("object",)}
+
     def _rows(self, placement):
         vertices = slice(placement.first_vertex, placement.first_vertex + placement.vertex_count)
         triangles = slice(placement.first_triangle, placement.first_triangle + placement.triangle_count)
         arrays = self.arrays
+        stores = {"uv": self.uvs, "tangent": self.tangents, "attribute": self.colors}
+        attributes = {key: stores[key[0]][index, triangles] for key, index in self.keys.items()
+                      if key in placement.wants}
         return _Rows(vertices=arrays.vertices[vertices], triangles=arrays.triangles[triangles],
                      normals=arrays.normals[triangles], material_index=arrays.material_index[triangles],
-                     uvs=None if arrays.uvs is None or not placement.wants_uvs else arrays.uvs[triangles],
-                     generated=None if arrays.generated is None or not placement.wants_generated
-                     else arrays.generated[triangles])
+                     generated=None if arrays.generated is None or ("generated",) not in placement.wants
+                     else arrays.generated[triangles],
+                     object_index=None if arrays.object_index is None or ("object",) not in placement.wants
+                     else arrays.object_index[triangles], attributes=attributes)
 
     def read_into(self, key, mesh, texspace_mesh):
         """Read the mesh of a waiting placement straight into its rows and place it there."""
@@ -391,7 +508,9 @@ class _Batch:
             if mesh_size(mesh) != (placement.vertex_count, placement.triangle_count, placement.has_uvs):
                 raise RuntimeError(f"mesh {mesh.name!r} changed size between the two walks of the depsgraph")
             rows = self._rows(placement)
-            _place(read_mesh(mesh, texspace_mesh, rows), placement, rows)
+            data = read_mesh(mesh, texspace_mesh, rows, placement.wants)
+            self.notes.extend(data.notes)
+            _place(data, placement, rows)
         except Exception:
             placement.failed = True
             raise
@@ -406,13 +525,19 @@ class _Batch:
             return tracer.Mesh.empty()
         for placement in self.placements:
             if placement.data is not None:
+                self.notes.extend(placement.data.notes)
                 _place(placement.data, placement, self._rows(placement))
         failed = [placement for placement in self.placements if placement.failed]
         if failed:
             self._remove(failed)
         arrays = self.arrays
+        matrices = np.array([placement.matrix[:3] for placement in self.placements], np.float32).reshape(-1, 3, 4)
+        object_index = np.zeros(0, np.int32) if arrays.object_index is None else arrays.object_index
         return tracer.Mesh(vertices=arrays.vertices, triangles=arrays.triangles, normals=arrays.normals,
-                           material_index=arrays.material_index, uvs=arrays.uvs, generated=arrays.generated)
+                           material_index=arrays.material_index, generated=arrays.generated, uvs=self.uvs,
+                           uv_names=self.uv_names, tangents=self.tangents, tangent_uv=self.tangent_uv,
+                           colors=self.colors, color_names=self.attribute_names, object_index=object_index,
+                           object_matrix=matrices if len(object_index) else np.zeros((0, 3, 4), np.float32))
 
     def _remove(self, failed):
         """Take the rows of placements whose mesh could not be read out of the merged arrays."""
@@ -425,9 +550,12 @@ class _Batch:
         arrays = self.arrays
         arrays.vertices = arrays.vertices[keep_vertex]
         arrays.triangles = renumber[arrays.triangles[keep_triangle]]
-        for name in ("normals", "material_index", "uvs", "generated"):
+        for name in ("normals", "material_index", "generated", "object_index"):
             if getattr(arrays, name) is not None:
                 setattr(arrays, name, getattr(arrays, name)[keep_triangle])
+        self.uvs, self.tangents, self.colors = (values[:, keep_triangle] for values in (self.uvs, self.tangents,
+                                                                                        self.colors))
+        self.placements = [placement for placement in self.placements if not placement.failed]
 
 
 def _place(data, placement, rows):
@@ -457,8 +585,14 @@ def _place(data, placement, rows):
     elif not data.in_rows:
         rows.vertices[:] = data.positions
     _per_corner(data, normal_values, data.normals_domain, rows.normals)
-    if rows.uvs is not None and data.uvs is not None and not data.uvs_in_rows:
-        _per_corner(data, data.uvs, "CORNER", rows.uvs)
+    for key, out in rows.attributes.items():
+        if key in data.attributes:
+            values, domain = data.attributes[key]
+            _per_corner(data, values, domain, out)
+            if key[0] == "tangent":
+                _transform_tangents(out, matrix, placement.determinant)
+    if rows.object_index is not None:
+        rows.object_index[:] = placement.index
     if data.material_slot is None:
         rows.material_index[:] = placement.slot_rows[0]
     else:   # clip: unknown slots -> the last one
@@ -468,14 +602,31 @@ def _place(data, placement, rows):
     if placement.determinant < 0:
         # A mirroring transform turns faces inside out; swap two corners so winding still agrees
         # with the shading normals (inside/outside of glass comes from the winding).
-        for array in (rows.triangles, rows.normals, rows.uvs if data.uvs is not None else None, rows.generated):
+        for array in (rows.triangles, rows.normals, rows.generated, *rows.attributes.values()):
             if array is not None:
                 _swap_last_two_corners(array)
 
 
+def _transform_tangents(tangents, matrix, determinant):
+    """World-space tangents (T, 3, 4) in place: directions by the placement's 3x3, renormalised; a mirror
+    flips the bitangent sign (B = sign x cross(N, T) with both turned)."""
+    if not np.array_equal(matrix, np.eye(4)):
+        linear = matrix[:3, :3].T.astype(np.float32)
+        for start in range(0, len(tangents), BLOCK):
+            block = tangents[start:start + BLOCK]
+            direction = block[:, :, :3] @ linear
+            direction /= np.maximum(np.linalg.norm(direction, axis=2, keepdims=True), np.float32(1e-30))
+            block[:, :, :3] = direction
+    if determinant < 0:
+        tangents[:, :, 3] *= -1
+
+
 def _per_corner(data, values, domain, out):
-    """out (T, 3, k) = values (rows of domain POINT, FACE or CORNER, k wide) at each triangle corner."""
-    if domain == "POINT":
+    """out (T, 3, k) = values (rows of domain POINT, FACE, CORNER or TRIANGLE_CORNER, k wide) at each
+    triangle corner."""
+    if domain == "TRIANGLE_CORNER":
+        out[:] = values
+    elif domain == "POINT":
         np.take(values, data.triangles, axis=0, out=out, mode="clip")  # clip: no buffered copy of out
     elif domain == "CORNER":
         if data.corners is None:
@@ -515,9 +666,10 @@ def export_meshes(depsgraph, table, report, cache=None, coordinates=None):
     """All visible geometry of the depsgraph merged into one world-space tracer.Mesh.
 
     table: a materials.MaterialTable that hands out material rows. cache: a MeshCache to reuse
-    (its `reads` tells how many meshes were actually read). UVs and Generated coordinates (24 and 36
-    bytes a triangle) are exported only when a texture reads them; coordinates={"uvs": True,
-    "generated": True} exports them regardless.
+    (its `reads` tells how many meshes were actually read). The attributes material programs read (UV
+    maps, tangents, colour attributes, Generated and Object coordinates) are exported only for the
+    meshes whose materials read them; coordinates={"uvs": True, "generated": True} exports the active
+    UV map and Generated coordinates regardless.
     """
     try:
         return _export_meshes(depsgraph, table, report, cache, coordinates)
@@ -543,8 +695,10 @@ def _export_meshes(depsgraph, table, report, cache, coordinates):
                              key=("edit", obj.original.as_pointer()))
                 continue
             try:
-                batch.add_mesh(("mesh", data.as_pointer()), data, lambda: read_mesh(data, _texspace_owner(obj, data)),
-                               _matrix(instance.matrix_world), _slot_rows(obj, data, table))
+                slot_rows = _slot_rows(obj, data, table)
+                batch.add_mesh(("mesh", data.as_pointer()), data,
+                               lambda: read_mesh(data, _texspace_owner(obj, data), wanted=_wanted(table)),
+                               _matrix(instance.matrix_world), slot_rows)
             except Exception as error:  # degenerate data in one object must not stop the render
                 report("WARNING", f"Object '{obj.name}': cannot read its mesh ({error}); left out")
         elif obj.type in MESH_LIKE and not instance.is_instance:
@@ -552,16 +706,13 @@ def _export_meshes(depsgraph, table, report, cache, coordinates):
     for pointer, (obj, matrix) in mesh_like.items():
         if pointer not in has_mesh_instance:
             _add_to_mesh(obj, matrix, depsgraph, batch, cache, table, report, key=("to_mesh", pointer))
-    # which material rows' textures read UVs / Generated coordinates (a loop over materials, not geometry)
-    entries = table.texture_table.entries
-    reads = [entries[row["texture"]].get("coordinates") if row.get("texture", -1) >= 0 else None for row in table.rows]
-    by_material = {kind: np.array([read == kind for read in reads] or [False], bool)
-                   for kind in (tracer.scene.COORDS_UV, tracer.scene.COORDS_GENERATED)}
+    # the attributes the materials' programs read (a loop over materials, not geometry); forced ones for all
     forced = coordinates or {}
-    batch.allocate(generated=forced.get("generated", bool(by_material[tracer.scene.COORDS_GENERATED].any())),
-                   uvs=forced.get("uvs", bool(by_material[tracer.scene.COORDS_UV].any())),
-                   uv_materials=None if forced.get("uvs") else by_material[tracer.scene.COORDS_UV],
-                   generated_materials=None if forced.get("generated") else by_material[tracer.scene.COORDS_GENERATED])
+    if forced.get("uvs"):
+        table.require(("uv", ""))
+    if forced.get("generated"):
+        table.require(("generated",))
+    batch.allocate(table)
     # Second walk: meshes with a single placement are read straight into their rows.
     if batch.waiting:
         for instance in depsgraph.object_instances:
@@ -575,7 +726,17 @@ def _export_meshes(depsgraph, table, report, cache, coordinates):
                     report("WARNING", f"Object '{obj.name}': cannot read its mesh ({error}); left out")
                 if not batch.waiting:
                     break
-    return batch.mesh()
+    mesh = batch.mesh()
+    for note in dict.fromkeys(batch.notes):
+        report("WARNING", note)
+    return mesh
+
+
+def _wanted(table):
+    """Every attribute key the materials compiled so far read: what a mesh read once for several
+    placements reads (each placement then writes what its own materials read)."""
+    return ({("uv", name) for name in table.uv_names} | {("tangent", name) for name in table.tangent_names}
+            | {("attribute", name) for name in table.attribute_names})
 
 
 def _mesh_of(obj):
@@ -600,7 +761,8 @@ def _add_to_mesh(obj, matrix_world, depsgraph, batch, cache, table, report, key)
         try:
             if mesh is None:
                 return None
-            return read_mesh(mesh, _texspace_owner(obj, mesh)), _slot_rows(obj, mesh, table)
+            slot_rows = _slot_rows(obj, mesh, table)
+            return read_mesh(mesh, _texspace_owner(obj, mesh), wanted=_wanted(table)), slot_rows
         finally:
             obj.to_mesh_clear()
     try:

@@ -1,26 +1,24 @@
-"""Shader node trees -> tracer material rows and textures.
+"""Shader node trees -> tracer material rows, textures and material programs.
 
 A material's Surface is evaluated into premultiplied lobes (what each closure contributes, its mix
-weight folded in), so Mix and Add Shader are plain linear combinations; the lobes are turned into one
-tracer.Materials row at the end. Nodes we cannot read get one warning per material and a visible
-fallback (the socket's default, the material's viewport colour, magenta for a missing image).
+weight folded in), so Mix and Add Shader are plain linear combinations; every lobe is an expression of
+the node graph (addon.nodes), so a textured input or mix factor stays per hit and the rest folds to
+constants. Each surface channel (tracer.surface) ends as a constant of the material's tracer.Materials
+row or as part of its program. Nodes we cannot read get one warning per material and a visible
+fallback (the socket's own value, the material's viewport colour, magenta for a missing image).
 """
 from collections import namedtuple
 
 import numpy as np
 
 from .. import tracer
+from ..tracer import programs
+from ..tracer.surface import CHANNELS
 from ..tracer.textures import decode_srgb, encode_srgb
-from . import compat
+from . import compat, nodes
 
 DEFAULT_GREY = (0.8, 0.8, 0.8)       # Blender's default surface when an object has no material
 MISSING_IMAGE = (1.0, 0.0, 1.0)      # Blender's pink for images it cannot load
-# Rec.709 luminance, Blender's default scene-linear coefficients.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
-COLOR_LOBES = ("diffuse", "specular", "metal", "mirror", "emission")
-MASK_OF_LOBE = {"diffuse": tracer.scene.TEX_DIFFUSE, "metal": tracer.scene.TEX_METAL,
-                "transmission": tracer.scene.TEX_TRANSMISSION, "mirror": tracer.scene.TEX_MIRROR,
-                "emission": tracer.scene.TEX_EMISSION}
 
 
 def abbe_number(material):
@@ -76,15 +74,6 @@ def follow_link(socket, stack=()):
             continue
         return Source(output, stack, socket)
     return Source(None, stack, socket)
-
-
-def _default(socket, size=3):
-    value = getattr(socket, "default_value", None)
-    if value is None:
-        return np.zeros(size) if size > 1 else 0.0
-    if size == 1:
-        return float(value)
-    return np.array(tuple(value)[:size], np.float64)
 
 
 # -- images ----------------------------------------------------------------------------------------
@@ -168,16 +157,8 @@ def mapping_matrix(node, report, where):
     return affine
 
 
-def _compose(outer, inner):
-    """Affine (3, 4) maps: outer after inner."""
-    result = np.zeros((3, 4))
-    result[:, :3] = outer[:, :3] @ inner[:, :3]
-    result[:, 3] = outer[:, :3] @ inner[:, 3] + outer[:, 3]
-    return result
-
-
 class TextureTable:
-    """Texture entries for tracer.Textures.build, each image read once and each texture listed once."""
+    """Texture entries for tracer.Textures.build, each image read once and each lookup listed once."""
 
     INTERPOLATION = {"Closest": tracer.scene.INTERP_CLOSEST}        # Linear, Cubic, Smart -> bilinear
     EXTENSION = {"REPEAT": tracer.scene.EXTEND_REPEAT, "EXTEND": tracer.scene.EXTEND_EXTEND,
@@ -186,7 +167,7 @@ class TextureTable:
     def __init__(self, report):
         self.report = report
         self.entries = []
-        self._means = []
+        self._means, self._bounds, self._alpha = [], [], []
         self._index = {}
         self._images = {}
 
@@ -197,39 +178,44 @@ class TextureTable:
             self._images[key] = read_image(image, self.report, where)
         return self._images[key]
 
-    def _add(self, key, entry, mean):
-        if key not in self._index:
-            self._index[key] = len(self.entries)
-            self.entries.append(entry)
-            self._means.append(np.asarray(mean, np.float64))
-        return self._index[key]
-
-    def image(self, node, coordinates, mapping, where):
-        """Texture index of an Image Texture node, or -1 when its image cannot be read."""
+    def image_row(self, node, where):
+        """(row, mean RGBA (4,)) of an Image Texture node's image lookup, row -1 when its image cannot be read.
+        The row's coordinates and mapping stay unused: programs compute the coordinates themselves."""
         pixels, srgb = self.image_pixels(node.image, where)
         if pixels is None:
-            return -1
+            return -1, np.array([1.0, 0.0, 1.0, 1.0])
         if node.extension == "MIRROR":
             self.report("WARNING", f"{where}: Mirror extension is not supported; using Repeat")
         if node.projection != "FLAT":
             self.report("WARNING", f"{where}: {node.projection} projection is not supported; using Flat")
         interpolation = self.INTERPOLATION.get(node.interpolation, tracer.scene.INTERP_LINEAR)
         extension = self.EXTENSION.get(node.extension, tracer.scene.EXTEND_REPEAT)
-        key = ("image", node.image.as_pointer(), node.image.colorspace_settings.name, coordinates, interpolation,
-               extension, mapping.tobytes())
-        entry = tracer.image_texture(pixels, coordinates=coordinates, interpolation=interpolation,
-                                     extension=extension, mapping=mapping, srgb=srgb)
-        # the mean colour baked into other lobes is that of the scene-linear texels
-        linear = decode_srgb(pixels[:, :, :3]) if srgb else pixels[:, :, :3]
-        return self._add(key, entry, linear.reshape(-1, 3).astype(np.float64).mean(axis=0))
+        key = ("image", node.image.as_pointer(), node.image.colorspace_settings.name, interpolation, extension)
+        if key not in self._index:
+            self._index[key] = len(self.entries)
+            self.entries.append(tracer.image_texture(pixels, interpolation=interpolation, extension=extension,
+                                                     srgb=srgb))
+            # estimates of programmed channels take the mean of the scene-linear texels
+            linear = np.array(pixels, np.float64).reshape(-1, 4)
+            if srgb:
+                linear[:, :3] = decode_srgb(linear[:, :3])
+            self._means.append(linear.mean(axis=0))
+            self._bounds.append((float(linear.min()), float(linear.max())))
+            self._alpha.append(bool(linear[:, 3].min() < 1.0))
+        row = self._index[key]
+        return row, self._means[row]
 
-    def checker(self, color1, color2, scale, coordinates, mapping):
-        key = ("checker", tuple(color1), tuple(color2), float(scale), coordinates, mapping.tobytes())
-        entry = tracer.checker_texture(color1, color2, scale=scale, coordinates=coordinates, mapping=mapping)
-        return self._add(key, entry, (np.asarray(color1) + np.asarray(color2)) / 2)
+    def mean_color(self, row):
+        """Mean RGBA (4,) of texture row's scene-linear texels."""
+        return self._means[row]
 
-    def mean_color(self, index):
-        return self._means[index]
+    def has_alpha(self, row):
+        """Whether texture row has texels with alpha below 1."""
+        return self._alpha[row]
+
+    def bounds(self, row):
+        """(low, high) of texture row's scene-linear texels (what clamps on its values may drop)."""
+        return self._bounds[row]
 
     def textures(self):
         return tracer.Textures.build(self.entries)
@@ -238,124 +224,107 @@ class TextureTable:
 # -- lobes -----------------------------------------------------------------------------------------
 
 class Lobes:
-    """The closures of a shader, premultiplied by their weights, so mixing is linear.
+    """The closures of a shader, premultiplied by their weights, so mixing is linear; every field an Expr
+    (addon.nodes), so a textured Mix Shader factor makes a per-hit combination and constants fold.
 
-    Colour lobes (3,): diffuse, metal (weight x F0), mirror, emission; specular is coat x Specular Tint.
+    Colour lobes (3 wide): diffuse, metal (weight x F0), mirror, emission; specular is coat x Specular Tint.
     Scalars: metal_weight, coat, transmission (refraction_only: the part of it from Refraction BSDFs),
     transparency (coverage lost to Transparent BSDFs / Alpha; transparent_color is the light they pass);
-    *_sum fields are weight x value, divided out at the end.
-    texture / mask: the one texture this shader uses and the TEX_* lobes it multiplies.
+    *_sum fields are weight x value, divided out at the end. weight: the closures' total weight;
+    normal_sum: weight x the closures' normals, None while none has a Normal input linked.
     """
 
-    FIELDS = COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "transparent_color", "metal_weight", "coat",
-                            "coat_ior_sum", "transmission", "refraction_only", "transparency", "roughness_sum",
-                            "roughness_weight")
+    COLOR_FIELDS = ("diffuse", "specular", "metal", "mirror", "emission", "transmission_tint_sum", "ior_sum",
+                    "transparent_color")
+    SCALAR_FIELDS = ("metal_weight", "coat", "coat_ior_sum", "transmission", "refraction_only", "transparency",
+                     "roughness_sum", "roughness_weight", "weight")
 
-    def __init__(self):
-        for name in COLOR_LOBES + ("transmission_tint_sum", "ior_sum", "transparent_color"):
-            setattr(self, name, np.zeros(3))
-        for name in ("metal_weight", "coat", "coat_ior_sum", "transmission", "refraction_only", "transparency",
-                     "roughness_sum", "roughness_weight"):
-            setattr(self, name, 0.0)
-        self.texture, self.mask = -1, 0
+    def __init__(self, graph):
+        self.graph = graph
+        for name in self.COLOR_FIELDS:
+            setattr(self, name, graph.const(0.0, 3))
+        for name in self.SCALAR_FIELDS:
+            setattr(self, name, graph.const(0.0))
+        self.weight = graph.const(1.0)
+        self.normal_sum = None
 
     def scaled(self, factor):
-        result = Lobes()
-        for name in self.FIELDS:
-            setattr(result, name, getattr(self, name) * factor)
-        result.texture, result.mask = self.texture, self.mask
+        g = self.graph
+        result = Lobes(g)
+        for name in self.COLOR_FIELDS + self.SCALAR_FIELDS:
+            setattr(result, name, g.mul(getattr(self, name), factor))
+        result.normal_sum = None if self.normal_sum is None else g.mul(self.normal_sum, factor)
         return result
 
-    def lobe_value(self, lobe):
-        return float(np.max(getattr(self, "transmission_tint_sum" if lobe == "transmission" else lobe)))
+    def normal_total(self, shading_normal):
+        """weight x normal of these closures, the unlinked ones at the shading normal."""
+        if self.normal_sum is not None:
+            return self.normal_sum
+        return self.graph.mul(shading_normal(), self.weight)
 
 
-def combine(first, second, context):
-    """first + second, reconciling their textures (a row has one texture)."""
-    first, second = _reconcile(first, second, context), _reconcile(second, first, context)
-    result = Lobes()
-    for name in Lobes.FIELDS:
-        setattr(result, name, getattr(first, name) + getattr(second, name))
-    textured = first if first.texture >= 0 else second
-    result.texture = textured.texture
-    result.mask = first.mask | second.mask
+def combine(first, second, shading_normal):
+    """first + second (shading_normal(): the Expr of the hit's own normal, for closures without one)."""
+    g = first.graph
+    result = Lobes(g)
+    for name in Lobes.COLOR_FIELDS + Lobes.SCALAR_FIELDS:
+        setattr(result, name, g.add(getattr(first, name), getattr(second, name)))
+    if first.normal_sum is not None or second.normal_sum is not None:
+        result.normal_sum = g.add(first.normal_total(shading_normal), second.normal_total(shading_normal))
     return result
 
 
-def _reconcile(lobes, other, context):
-    """lobes with its texture baked to the texture's mean colour where it cannot share one row's texture
-    with other: a different texture, or the same lobe untextured in other."""
-    if lobes.texture < 0:
-        return lobes
-    bake_all = other.texture >= 0 and other.texture != lobes.texture
-    bake = [lobe for lobe, bit in MASK_OF_LOBE.items() if lobes.mask & bit and (
-        bake_all or (not other.mask & bit and other.lobe_value(lobe) > 0))]
-    if not bake:
-        return lobes
-    if bake_all and context is not None:
-        context.unsupported("texture", "a second texture (one texture per material; its mean colour is used)")
-    result = lobes.scaled(1.0)
-    mean = context.textures.mean_color(lobes.texture) if context is not None else np.ones(3)
-    for lobe in bake:
-        if lobe == "transmission":
-            result.transmission_tint_sum = result.transmission_tint_sum * mean
-        else:
-            setattr(result, lobe, getattr(result, lobe) * mean)
-        result.mask &= ~MASK_OF_LOBE[lobe]
-    if result.mask == 0:
-        result.texture = -1
-    return result
-
-
-def row_from_lobes(name, lobes):
-    """A tracer material_row dict from premultiplied lobes.
+def channels_from_lobes(lobes):
+    """{surface channel: Expr} of a material from premultiplied lobes (tracer.Materials' meaning).
 
     The tracer lets (1 - alpha) pass straight through and shades the rest with the row's lobes, as
     Cycles mixes a Transparent BSDF with the surface: so the lobes are un-premultiplied by alpha.
     """
-    alpha = float(np.clip(1.0 - lobes.transparency, 0.0, 1.0))
-    opaque = 1.0 / alpha if alpha > 1e-6 else 0.0
+    g = lobes.graph
+    alpha = g.clamp01(g.sub(g.const(1.0), lobes.transparency))
+    opaque = g.select(g.sub(alpha, g.const(1e-6)), g.div(g.const(1.0), alpha), g.const(0.0))
     transmission, coat, metal = lobes.transmission, lobes.coat, lobes.metal_weight
-    row = dict(
-        name=name,
-        diffuse_color=lobes.diffuse * opaque, mirror_color=lobes.mirror * opaque, emission=lobes.emission * opaque,
+
+    def per_unit(total, weight, default):
+        # a lobe's colour per unit of its weight: only read where the weight is > 0
+        if weight.constant and weight.value[0] <= 0:
+            return default
+        return g.ratio(total, weight)
+    channels = dict(
+        diffuse_color=g.mul(lobes.diffuse, opaque), mirror_color=g.mul(lobes.mirror, opaque),
+        emission=g.mul(lobes.emission, opaque),
         # The tracer reflects coat_weight x Fresnel(coat_ior) x specular_color: the tint is per unit of coat.
-        specular_color=lobes.specular / coat if coat > 0 else np.ones(3),
-        metal_weight=metal * opaque, metal_color=lobes.metal / metal if metal > 0 else np.zeros(3),
-        coat_weight=coat * opaque, coat_ior=lobes.coat_ior_sum / coat if coat > 0 else 1.5,
-        transmission_weight=transmission * opaque,
-        transmission_color=lobes.transmission_tint_sum / transmission if transmission > 0 else np.ones(3),
-        ior=lobes.ior_sum / transmission if transmission > 0 else np.full(3, 1.5),
-        glass_reflection=1.0 - lobes.refraction_only / transmission if transmission > 0 else 1.0,
+        specular_color=per_unit(lobes.specular, coat, g.const(1.0, 3)),
+        metal_weight=g.mul(metal, opaque), metal_color=per_unit(lobes.metal, metal, g.const(0.0, 3)),
+        coat_weight=g.mul(coat, opaque), coat_ior=per_unit(lobes.coat_ior_sum, coat, g.const(1.5)),
+        transmission_weight=g.mul(transmission, opaque),
+        transmission_color=per_unit(lobes.transmission_tint_sum, transmission, g.const(1.0, 3)),
+        ior=per_unit(lobes.ior_sum, transmission, g.const(1.5, 3)),
+        glass_reflection=g.sub(g.const(1.0), per_unit(lobes.refraction_only, transmission, g.const(0.0))),
         # what passes straight through is not shaded, so it is not divided by alpha
         transparent_color=lobes.transparent_color,
-        roughness=lobes.roughness_sum / lobes.roughness_weight if lobes.roughness_weight > 0 else 0.5,
-        alpha=alpha, texture=lobes.texture, texture_mask=lobes.mask if lobes.texture >= 0 else 0)
-    for key, value in row.items():
-        if isinstance(value, np.ndarray):
-            row[key] = np.maximum(np.nan_to_num(value), 0.0)
-    return row
+        roughness=per_unit(lobes.roughness_sum, lobes.roughness_weight, g.const(0.5)),
+        alpha=alpha)
+    for name, value in channels.items():
+        channels[name] = g.nonnegative(value)
+    if lobes.normal_sum is not None:
+        channels["normal"] = g.normalize(lobes.normal_sum)
+    return channels
 
 
 # -- node evaluation -------------------------------------------------------------------------------
 
-def ior_from_f0(f0):
-    root = np.sqrt(np.clip(f0, 0.0, 0.9999))
-    return (1 + root) / (1 - root)
-
-
-def f0_from_ior(ior):
-    return ((ior - 1) / (ior + 1)) ** 2
-
-
 class _Context:
-    """What one material's evaluation needs: the report, textures, warnings so far."""
+    """What one material's compilation needs: the report, textures, warnings so far, its graph."""
 
     def __init__(self, material, textures, report):
         self.material = material
         self.textures = textures
         self.report = report
         self.warnings = {}
+        self.graph = nodes.Graph()
+        self.graph.texture_bounds = textures.bounds
+        self.nodes = nodes.NodeCompiler(self, follow_link)
 
     def unsupported(self, key, description):
         self.warnings.setdefault(key, description)
@@ -366,177 +335,112 @@ class _Context:
     def viewport_color(self):
         return np.array(tuple(self.material.diffuse_color)[:3], np.float64)
 
+    def shading_normal(self):
+        return self.nodes.hit_input(tracer.scene.INPUT_NORMAL)
+
 
 def _node_label(node):
     return f"'{node.name}' ({node.bl_label})"
 
 
-def _value(socket, stack, context):
-    source = follow_link(socket, stack)
-    if source.output is None:
-        return _default(source.socket, 1)
-    node = source.output.node
-    if node.type == "VALUE":
-        return float(source.output.default_value)
-    context.unsupported(node.name, f"{_node_label(node)} on {socket.name} (using its value)")
-    return _default(source.socket, 1)
-
-
-def _coordinates(socket, stack, context, default):
-    """(COORDS_*, (3, 4) mapping) of a texture's Vector input."""
-    mapping = np.eye(3, 4)
-    source = follow_link(socket, stack)
-    while source.output is not None:
-        node = source.output.node
-        if node.type == "MAPPING":
-            affine = mapping_matrix(node, context.report, context.where(node))
-            if affine is not None:
-                mapping = _compose(mapping, affine)
-            source = follow_link(node.inputs["Vector"], source.stack)
-            continue
-        if node.type == "TEX_COORD" and source.output.name in ("UV", "Generated"):
-            kind = tracer.scene.COORDS_UV if source.output.name == "UV" else tracer.scene.COORDS_GENERATED
-            return kind, mapping
-        if node.type == "UVMAP":
-            return tracer.scene.COORDS_UV, mapping
-        context.unsupported(node.name, f"{_node_label(node)} as texture coordinates (using the default)")
-        break
-    return default, mapping
-
-
-def _color(socket, stack, context):
-    """(rgb (3,), texture index or -1) of a colour input; with a texture the colour is white."""
-    source = follow_link(socket, stack)
-    if source.output is None:
-        return _default(source.socket), -1
-    node, output = source.output.node, source.output
-    if node.type == "RGB":
-        return np.array(tuple(output.default_value)[:3], np.float64), -1
-    if node.type == "TEX_IMAGE" and output.name == "Color":
-        coordinates, mapping = _coordinates(node.inputs["Vector"], source.stack, context, tracer.scene.COORDS_UV)
-        index = context.textures.image(node, coordinates, mapping, context.where(node))
-        if index < 0:
-            return np.array(MISSING_IMAGE), -1
-        return np.ones(3), index
-    if node.type == "TEX_CHECKER" and output.name == "Color":
-        colors = []
-        for name in ("Color1", "Color2"):
-            inner = follow_link(node.inputs[name], source.stack)
-            if inner.output is not None:
-                context.unsupported(inner.output.node.name,
-                                    f"{_node_label(inner.output.node)} on a Checker colour (using its value)")
-            colors.append(_default(inner.socket))
-        scale = _value(node.inputs["Scale"], source.stack, context)
-        coordinates, mapping = _coordinates(node.inputs["Vector"], source.stack, context,
-                                            tracer.scene.COORDS_GENERATED)
-        return np.ones(3), context.textures.checker(colors[0], colors[1], scale, coordinates, mapping)
-    context.unsupported(node.name, f"{_node_label(node)} on {socket.name} (using its default colour)")
-    return _default(source.socket), -1
-
-
-def _colored(lobes, lobe, color, texture):
-    """Set a colour lobe (premultiplied weight already in color) and note its texture."""
-    if lobe == "transmission":
-        lobes.transmission_tint_sum = lobes.transmission_tint_sum + color
-    else:
-        setattr(lobes, lobe, getattr(lobes, lobe) + color)
-    if texture >= 0:
-        lobes.texture = texture
-        lobes.mask |= MASK_OF_LOBE[lobe]
+def _normal_input(lobes, node, stack, context):
+    """A BSDF's Normal input, when linked, becomes its lobes' normal."""
+    socket = node.inputs.get("Normal")
+    if context.nodes.linked(socket, stack):
+        lobes.normal_sum = context.nodes.vector(socket, stack)
 
 
 def _principled(node, stack, context):
+    g, n = context.graph, context.nodes
     inputs = node.inputs
-    base, texture = _color(inputs["Base Color"], stack, context)
-    metallic = float(np.clip(_value(inputs["Metallic"], stack, context), 0, 1))
-    roughness = float(np.clip(_value(inputs["Roughness"], stack, context), 0, 1))
-    ior = max(_value(inputs["IOR"], stack, context), 1e-3)
-    transmission = float(np.clip(_value(inputs["Transmission Weight"], stack, context), 0, 1))
-    level = max(_value(inputs["Specular IOR Level"], stack, context), 0.0)
-    tint, _ = _color(inputs["Specular Tint"], stack, context)
-    emission_color, emission_texture = _color(inputs["Emission Color"], stack, context)
-    emission_strength = _value(inputs["Emission Strength"], stack, context)
-    alpha = float(np.clip(_value(inputs["Alpha"], stack, context), 0, 1))
+    base = n.color(inputs["Base Color"], stack)
+    metallic = g.clamp01(n.float(inputs["Metallic"], stack))
+    roughness = g.clamp01(n.float(inputs["Roughness"], stack))
+    ior = g.maximum(n.float(inputs["IOR"], stack), g.const(1e-3))
+    transmission = g.clamp01(n.float(inputs["Transmission Weight"], stack))
+    level = g.maximum(n.float(inputs["Specular IOR Level"], stack), g.const(0.0))
+    tint = n.color(inputs["Specular Tint"], stack)
+    emission = g.mul(n.color(inputs["Emission Color"], stack), n.float(inputs["Emission Strength"], stack))
+    alpha = g.clamp01(n.float(inputs["Alpha"], stack))
     for name in ("Subsurface Weight", "Coat Weight", "Sheen Weight", "Thin Film Thickness"):
         socket = inputs.get(name)
         if socket is not None and (socket.is_linked or float(socket.default_value) > 0):
             context.unsupported(f"{node.name}:{name}", f"{_node_label(node)} {name} (ignored)")
-    normal = inputs.get("Normal")
-    if normal is not None and follow_link(normal, stack).output is not None:
-        context.unsupported(f"{node.name}:Normal", f"{_node_label(node)} Normal input (ignored)")
 
-    lobes = Lobes()
-    dielectric = (1 - metallic) * (1 - transmission)
-    _colored(lobes, "metal", metallic * base, texture if metallic > 0 else -1)
-    lobes.metal_weight = metallic
-    lobes.transmission = (1 - metallic) * transmission
-    _colored(lobes, "transmission", lobes.transmission * base, texture if lobes.transmission > 0 else -1)
-    lobes.ior_sum = lobes.transmission * tracer.dispersive_ior(ior, abbe_number(context.material))
-    _colored(lobes, "diffuse", dielectric * base, texture if dielectric > 0 else -1)
+    lobes = Lobes(g)
+    one = g.const(1.0)
+    dielectric = g.mul(g.sub(one, metallic), g.sub(one, transmission))
+    lobes.metal, lobes.metal_weight = g.mul(metallic, base), metallic
+    lobes.transmission = g.mul(g.sub(one, metallic), transmission)
+    lobes.transmission_tint_sum = g.mul(lobes.transmission, base)
+    abbe = abbe_number(context.material)
+    if ior.constant:
+        lobes.ior_sum = g.mul(lobes.transmission, g.const(tracer.dispersive_ior(float(ior.value[0]), abbe), 3))
+    else:
+        lobes.ior_sum = g.mul(lobes.transmission, g.splat(ior))
+    lobes.diffuse = g.mul(dielectric, base)
     # Specular IOR Level scales the layer's normal-incidence reflectance (0.5 = the IOR's own Fresnel):
     # Cycles turns it into an adjusted IOR, so the Fresnel curve keeps its shape.
-    if level > 0 and dielectric > 0:
-        lobes.coat = dielectric
-        lobes.coat_ior_sum = dielectric * float(ior_from_f0(f0_from_ior(ior) * 2 * level))
-        lobes.specular = dielectric * tint
-    emission = emission_color * emission_strength
-    _colored(lobes, "emission", emission, emission_texture if emission_strength > 0 else -1)
-    if emission_texture >= 0 and emission_strength > 0 and texture >= 0 and emission_texture != texture:
-        lobes = _reconcile(lobes, _only_texture(texture), context)
-    lobes.roughness_sum, lobes.roughness_weight = roughness, 1.0
-    if alpha < 1:
+    if not level.is_value(0):
+        coat = g.select(level, dielectric, g.const(0.0))
+        f0 = g.mul(g.mul(g.math("POWER", g.div(g.sub(ior, one), g.add(ior, one)), g.const(2.0)), level),
+                   g.const(2.0))
+        root = g.math("SQRT", g.math("CLAMP_MINMAX", f0, g.const(0.0), g.const(0.9999)))
+        lobes.coat = coat
+        lobes.coat_ior_sum = g.mul(coat, g.div(g.add(one, root), g.sub(one, root)))
+        lobes.specular = g.mul(coat, tint)
+    lobes.emission = emission
+    lobes.roughness_sum, lobes.roughness_weight = roughness, one
+    _normal_input(lobes, node, stack, context)
+    if not alpha.is_value(1):
         lobes = lobes.scaled(alpha)
-        lobes.transparency = 1 - alpha
-        lobes.transparent_color = np.full(3, 1 - alpha)
+        lobes.transparency = g.sub(one, alpha)
+        lobes.transparent_color = g.splat(g.sub(one, alpha))
     return lobes
 
 
-def _only_texture(texture):
-    marker = Lobes()
-    marker.texture = texture
-    return marker
-
-
 def _glass(node, stack, context):
-    color, texture = _color(node.inputs["Color"], stack, context)
-    lobes = Lobes()
-    lobes.transmission = 1.0
+    g, n = context.graph, context.nodes
+    lobes = Lobes(g)
+    lobes.transmission = g.const(1.0)
     # Cycles' Refraction BSDF has no Fresnel reflection: all of its light refracts.
-    lobes.refraction_only = 1.0 if node.type == "BSDF_REFRACTION" else 0.0
-    _colored(lobes, "transmission", color, texture)
-    ior = max(_value(node.inputs["IOR"], stack, context), 1e-3)
-    lobes.ior_sum = tracer.dispersive_ior(ior, abbe_number(context.material)).astype(np.float64)
-    lobes.roughness_sum, lobes.roughness_weight = _value(node.inputs["Roughness"], stack, context), 1.0
+    lobes.refraction_only = g.const(1.0 if node.type == "BSDF_REFRACTION" else 0.0)
+    lobes.transmission_tint_sum = n.color(node.inputs["Color"], stack)
+    ior = g.maximum(n.float(node.inputs["IOR"], stack), g.const(1e-3))
+    if ior.constant:
+        lobes.ior_sum = g.const(tracer.dispersive_ior(float(ior.value[0]), abbe_number(context.material)), 3)
+    else:
+        lobes.ior_sum = g.splat(ior)
+    lobes.roughness_sum, lobes.roughness_weight = n.float(node.inputs["Roughness"], stack), g.const(1.0)
+    _normal_input(lobes, node, stack, context)
     return lobes
 
 
 def _simple(node, stack, context, lobe, with_roughness=True):
-    color, texture = _color(node.inputs["Color"], stack, context)
-    lobes = Lobes()
-    _colored(lobes, lobe, color, texture)
+    g, n = context.graph, context.nodes
+    lobes = Lobes(g)
+    setattr(lobes, lobe, n.color(node.inputs["Color"], stack))
     if with_roughness and "Roughness" in node.inputs:
-        lobes.roughness_sum, lobes.roughness_weight = _value(node.inputs["Roughness"], stack, context), 1.0
+        lobes.roughness_sum, lobes.roughness_weight = n.float(node.inputs["Roughness"], stack), g.const(1.0)
+    _normal_input(lobes, node, stack, context)
     return lobes
 
 
 def _emission(node, stack, context):
-    color, texture = _color(node.inputs["Color"], stack, context)
-    strength = _value(node.inputs["Strength"], stack, context)
-    lobes = Lobes()
-    _colored(lobes, "emission", color * strength, texture)
+    g, n = context.graph, context.nodes
+    lobes = Lobes(g)
+    lobes.emission = g.mul(n.color(node.inputs["Color"], stack), n.float(node.inputs["Strength"], stack))
     return lobes
 
 
 def _transparent(node, stack, context):
     # The colour is what passes straight through (and through shadows); coverage is 1 - its mean, as
     # Cycles computes a pixel's alpha from the transparent closures' average weight.
-    color, texture = _color(node.inputs["Color"], stack, context)
-    if texture >= 0:
-        color = color * context.textures.mean_color(texture)
-        context.unsupported(f"{node.name}:Color", f"{_node_label(node)} with a texture (its mean colour is used)")
-    lobes = Lobes()
-    lobes.transparent_color = np.clip(np.asarray(color, np.float64), 0, None)
-    lobes.transparency = float(np.clip(np.mean(color), 0, 1))
+    g, n = context.graph, context.nodes
+    color = g.maximum(n.color(node.inputs["Color"], stack), g.const(0.0, 3))
+    lobes = Lobes(g)
+    lobes.transparent_color = color
+    lobes.transparency = g.clamp01(g.dot(color, g.const((1 / 3, 1 / 3, 1 / 3))))
     return lobes
 
 
@@ -546,14 +450,15 @@ def _shader_inputs(node):
 
 def evaluate_shader(socket, stack, context, depth=0):
     """Lobes of whatever feeds the shader input `socket`."""
+    g = context.graph
     source = follow_link(socket, stack)
     if source.output is None:
-        return Lobes()  # nothing connected: Cycles renders black
+        return Lobes(g)  # nothing connected: Cycles renders black
     node, stack = source.output.node, source.stack
     kind = node.type
     if depth > 64:
         context.unsupported(node.name, f"{_node_label(node)}: shader tree too deep")
-        return Lobes()
+        return Lobes(g)
     if kind == "BSDF_PRINCIPLED":
         return _principled(node, stack, context)
     if kind in ("BSDF_GLASS", "BSDF_REFRACTION"):
@@ -567,63 +472,198 @@ def evaluate_shader(socket, stack, context, depth=0):
     if kind == "BSDF_TRANSPARENT":
         return _transparent(node, stack, context)
     if kind == "MIX_SHADER":
-        factor = float(np.clip(_value(node.inputs["Fac"], stack, context), 0, 1))
+        factor = g.clamp01(context.nodes.float(node.inputs["Fac"], stack))
         first, second = _shader_inputs(node)[:2]
-        return combine(evaluate_shader(first, stack, context, depth + 1).scaled(1 - factor),
-                       evaluate_shader(second, stack, context, depth + 1).scaled(factor), context)
+        return combine(evaluate_shader(first, stack, context, depth + 1).scaled(g.sub(g.const(1.0), factor)),
+                       evaluate_shader(second, stack, context, depth + 1).scaled(factor), context.shading_normal)
     if kind == "ADD_SHADER":
         first, second = _shader_inputs(node)[:2]
         return combine(evaluate_shader(first, stack, context, depth + 1),
-                       evaluate_shader(second, stack, context, depth + 1), context)
+                       evaluate_shader(second, stack, context, depth + 1), context.shading_normal)
     context.unsupported(node.name, f"{_node_label(node)} (using the material's viewport colour)")
-    lobes = Lobes()
-    lobes.diffuse = context.viewport_color()
+    lobes = Lobes(g)
+    lobes.diffuse = g.const(context.viewport_color(), 3)
     return lobes
 
 
-def material_row_from_blender(material, report, textures=None):
-    """(row dict of tracer.material_row keywords, texture entries) of a bpy Material (None = default grey).
+def evaluate_volume(socket, stack, context, depth=0):
+    """The absorption coefficient (3 wide Expr, per metre) of what feeds the Volume output: Cycles'
+    (1 - Color) x Density of Volume Absorption; Principled Volume's absorption part."""
+    g, n = context.graph, context.nodes
+    source = follow_link(socket, stack)
+    if source.output is None or depth > 64:
+        return g.const(0.0, 3)
+    node, stack = source.output.node, source.stack
+    one = g.const(1.0, 3)
+    if node.type == "VOLUME_ABSORPTION":
+        density = g.maximum(n.float(node.inputs["Density"], stack), g.const(0.0))
+        return g.maximum(g.mul(g.sub(one, n.color(node.inputs["Color"], stack)), density), g.const(0.0, 3))
+    if node.type == "PRINCIPLED_VOLUME":
+        density = g.maximum(n.float(node.inputs["Density"], stack), g.const(0.0))
+        color = n.color(node.inputs["Color"], stack)
+        absorption = g.mul(g.maximum(g.sub(one, color), g.const(0.0, 3)),
+                           g.maximum(g.sub(one, n.color(node.inputs["Absorption Color"], stack)), g.const(0.0, 3)))
+        scattering = g.mul(color, density)
+        emission = n.float(node.inputs["Emission Strength"], stack)
+        if not scattering.is_value(0) or not emission.is_value(0):
+            context.unsupported(f"{node.name}:scattering", f"{_node_label(node)} scattering and emission "
+                                                           "(only its absorption is used)")
+        return g.mul(absorption, density)
+    if node.type in ("MIX_SHADER", "ADD_SHADER"):
+        first, second = _shader_inputs(node)[:2]
+        a, b = evaluate_volume(first, stack, context, depth + 1), evaluate_volume(second, stack, context, depth + 1)
+        if node.type == "ADD_SHADER":
+            return g.add(a, b)
+        factor = g.clamp01(n.float(node.inputs["Fac"], stack))
+        return g.add(g.mul(a, g.sub(g.const(1.0), factor)), g.mul(b, factor))
+    context.unsupported(node.name, f"{_node_label(node)} on the Volume output (ignored)")
+    return g.const(0.0, 3)
 
-    textures: a TextureTable shared between materials; row['texture'] indexes its entries.
-    One warning per material lists every node it could not read.
-    """
-    textures = TextureTable(report) if textures is None else textures
+
+class CompiledMaterial:
+    """A material's row (tracer.material_row keywords: constants, and estimates where channels vary per
+    hit), its non-constant channels {name: Expr} and the mesh attributes they read."""
+
+    def __init__(self, row, channels, reads):
+        self.row, self.channels, self.reads = row, channels, reads
+
+
+def compile_material(material, report, textures):
+    """CompiledMaterial of a bpy Material (None = default grey). textures: the TextureTable shared between
+    materials. One warning per material lists every node it could not read."""
     if material is None:
-        return dict(name="Default", diffuse_color=DEFAULT_GREY), textures.entries
+        return CompiledMaterial(dict(name="Default", diffuse_color=DEFAULT_GREY), {}, set())
     context = _Context(material, textures, report)
+    g = context.graph
+    absorption = g.const(0.0, 3)
     if not compat.uses_nodes(material):
-        lobes = Lobes()
-        lobes.diffuse = context.viewport_color()
-        lobes.roughness_sum, lobes.roughness_weight = float(material.roughness), 1.0
+        lobes = Lobes(g)
+        lobes.diffuse = g.const(context.viewport_color(), 3)
+        lobes.roughness_sum, lobes.roughness_weight = g.const(float(material.roughness)), g.const(1.0)
     else:
         output = compat.active_output(material.node_tree, "OUTPUT_MATERIAL")
-        lobes = Lobes() if output is None else evaluate_shader(output.inputs["Surface"], (), context)
+        lobes = Lobes(g) if output is None else evaluate_shader(output.inputs["Surface"], (), context)
+        volume = None if output is None else output.inputs.get("Volume")
+        if volume is not None:
+            absorption = evaluate_volume(volume, (), context)
+    channels = channels_from_lobes(lobes)
+    channels["absorption"] = absorption
+    if "normal" in channels and _is_shading_normal(channels["normal"]):
+        del channels["normal"]          # e.g. a Bump of a constant height: nothing to compute
     if context.warnings:
         report("WARNING", f"Material '{material.name}': unsupported " + "; ".join(context.warnings.values()))
-    return row_from_lobes(material.name, lobes), textures.entries
+    row, varying = {"name": material.name}, {}
+    memo = {}
+    for name, value in channels.items():
+        width = dict(CHANNELS)[name]
+        if value.constant:
+            values = value.value[:width].astype(np.float64)
+        else:
+            varying[name] = value if value.width >= width else g.splat(value, width)
+            values = nodes.estimate(value, textures.mean_color, memo)[:width].astype(np.float64)
+        if name != "normal":
+            row[name] = values if width > 1 else float(values[0])
+    for key in ("diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
+                "emission", "transparent_color", "absorption"):
+        row[key] = np.maximum(np.nan_to_num(np.asarray(row[key], np.float64)), 0.0)
+    for key in ("roughness", "metal_weight", "coat_weight", "transmission_weight", "alpha", "glass_reflection"):
+        row[key] = max(float(np.nan_to_num(row[key])), 0.0)
+    row["ior"] = np.maximum(row["ior"], 1e-3)
+    row["coat_ior"] = max(float(np.nan_to_num(row["coat_ior"])), 1e-3)
+    reads = set()
+    if varying:
+        reads = _live_reads(varying.values())
+    return CompiledMaterial(row, varying, reads)
+
+
+def _is_shading_normal(expr):
+    """Whether expr is the hit's own shading normal (normalised or not)."""
+    if expr.op == tracer.scene.OP_VECTOR_MATH and expr.args[0] is not None and all(a is None for a in expr.args[1:]):
+        expr = expr.args[0]
+    return expr.op == tracer.scene.OP_INPUT and expr.param == tracer.scene.INPUT_NORMAL
+
+
+def _live_reads(roots):
+    """The mesh attributes the nodes reachable from roots read."""
+    reads, stack, seen = set(), list(roots), set()
+    while stack:
+        node = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if node.data is not None and node.data[0] in ("uv", "attribute"):
+            reads.add(node.data)
+        elif node.data is not None and node.data[0] == "tangent":
+            reads.update({node.data, ("uv", node.data[1])})
+        if node.op == tracer.scene.OP_INPUT:
+            kind = node.param & 0xff
+            if kind == tracer.scene.INPUT_GENERATED:
+                reads.add(("generated",))
+            elif kind in (tracer.scene.INPUT_OBJECT, tracer.scene.INPUT_OBJECT_NORMAL):
+                reads.add(("object",))
+        if node.op == tracer.scene.OP_NORMAL_MAP and (node.param & 0xf) in (
+                tracer.scene.NORMAL_MAP_OBJECT, tracer.scene.NORMAL_MAP_BLENDER_OBJECT):
+            reads.add(("object",))
+        stack.extend(arg for arg in node.args if arg is not None)
+    return reads
+
+
+def material_row_from_blender(material, report, textures=None):
+    """(row dict of tracer.material_row keywords, texture entries) of a bpy Material (None = default grey);
+    the row's programmed channels hold estimates (see compile_material for the programs)."""
+    textures = TextureTable(report) if textures is None else textures
+    return compile_material(material, report, textures).row, textures.entries
 
 
 class MaterialTable:
-    """Global material rows, one per Blender material (by original data-block), plus their textures."""
+    """Global material rows, one per Blender material (by original data-block), their textures, their
+    programs and the mesh attributes those read (in the order of the Mesh arrays that hold them)."""
 
     def __init__(self, report):
         self.report = report
         self.rows = []
+        self.compiled = []
         self._index = {}
         self.texture_table = TextureTable(report)
+        self.uv_names, self.attribute_names, self.tangent_names = [], [], []
 
     def row_index(self, material):
         key = None if material is None else material.original.as_pointer()
         index = self._index.get(key)
         if index is None:
             try:
-                row, _ = material_row_from_blender(material, self.report, self.texture_table)
+                compiled = compile_material(material, self.report, self.texture_table)
             except Exception as error:  # a broken node tree must not stop the render; say which
                 self.report("WARNING", f"Material '{material.name}': cannot read it ({error}); using grey")
-                row = dict(name=material.name, diffuse_color=DEFAULT_GREY)
+                compiled = CompiledMaterial(dict(name=material.name, diffuse_color=DEFAULT_GREY), {}, set())
             index = self._index[key] = len(self.rows)
-            self.rows.append(row)
+            self.rows.append(compiled.row)
+            self.compiled.append(compiled)
+            for read in sorted(compiled.reads, key=str):
+                self._register(read)
         return index
+
+    def _register(self, read):
+        kind = read[0]
+        names = {"uv": self.uv_names, "attribute": self.attribute_names, "tangent": self.tangent_names}.get(kind)
+        if names is not None and read[1] not in names:
+            names.append(read[1])
+
+    def require(self, read):
+        """Have every material read this attribute (the export's forced coordinates)."""
+        for compiled in self.compiled:
+            compiled.reads.add(read)
+        self._register(read)
+
+    def reads(self, row):
+        """The attributes material row `row` reads."""
+        return self.compiled[row].reads
+
+    def index_of(self, kind, name):
+        if kind == "texture":
+            return int(name)
+        names = {"uv": self.uv_names, "attribute": self.attribute_names, "tangent": self.tangent_names}[kind]
+        return names.index(name)
 
     def materials(self):
         rows = self.rows or [dict(name="Default", diffuse_color=DEFAULT_GREY)]
@@ -631,3 +671,11 @@ class MaterialTable:
 
     def textures(self):
         return self.texture_table.textures()
+
+    def programs(self):
+        """tracer.scene.Programs of every material whose channels vary per hit."""
+        builder = programs.ProgramBuilder(max(len(self.rows), 1))
+        for index, compiled in enumerate(self.compiled):
+            if compiled.channels:
+                nodes.emit_program(builder, index, compiled.channels, self.index_of)
+        return builder.build()

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .scene import (A, B, BLEND, BUMP_CENTER, C, D, DST, EXTEND_CLIP, EXTEND_EXTEND, INPUT_BACKFACING,
+from .scene import (A, B, BLEND, BUMP_CENTER, BUMP_DX, C, D, DST, EXTEND_CLIP, EXTEND_EXTEND, INPUT_BACKFACING,
                     INPUT_GENERATED, INPUT_INCOMING, INPUT_NORMAL, INPUT_OBJECT, INPUT_OBJECT_NORMAL,
                     INPUT_POSITION, INPUT_REFLECTION, INPUT_TRUE_NORMAL, INSTRUCTION_WIDTH, INTERP_CLOSEST,
                     MAP_RANGE_SMOOTHERSTEP, MAP_RANGE_SMOOTHSTEP, MAP_RANGE_STEPPED, MAPPING_NORMAL,
@@ -448,15 +448,31 @@ def _decode_srgb(value):
 
 
 @njit(nogil=True, cache=True)
-def _image(texels, offset, width, height, interpolation, extension, srgb, s, t, out):
-    """textures.sample_image at one point (s, t) (float64): RGBA into out (4,)."""
+def _texel(texels, index, channel, premultiply):
+    """One stored texel channel; premultiply 1: its colour channels times its alpha, 2: so in 8 bits, as Cycles
+    associates a byte image (the product of two bytes / 255, rounded down)."""
+    value = texels[index, channel]
+    if premultiply and channel < 3:
+        value *= texels[index, 3]
+        if premultiply == 2:
+            value = np.float32(math.floor(value * np.float32(255) + np.float32(1e-3))) / np.float32(255)
+    return value
+
+
+@njit(nogil=True, cache=True)
+def _image(texels, offset, width, height, interpolation, extension, srgb, s, t, premultiply, unpremultiply, out):
+    """textures.sample_image at one point (s, t) (float64): RGBA into out (4,).
+
+    premultiply / unpremultiply (Cycles' alpha association of colour images, off in textures.py): the texels'
+    colours are taken times their alpha before interpolation (see _texel), and divided by the interpolated
+    alpha after (where the node's Alpha output is used), before an sRGB image is decoded."""
     x = s * width
     y = t * height
     if interpolation == INTERP_CLOSEST:
         i = _wrap_index(np.int64(math.floor(x)), width, extension)
         j = _wrap_index(np.int64(math.floor(y)), height, extension)
         for channel in range(4):
-            out[channel] = texels[offset + j * width + i, channel]
+            out[channel] = _texel(texels, offset + j * width + i, channel, premultiply)
     else:
         x -= 0.5
         y -= 0.5
@@ -469,11 +485,16 @@ def _image(texels, offset, width, height, interpolation, extension, srgb, s, t, 
         gx, gy = np.float32(1) - fx, np.float32(1) - fy
         row0, row1 = offset + j0 * width, offset + j1 * width
         for channel in range(4):
-            out[channel] = ((texels[row0 + i0, channel] * gx + texels[row0 + i1, channel] * fx) * gy
-                            + (texels[row1 + i0, channel] * gx + texels[row1 + i1, channel] * fx) * fy)
+            out[channel] = ((_texel(texels, row0 + i0, channel, premultiply) * gx
+                             + _texel(texels, row0 + i1, channel, premultiply) * fx) * gy
+                            + (_texel(texels, row1 + i0, channel, premultiply) * gx
+                               + _texel(texels, row1 + i1, channel, premultiply) * fx) * fy)
     if extension == EXTEND_CLIP and (s < 0 or s > 1 or t < 0 or t > 1):
         for channel in range(4):
             out[channel] = 0.0
+    if unpremultiply and out[3] != 0.0 and out[3] != 1.0:
+        for channel in range(3):
+            out[channel] /= out[3]
     if srgb:
         for channel in range(3):
             out[channel] = _decode_srgb(out[channel])
@@ -669,8 +690,8 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 for k in range(4):
                     out[k] = constants[param, k]
             elif op == OP_MATH:
-                kind, width = param & 0xff, ((param >> 8) & 3) + 1
-                for k in range(width):
+                kind = param & 0xff
+                for k in range(((param >> 8) & 3) + 1):
                     x = regs[a, 0 if param & 0x800 else k] if a >= 0 else 0.0
                     y = regs[b, 0 if param & 0x1000 else k] if b >= 0 else 0.0
                     z = regs[c, 0 if param & 0x2000 else k] if c >= 0 else 0.0
@@ -683,11 +704,11 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 w = weights[i]
                 px, py, pz = position[i, 0], position[i, 1], position[i, 2]
                 if offset != BUMP_CENTER:
-                    width = np.float64(regs[a, 0]) if a >= 0 else 1.0
+                    filter_width = np.float64(regs[a, 0]) if a >= 0 else 1.0
                     tx, ty = _frame(geometric[i, 0], geometric[i, 1], geometric[i, 2])
-                    step = width * max(footprint[i], 1e-8)
-                    t = tx if offset == 1 else ty
-                    dx, dy, dz = t[0] * step, t[1] * step, t[2] * step
+                    step = filter_width * max(footprint[i], 1e-8)
+                    along = tx if offset == BUMP_DX else ty
+                    dx, dy, dz = along[0] * step, along[1] * step, along[2] * step
                     w = _offset_weights(vertices, triangles, tri, weights[i], dx, dy, dz)
                     px, py, pz = px + dx, py + dy, pz + dz
                 if op == OP_UV:
@@ -738,8 +759,10 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                         out[k] = 2.0 * cos * normal[i, k] - wo[i, k]
                     out[3] = 0.0
             elif op == OP_IMAGE:
-                _image(texels, tex_offset[param], tex_width[param], tex_height[param], tex_interp[param], tex_ext[param],
-                       tex_srgb[param], np.float64(regs[a, 0]), np.float64(regs[a, 1]), texel)
+                row = param & 0xffffff
+                _image(texels, tex_offset[row], tex_width[row], tex_height[row], tex_interp[row], tex_ext[row],
+                       tex_srgb[row], np.float64(regs[a, 0]), np.float64(regs[a, 1]),
+                       ((param >> 24) & 1) * (1 + ((param >> 26) & 1)), (param >> 25) & 1, texel)
                 for k in range(4):
                     out[k] = texel[k]
             elif op == OP_CHECKER:
@@ -757,17 +780,16 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 value = regs[a, param]
                 out[0] = out[1] = out[2] = out[3] = value
             elif op == OP_MIX:
-                width = param & 0xf
-                for k in range(width):
-                    t = np.float64(regs[c, k if param & 0x20 else 0])
+                for k in range(param & 0xf):
+                    factor = np.float64(regs[c, k if param & 0x20 else 0])
                     if param & 0x10:
-                        t = min(max(t, 0.0), 1.0)
-                    out[k] = regs[a, k] * (1.0 - t) + regs[b, k] * t
+                        factor = min(max(factor, 0.0), 1.0)
+                    out[k] = regs[a, k] * (1.0 - factor) + regs[b, k] * factor
             elif op == OP_MIX_COLOR:
-                t = np.float64(regs[a, 0])
+                factor = np.float64(regs[a, 0])
                 if param & 0x100:
-                    t = min(max(t, 0.0), 1.0)
-                r, g, bl = _mix_color(param & 0xff, t, np.float64(regs[b, 0]), np.float64(regs[b, 1]), np.float64(regs[b, 2]),
+                    factor = min(max(factor, 0.0), 1.0)
+                r, g, bl = _mix_color(param & 0xff, factor, np.float64(regs[b, 0]), np.float64(regs[b, 1]), np.float64(regs[b, 2]),
                                       np.float64(regs[c, 0]), np.float64(regs[c, 1]), np.float64(regs[c, 2]))
                 if param & 0x200:
                     r, g, bl = min(max(r, 0.0), 1.0), min(max(g, 0.0), 1.0), min(max(bl, 0.0), 1.0)
@@ -777,12 +799,12 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 f = min(max(np.float64(regs[a, 0]), 0.0), 1.0) * (RAMP_SIZE - 1)
                 if f != f:
                     f = 0.0
-                i = min(max(int(f), 0), RAMP_SIZE - 1)
-                t = f - i
+                entry = min(max(int(f), 0), RAMP_SIZE - 1)
+                between = f - entry
                 for k in range(4):
-                    value = table[i, k]
-                    if (param >> 24) != 0 and t > 0.0:
-                        value = (1.0 - t) * value + t * table[i + 1, k]
+                    value = table[entry, k]
+                    if (param >> 24) != 0 and between > 0.0:
+                        value = (1.0 - between) * value + between * table[entry + 1, k]
                     out[k] = value
             elif op == OP_HSV:
                 fac = np.float64(regs[c, 0])
@@ -853,8 +875,8 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
             elif op == OP_BUMP:
                 _bump(param, regs, a, b, c, out, normal[i], geometric[i], footprint[i])
             elif op == OP_STORE:
-                column, width = param & 0xff, param >> 8
-                for k in range(width):
+                column = param & 0xff
+                for k in range(param >> 8):
                     surface[i, column + k] = regs[a, k]
 
 
@@ -1070,3 +1092,26 @@ def _fold_scene():
             np.zeros((0, 1, 3, 4), np.float32), np.zeros((0, 1, 3, 4), np.float32), np.zeros((0, 3, 3), np.float32),
             np.zeros(0, np.int32), np.zeros((0, 3, 4), np.float32), np.zeros((0, 3, 4), np.float32)))
     return _FOLD_SCENE[0]
+
+
+def disassemble(programs_, program):
+    """Program `program` of a Programs as text, one instruction a line (for people reading programs)."""
+    from . import scene
+    names = {value: name for name, value in vars(scene).items() if name.startswith("OP_")}
+    channel_names = {bit: name for name, bit in CHANNEL_BIT.items()}
+    lines = []
+    first = int(programs_.start[program])
+    for row in programs_.instructions[first:first + int(programs_.count[program])]:
+        op, mask, dst, a, b, c, d, param = (int(value) for value in row)
+        detail = ""
+        if op == OP_MATH:
+            detail = f"{scene.MATH_OPERATIONS[param & 0xff]} x{((param >> 8) & 3) + 1}"
+        elif op == OP_CONST:
+            detail = " ".join(f"{value:.4g}" for value in programs_.constants[param])
+        elif op == OP_STORE:
+            detail = next(name for name, column in COLUMN.items() if column == param & 0xff)
+        operands = " ".join(f"r{value}" for value in (a, b, c, d) if value >= 0)
+        target = "" if op == OP_STORE else f"r{dst} = "
+        used = ",".join(name for bit, name in channel_names.items() if mask & bit)
+        lines.append(f"{target}{names[op][3:]} {operands} [{param:#x}] {detail}  ; {used}")
+    return "\n".join(lines)

@@ -391,7 +391,9 @@ INSTRUCTION_WIDTH = 8
  OP_MAPPING,        # dst.xyz = Mapping MAPPING_* (param) of a by location b, rotation c (Euler XYZ), scale d
  OP_AFFINE,         # dst.xyz = M a + t, rows (M | t) = constants[k: k + 3], k = param & 0xffffff; normalised when
  #                    param >> 24
- OP_IMAGE,          # dst = Textures row param looked up at (a.x, a.y): RGBA
+ OP_IMAGE,          # dst = Textures row (param & 0xffffff) looked up at (a.x, a.y): RGBA; param bit 24: colours
+ #                    associated with alpha before interpolation (bit 26: in 8 bits), bit 25: divided by the
+ #                    alpha after (Cycles' handling of colour images with alpha)
  OP_CHECKER,        # dst.xyz = Checker of colours b, c at a x d.x, dst.w its factor
  OP_FRESNEL,        # dst.x = Fresnel of IOR a.x about normal b (-1: the shading normal)
  OP_LAYER_WEIGHT,   # dst.x, dst.y = Layer Weight Fresnel, Facing of blend a.x about normal b (-1: shading)
@@ -510,8 +512,8 @@ class Programs:
                              f"got {len(self.material_program)}")
         code, param = self.instructions, self.instructions[:, PARAM]
         images = code[:, OP] == OP_IMAGE
-        if np.any(images) and (param[images].min() < 0 or param[images].max() >= textures.count
-                               or np.any(textures.kind[param[images]] != TEXTURE_IMAGE)):
+        rows = param[images] & 0xffffff
+        if np.any(images) and (rows.max() >= textures.count or np.any(textures.kind[rows] != TEXTURE_IMAGE)):
             raise SceneError("Programs.instructions: an image lookup refers to a texture that is not an image")
         for opcode, available, what in ((OP_UV, len(mesh.uvs), "UV map"), (OP_ATTRIBUTE, len(mesh.colors), "attribute")):
             rows = code[:, OP] == opcode

@@ -303,7 +303,7 @@ def test_compact_reads_equal_blenders_per_triangle_data(export, fresh_file, shap
     # one object at the origin: exported vertices and normals are the mesh's own
     assert np.array_equal(mesh.triangles, vertices)
     assert np.array_equal(mesh.normals, normals)
-    assert np.array_equal(mesh.uvs, uvs)
+    assert np.array_equal(mesh.uvs[0], uvs)
     names = table.materials().names[mesh.material_index]
     assert list(names) == list(np.array(["First", "Second", "Third"])[triangle_slots])
 
@@ -385,8 +385,8 @@ def test_meshes_without_uvs_get_zero_uvs_beside_one_with_them(export, fresh_file
     without.data.update()
     mesh, _, _ = meshes(export)
     has_uvs = mesh.vertices[mesh.triangles[:, 0], 0] < 2.5
-    assert has_uvs.sum() == 12 and mesh.uvs.shape == (24, 3, 2)
-    assert np.all(mesh.uvs[~has_uvs] == 0) and np.any(mesh.uvs[has_uvs] != 0)
+    assert has_uvs.sum() == 12 and mesh.uvs.shape == (1, 24, 3, 2)
+    assert np.all(mesh.uvs[0][~has_uvs] == 0) and np.any(mesh.uvs[0][has_uvs] != 0)
 
 
 def test_transforms_apply_the_inverse_transpose_and_mirrors_keep_winding(export, fresh_file):
@@ -417,13 +417,13 @@ def test_active_render_uv_map_is_exported(export, fresh_file):
     data = bpy.context.object.data
     mesh, _, _ = meshes(export)
     positions = mesh.vertices[mesh.triangles]
-    assert np.abs(mesh.uvs - (positions[:, :, :2] + 1) / 2).max() < 1e-6
+    assert np.abs(mesh.uvs[0] - (positions[:, :, :2] + 1) / 2).max() < 1e-6
     second = data.uv_layers.new(name="Second")
     values = np.full(len(data.loops) * 2, 0.25, np.float32)
     second.data.foreach_set("uv", values)
     second.active_render = True
     mesh, _, _ = meshes(export)
-    assert np.allclose(mesh.uvs, 0.25)
+    assert np.allclose(mesh.uvs[0], 0.25)
 
 
 @pytest.mark.parametrize("instances", [1, 2])
@@ -434,7 +434,7 @@ def test_uvs_are_exported_only_when_a_texture_reads_them(export, fresh_file, ins
         cubes.append(add_cube(f"Cube {index}", location=(3 * index, 0, 0)))
         cubes[-1].data = cubes[0].data
     mesh, _, _ = meshes(export, coordinates={})
-    assert mesh.uvs.shape == (0, 3, 2)          # no texture: 24 bytes a triangle saved
+    assert len(mesh.uvs) == 0                   # no texture: 24 bytes a triangle saved
     material = bpy.data.materials.new("Textured")
     use_nodes(material)
     image = bpy.data.images.new("Texture", 2, 2)
@@ -445,7 +445,7 @@ def test_uvs_are_exported_only_when_a_texture_reads_them(export, fresh_file, ins
     cubes[0].data.materials.append(material)
     mesh, _, _ = meshes(export, coordinates={})
     forced, _, _ = meshes(export)
-    assert mesh.uvs.shape == (12 * instances, 3, 2) and np.any(mesh.uvs != 0)
+    assert mesh.uvs.shape == (1, 12 * instances, 3, 2) and np.any(mesh.uvs != 0)
     assert np.array_equal(mesh.uvs, forced.uvs)
 
 
@@ -468,8 +468,8 @@ def test_coordinates_are_written_only_for_meshes_whose_textures_read_them(export
     assert np.bincount(which).tolist() == [12, 12, 12]
     assert np.array_equal(mesh.generated[which == 0], forced.generated[which == 0])
     assert np.all(mesh.generated[which != 0] == 0) and np.any(forced.generated[which != 0] != 0)
-    assert np.array_equal(mesh.uvs[which == 1], forced.uvs[which == 1])
-    assert np.all(mesh.uvs[which != 1] == 0) and np.any(forced.uvs[which != 1] != 0)
+    assert np.array_equal(mesh.uvs[0][which == 1], forced.uvs[0][which == 1])
+    assert np.all(mesh.uvs[0][which != 1] == 0) and np.any(forced.uvs[0][which != 1] != 0)
 
 
 def test_generated_coordinates_span_the_texture_space(export, fresh_file):

@@ -54,6 +54,23 @@ def row_of(materials, tracer, material, reports=None):
     return tracer.Materials.make([row]), tracer.Textures.build(entries), reports
 
 
+def compiled_of(materials, material, reports=None):
+    """materials.compile_material of material with a fresh texture table."""
+    reports = Reports() if reports is None else reports
+    return materials.compile_material(material, reports, materials.TextureTable(reports))
+
+
+def nodes_of(expression):
+    """Every Expr reachable from expression."""
+    found, stack = {}, [expression]
+    while stack:
+        node = stack.pop()
+        if id(node) not in found:
+            found[id(node)] = node
+            stack.extend(arg for arg in node.args if arg is not None)
+    return list(found.values())
+
+
 def single(material, kind, **inputs):
     node = shader(material, kind, **inputs)
     material.node_tree.links.new(node.outputs[0], surface(material))
@@ -244,11 +261,13 @@ def test_image_texture_colour_space(materials, tracer, fresh_file, space, srgb):
     link(texture.outputs["Color"], principled.inputs["Base Color"])
     rows, textures, reports = row_of(materials, tracer, material)
     assert reports.warnings() == []
-    assert rows.texture[0] == 0
-    assert rows.texture_mask[0] == tracer.scene.TEX_DIFFUSE      # not metallic, not transmissive
-    assert_row(rows, diffuse_color=1.0)                           # the texture carries the colour
+    compiled = compiled_of(materials, material)
+    # the texture's colour is the base colour per hit: a program of the diffuse colour (not metallic, not
+    # transmissive), whose row holds the mean of the linear texels
+    assert set(compiled.channels) == {"diffuse_color"}
+    linear = (1 + 3 * (0.21586 if srgb else 128 / 255)) / 4, 3 * (0.21586 if srgb else 128 / 255) / 4
+    assert_row(rows, diffuse_color=(linear[0], linear[1], linear[1]))
     assert textures.kind.tolist() == [tracer.scene.TEXTURE_IMAGE]
-    assert textures.coordinates[0] == tracer.scene.COORDS_UV
     assert (textures.interpolation[0], textures.extension[0]) == (tracer.scene.INTERP_CLOSEST,
                                                                   tracer.scene.EXTEND_CLIP)
     assert textures.srgb.tolist() == [srgb]
@@ -317,7 +336,7 @@ def test_unsupported_colour_space_warns_and_takes_the_srgb_path(materials, trace
 
 
 def test_mean_colour_of_an_srgb_texture_is_linear(materials, tracer, fresh_file):
-    """A texture where only its mean colour can be used (Transparent BSDF) bakes the mean of the decoded
+    """A programmed channel's row (the estimate per-material set-up uses) holds the mean of the decoded
     texels, not of the stored bytes."""
     material, _, link = new_material()
     transparent = single(material, "ShaderNodeBsdfTransparent")
@@ -329,16 +348,21 @@ def test_mean_colour_of_an_srgb_texture_is_linear(materials, tracer, fresh_file)
     assert_row(rows, transparent_color=((1 + 3 * 0.21586) / 4, 3 * 0.21586 / 4, 3 * 0.21586 / 4))
 
 
-def test_texture_mask_follows_metallic_and_transmission(materials, tracer, fresh_file):
+def test_textured_base_colour_feeds_metal_transmission_and_diffuse(materials, tracer, fresh_file):
     material, _, link = new_material()
     principled = single(material, "ShaderNodeBsdfPrincipled", Metallic=0.5, **{"Transmission Weight": 0.5})
     texture = material.node_tree.nodes.new("ShaderNodeTexImage")
     texture.image = byte_image("Texture")
     link(texture.outputs["Color"], principled.inputs["Base Color"])
     rows, _, _ = row_of(materials, tracer, material)
-    scene = tracer.scene
-    assert rows.texture_mask[0] == scene.TEX_DIFFUSE | scene.TEX_METAL | scene.TEX_TRANSMISSION
-    assert_row(rows, metal_color=1.0, metal_weight=0.5, transmission_color=1.0, diffuse_color=0.25)
+    compiled = compiled_of(materials, material)
+    assert set(compiled.channels) == {"diffuse_color", "metal_color", "transmission_color"}
+    # a lobe's colour per unit of its weight is the texture itself
+    for name in ("metal_color", "transmission_color"):
+        assert compiled.channels[name].op == tracer.scene.OP_IMAGE
+    mean = np.array([1 + 3 * 0.21586, 3 * 0.21586, 3 * 0.21586]) / 4
+    assert_row(rows, metal_color=mean, metal_weight=0.5, transmission_color=mean, diffuse_color=0.25 * mean,
+               transmission_weight=0.25)
 
 
 def test_checker_texture_with_generated_coordinates(materials, tracer, fresh_file):
@@ -349,16 +373,19 @@ def test_checker_texture_with_generated_coordinates(materials, tracer, fresh_fil
     checker.inputs["Color2"].default_value = (0, 0, 0.5, 1)
     checker.inputs["Scale"].default_value = 8.0
     link(checker.outputs["Color"], diffuse.inputs["Color"])
-    rows, textures, reports = row_of(materials, tracer, material)
+    reports = Reports()
+    compiled = compiled_of(materials, material, reports)
     assert reports.warnings() == []
-    assert rows.texture_mask[0] == tracer.scene.TEX_DIFFUSE
-    assert textures.kind.tolist() == [tracer.scene.TEXTURE_CHECKER]
-    assert textures.coordinates[0] == tracer.scene.COORDS_GENERATED
-    assert textures.scale[0] == pytest.approx(8.0)
-    assert np.allclose(textures.color1[0], 1) and np.allclose(textures.color2[0], (0, 0, 0.5))
+    assert compiled.reads == {("generated",)}
+    lookup = compiled.channels["diffuse_color"]
+    assert lookup.op == tracer.scene.OP_CHECKER
+    vector, color1, color2, scale = lookup.args
+    assert vector.op == tracer.scene.OP_INPUT and vector.param == tracer.scene.INPUT_GENERATED
+    assert np.allclose(color1.value[:3], 1) and np.allclose(color2.value[:3], (0, 0, 0.5))
+    assert scale.value[0] == pytest.approx(8.0)
 
 
-def test_mapping_node_becomes_the_texture_mapping(materials, tracer, fresh_file):
+def test_constant_mapping_node_becomes_one_affine_map(materials, tracer, fresh_file):
     material, nodes, link = new_material()
     diffuse = single(material, "ShaderNodeBsdfDiffuse")
     checker = nodes.new("ShaderNodeTexChecker")
@@ -369,10 +396,51 @@ def test_mapping_node_becomes_the_texture_mapping(materials, tracer, fresh_file)
     link(coordinates.outputs["UV"], mapping.inputs["Vector"])
     link(mapping.outputs["Vector"], checker.inputs["Vector"])
     link(checker.outputs["Color"], diffuse.inputs["Color"])
-    _, textures, reports = row_of(materials, tracer, material)
+    reports = Reports()
+    compiled = compiled_of(materials, material, reports)
     assert reports.warnings() == []
-    assert textures.coordinates[0] == tracer.scene.COORDS_UV
-    assert np.allclose(textures.mapping[0], [[2, 0, 0, 1], [0, 2, 0, 2], [0, 0, 2, 3]])
+    affine = [node for node in nodes_of(compiled.channels["diffuse_color"]) if node.op == tracer.scene.OP_AFFINE]
+    assert len(affine) == 1 and affine[0].args[0].op == tracer.scene.OP_UV
+    assert np.allclose(affine[0].data[1], [[2, 0, 0, 1], [0, 2, 0, 2], [0, 0, 2, 3]])
+
+
+def test_plain_materials_have_no_program(materials, tracer, fresh_file):
+    # constants of every supported kind fold away: a Principled with Math and Mix nodes on constants
+    material, nodes, link = new_material()
+    principled = single(material, "ShaderNodeBsdfPrincipled")
+    math = nodes.new("ShaderNodeMath")
+    math.operation, math.inputs[0].default_value, math.inputs[1].default_value = "MULTIPLY", 0.5, 0.8
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    mix.blend_type = "MULTIPLY"
+    link(math.outputs[0], principled.inputs["Roughness"])
+    link(mix.outputs[2], principled.inputs["Base Color"])
+    compiled = compiled_of(materials, material)
+    assert compiled.channels == {} and compiled.row["roughness"] == pytest.approx(0.4)
+    table = materials.MaterialTable(Reports())
+    table.row_index(material)
+    assert table.programs().material_program.tolist() == [-1] and len(table.programs().instructions) == 0
+
+
+def test_volume_absorption_is_one_minus_colour_times_density(materials, tracer, fresh_file):
+    material, nodes, link = new_material()
+    single(material, "ShaderNodeBsdfGlass")
+    volume = nodes.new("ShaderNodeVolumeAbsorption")
+    volume.inputs["Color"].default_value = (0.2, 0.5, 1.5, 1)
+    volume.inputs["Density"].default_value = 3.0
+    link(volume.outputs[0], material.node_tree.nodes["Material Output"].inputs["Volume"])
+    rows, _, reports = row_of(materials, tracer, material)
+    assert reports.warnings() == []
+    assert_row(rows, absorption=(2.4, 1.5, 0.0), transmission_weight=1.0)      # (1 - colour) x density, >= 0
+    principled = nodes.new("ShaderNodeVolumePrincipled")
+    principled.inputs["Color"].default_value = (0.5, 0.5, 0.5, 1)
+    principled.inputs["Absorption Color"].default_value = (0.2, 0.6, 1.0, 1)
+    principled.inputs["Density"].default_value = 2.0
+    link(principled.outputs[0], material.node_tree.nodes["Material Output"].inputs["Volume"])
+    rows, _, reports = row_of(materials, tracer, material)
+    # (1 - colour)(1 - absorption colour) x density; its scattering (colour x density) is said to be ignored
+    assert_row(rows, absorption=(0.8, 0.4, 0.0))
+    assert len(reports.warnings()) == 1 and "scattering" in reports.warnings()[0]
 
 
 def test_missing_image_is_magenta_with_a_warning(materials, tracer, fresh_file):
@@ -385,7 +453,8 @@ def test_missing_image_is_magenta_with_a_warning(materials, tracer, fresh_file):
     texture.image = image
     link(texture.outputs["Color"], diffuse.inputs["Color"])
     rows, _, reports = row_of(materials, tracer, material)
-    assert_row(rows, diffuse_color=(1, 0, 1), texture=-1)
+    assert_row(rows, diffuse_color=(1, 0, 1))
+    assert compiled_of(materials, material).channels == {}
     assert len(reports.warnings()) == 1
     assert "Broken" in reports.warnings()[0] and "Gone" in reports.warnings()[0]
 
@@ -465,4 +534,4 @@ def test_material_table_shares_rows_and_images(materials, tracer, fresh_file):
     indices = [table.row_index(m) for m in made + made + [None]]
     assert indices == [0, 1, 0, 1, 2]
     assert table.textures().count == 1
-    assert table.materials().texture.tolist() == [0, 0, -1]
+    assert table.programs().material_program.tolist() == [0, 1, -1]
