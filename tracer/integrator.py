@@ -34,6 +34,8 @@ SHARP_ALPHA2 = 5e-7
 BACKGROUND_DEPTH = 1e10
 # Columns of _Context.lobe_tables.
 LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
+# Roughnesses 0..1 tabulated for materials whose program computes the roughness (per hit, interpolated).
+ROUGHNESS_LEVELS = 17
 
 
 # The Materials fields the shading reads.
@@ -230,30 +232,39 @@ class _Context:
         metal's albedo is F0 E + (1 - F0) E5); with the average E_avg (M,) and the layer's average Fresnel
         F_avg x Specular Tint (M, 3), what multiscatter_factor needs to put back the light single scattering
         loses (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused.
-        A material whose program computes its roughness (or layer or metal weight) gets the tables of the
-        export's estimate of its mean roughness (at least 0.05): per-material tables, not per-hit ones."""
+        A material whose program computes its roughness gets rows at ROUGHNESS_LEVELS roughnesses after the
+        M first (lobe_levels (M,): its first such row, -1 for the others), interpolated per hit
+        (_rough_lobes); its layer IOR and tint are the row's (the export's estimates where they vary)."""
         bits = programs.CHANNEL_BIT
-        varying_roughness = (self.program_channels & bits["roughness"]) != 0
-        roughness = np.where(varying_roughness, np.maximum(materials.roughness, 0.05), materials.roughness)
-        alpha = roughness.astype(np.float32) ** 2
-        lobed = ((materials.coat_weight > 0) | (materials.metal_weight > 0)
-                 | ((self.program_channels & (bits["coat_weight"] | bits["metal_weight"])) != 0))
-        rows = np.flatnonzero(lobed & (alpha * alpha > SHARP_ALPHA2))
+        varying = (self.program_channels & bits["roughness"]) != 0
+        coated = (materials.coat_weight > 0) | ((self.program_channels & bits["coat_weight"]) != 0)
+        lobed = coated | (materials.metal_weight > 0) | ((self.program_channels & bits["metal_weight"]) != 0)
+        alpha = materials.roughness.astype(np.float32) ** 2
+        rows = np.flatnonzero(lobed & ~varying & (alpha * alpha > SHARP_ALPHA2))
+        levels = np.flatnonzero(lobed & varying)
+        count = materials.count + ROUGHNESS_LEVELS * len(levels)
+        self.lobe_levels = np.full(materials.count, -1, np.int32)
+        self.lobe_levels[levels] = materials.count + ROUGHNESS_LEVELS * np.arange(len(levels))
         self.lobe_grid = grid = optics.ggx_dielectric_albedo_grid()
-        self.lobe_tables = np.zeros((materials.count, len(grid), 3), np.float32)
+        self.lobe_tables = np.zeros((count, len(grid), 3), np.float32)
         self.lobe_tables[:, :, LOBE_ENERGY] = 1.0
-        self.energy_average = np.ones(materials.count, np.float32)
-        self.coat_average_fresnel = np.zeros((materials.count, 3), np.float32)
-        for row in rows:    # one per material, not per ray; the tables are cached by alpha and IOR
-            self.lobe_tables[row, :, LOBE_ENERGY] = optics.ggx_albedo(grid, alpha[row])
-            self.lobe_tables[row, :, LOBE_EDGE] = optics.ggx_schlick_edge_albedo(grid, alpha[row])
-            self.energy_average[row] = optics.ggx_average_albedo(float(alpha[row]))
-            if materials.coat_weight[row] > 0:
+        self.energy_average = np.ones(count, np.float32)
+        self.coat_average_fresnel = np.zeros((count, 3), np.float32)
+        # one per material (and level), not per ray; the tables are cached by alpha and IOR
+        jobs = [(row, row, alpha[row]) for row in rows]
+        jobs += [(material, self.lobe_levels[material] + level, np.float32(roughness) ** 2)
+                 for material in levels for level, roughness in enumerate(np.linspace(0, 1, ROUGHNESS_LEVELS))]
+        for material, row, a in jobs:
+            a = max(float(a), 1e-4)
+            self.lobe_tables[row, :, LOBE_ENERGY] = optics.ggx_albedo(grid, a)
+            self.lobe_tables[row, :, LOBE_EDGE] = optics.ggx_schlick_edge_albedo(grid, a)
+            self.energy_average[row] = optics.ggx_average_albedo(a)
+            if coated[material]:
                 self.lobe_tables[row, :, LOBE_LAYER] = optics.ggx_dielectric_albedo(
-                    grid, alpha[row], materials.coat_ior[row], self.schlick)
-                fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[row]), self.schlick)
-                self.coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[row], 0.0, 1.0)
-        self.rough_lobes = bool(len(rows))
+                    grid, a, materials.coat_ior[material], self.schlick)
+                fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[material]), self.schlick)
+                self.coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[material], 0.0, 1.0)
+        self.rough_lobes = bool(len(rows) or len(levels))
 
     def _build_probe(self, mesh, materials):
         """An Embree scene of the opaque triangles that come within a few ray offsets of a glass triangle,
@@ -832,7 +843,7 @@ def _shade(ctx, rays, triangle, t, u, v, raw_normal, color, counts, budget):
     glossy_alpha = roughness * roughness
     rough = glossy_alpha * glossy_alpha > SHARP_ALPHA2
     layer_albedo, coat_boost, metal_boost, metal_albedo = _rough_lobes(ctx, rough, coat_weight, metal_weight,
-                                                                       metal, material, cos_o)
+                                                                       metal, material, cos_o, roughness)
     if coat_boost is not None:
         f["coat_boost"], f["metal_boost"] = coat_boost, metal_boost
     coat = np.zeros(n, np.float32)
@@ -1000,8 +1011,9 @@ def _per_material_table(grid, tables, materials, cos):
             + scale_rows(np.take(table, first + 1, axis=0), fraction))
 
 
-def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
-    """What the rough dielectric layer and metal lobes of hits need, from _Context.lobe_tables at cos_o:
+def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o, roughness):
+    """What the rough dielectric layer and metal lobes of hits need, from _Context.lobe_tables at cos_o (and
+    at their roughness (n,), for materials whose program computes it):
     the layer's directional albedo (n,) (0 off rough layers); the (coat, metal) factors (n, 3) by which
     multiple scattering between microfacets brightens them (Cycles' multiscatter GGX,
     optics.multiscatter_factor), 1 on sharp lobes; and the rough metals' single-scattering albedo (n, 3)
@@ -1017,10 +1029,25 @@ def _rough_lobes(ctx, rough, coat_weight, metal_weight, metal, material, cos_o):
     if len(rows):
         which = np.take(material, rows)
         tables = _per_material_table(ctx.lobe_grid, ctx.lobe_tables, which, _gather(cos_o, rows))
+        average = np.take(ctx.energy_average, which)
+        average_fresnel = np.take(ctx.coat_average_fresnel, which, axis=0)
+        first = np.take(ctx.lobe_levels, which)
+        levelled = np.flatnonzero(first >= 0)
+        if len(levelled):
+            # per-hit roughness: between the two tabulated roughnesses around it
+            position = np.clip(_gather(roughness, _gather(rows, levelled)), 0, 1) * (ROUGHNESS_LEVELS - 1)
+            low = np.minimum(position.astype(np.int32), ROUGHNESS_LEVELS - 2)
+            fraction = (position - low).astype(np.float32)
+            at = _gather(cos_o, _gather(rows, levelled))
+            below, above = (_gather(first, levelled) + low, _gather(first, levelled) + low + 1)
+            tables[levelled] = (_per_material_table(ctx.lobe_grid, ctx.lobe_tables, below, at) * (1 - fraction)[:, None]
+                                + _per_material_table(ctx.lobe_grid, ctx.lobe_tables, above, at) * fraction[:, None])
+            average[levelled] = (np.take(ctx.energy_average, below) * (1 - fraction)
+                                 + np.take(ctx.energy_average, above) * fraction)
+            average_fresnel[levelled] = np.take(ctx.coat_average_fresnel, below, axis=0)
         energy, edge = tables[:, LOBE_ENERGY], tables[:, LOBE_EDGE]
         layer_albedo[rows] = tables[:, LOBE_LAYER]
-        average = np.take(ctx.energy_average, which)
-        coat_boost[rows] = optics.multiscatter_factor(energy, average, np.take(ctx.coat_average_fresnel, which, axis=0))
+        coat_boost[rows] = optics.multiscatter_factor(energy, average, average_fresnel)
         # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
         f0 = np.clip(np.take(metal, rows, axis=0), 0.0, 1.0)
         metal_boost[rows] = optics.multiscatter_factor(energy, average, f0 + (1.0 - f0) / 21.0)
