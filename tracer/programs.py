@@ -550,6 +550,15 @@ def _interpolate(values, tri, w, component):
     return w[0] * values[tri, 0, component] + w[1] * values[tri, 1, component] + w[2] * values[tri, 2, component]
 
 
+@njit(nogil=True, cache=True)
+def _interpolate3(values, tri, w):
+    """Components 0-2 of corner attribute values (T, 3, k) at barycentric weights w, float64."""
+    x = w[0] * values[tri, 0, 0] + w[1] * values[tri, 1, 0] + w[2] * values[tri, 2, 0]
+    y = w[0] * values[tri, 0, 1] + w[1] * values[tri, 1, 1] + w[2] * values[tri, 2, 1]
+    z = w[0] * values[tri, 0, 2] + w[1] * values[tri, 1, 2] + w[2] * values[tri, 2, 2]
+    return np.float64(x), np.float64(y), np.float64(z)
+
+
 # -- the machine -------------------------------------------------------------------------------------
 
 @njit(nogil=True, cache=True)
@@ -604,11 +613,11 @@ def _normal_map(param, regs, a, b, out, normals, tangents, object_index, to_obje
             out[0], out[1], out[2], out[3] = nx, ny, nz, 0.0
             return
         t = tangents[tangent_set]
-        tx, ty, tz = _interpolate(t, tri, weights, 0), _interpolate(t, tri, weights, 1), _interpolate(t, tri, weights, 2)
-        sign = _interpolate(t, tri, weights, 3)
+        tx, ty, tz = _interpolate3(t, tri, weights)
+        sign_channel = 3
+        sign = np.float64(_interpolate(t, tri, weights, sign_channel))
         # the unnormalised interpolated corner normal, as stored (before it was turned to the viewer)
-        mx, my, mz = (_interpolate(normals, tri, weights, 0), _interpolate(normals, tri, weights, 1),
-                      _interpolate(normals, tri, weights, 2))
+        mx, my, mz = _interpolate3(normals, tri, weights)
         cx, cy = cx * strength, cy * strength
         cz = 1.0 + (cz - 1.0) * min(max(strength, 0.0), 1.0)
         bx, by, bz = sign * (my * tz - mz * ty), sign * (mz * tx - mx * tz), sign * (mx * ty - my * tx)
@@ -712,7 +721,8 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                     w = _offset_weights(vertices, triangles, tri, weights[i], dx, dy, dz)
                     px, py, pz = px + dx, py + dy, pz + dz
                 if op == OP_UV:
-                    out[0], out[1] = _interpolate(uvs[kind], tri, w, 0), _interpolate(uvs[kind], tri, w, 1)
+                    for k in range(2):
+                        out[k] = _interpolate(uvs[kind], tri, w, k)
                     out[2] = out[3] = 0.0
                 elif op == OP_ATTRIBUTE:
                     for k in range(4):
@@ -724,8 +734,8 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                         out[0], out[1], out[2] = normal[i, 0], normal[i, 1], normal[i, 2]
                     else:       # the smooth normal at the offset point, on the viewer's side as at the hit
                         side = 1.0 if front[i] else -1.0
-                        x, y, z = _normalize(_interpolate(normals, tri, w, 0), _interpolate(normals, tri, w, 1),
-                                             _interpolate(normals, tri, w, 2))
+                        x, y, z = _interpolate3(normals, tri, w)
+                        x, y, z = _normalize(x, y, z)
                         out[0], out[1], out[2] = x * side, y * side, z * side
                     out[3] = 0.0
                 elif kind == INPUT_GENERATED:
@@ -747,7 +757,7 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 elif kind == INPUT_BACKFACING:
                     out[0] = out[1] = out[2] = out[3] = 0.0 if front[i] else 1.0
                 elif kind == INPUT_OBJECT_NORMAL:
-                    x, y, z = normal[i, 0], normal[i, 1], normal[i, 2]
+                    x, y, z = np.float64(normal[i, 0]), np.float64(normal[i, 1]), np.float64(normal[i, 2])
                     if len(object_index):       # Cycles' object_inverse_normal_transform: M^T n, normalised
                         m = to_world[object_index[tri]]
                         x, y, z = _normalize(m[0, 0] * x + m[1, 0] * y + m[2, 0] * z, m[0, 1] * x + m[1, 1] * y + m[2, 1] * z,
@@ -831,18 +841,22 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 _vector_math(param, regs, a, b, c, d, out)
             elif op == OP_MAPPING:
                 x, y, z = np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2])
-                rx, ry, rz = regs[c, 0], regs[c, 1], regs[c, 2]
-                sx, sy, sz = regs[d, 0], regs[d, 1], regs[d, 2]
-                if param == MAPPING_TEXTURE:
-                    x, y, z = _euler_rotate(rx, ry, rz, x - regs[b, 0], y - regs[b, 1], z - regs[b, 2], True)
+                rx, ry, rz = np.float64(regs[c, 0]), np.float64(regs[c, 1]), np.float64(regs[c, 2])
+                sx, sy, sz = np.float64(regs[d, 0]), np.float64(regs[d, 1]), np.float64(regs[d, 2])
+                texture_type = param == MAPPING_TEXTURE
+                if texture_type:
+                    x, y, z = x - regs[b, 0], y - regs[b, 1], z - regs[b, 2]
+                elif param == MAPPING_NORMAL:
+                    x, y, z = _safe_divide(x, sx), _safe_divide(y, sy), _safe_divide(z, sz)
+                else:
+                    x, y, z = x * sx, y * sy, z * sz
+                x, y, z = _euler_rotate(rx, ry, rz, x, y, z, texture_type)
+                if texture_type:
                     x, y, z = _safe_divide(x, sx), _safe_divide(y, sy), _safe_divide(z, sz)
                 elif param == MAPPING_NORMAL:
-                    x, y, z = _euler_rotate(rx, ry, rz, _safe_divide(x, sx), _safe_divide(y, sy), _safe_divide(z, sz), False)
                     x, y, z = _normalize(x, y, z)
-                else:
-                    x, y, z = _euler_rotate(rx, ry, rz, x * sx, y * sy, z * sz, False)
-                    if param == MAPPING_POINT:
-                        x, y, z = x + regs[b, 0], y + regs[b, 1], z + regs[b, 2]
+                elif param == MAPPING_POINT:
+                    x, y, z = x + regs[b, 0], y + regs[b, 1], z + regs[b, 2]
                 out[0], out[1], out[2], out[3] = x, y, z, 0.0
             elif op == OP_AFFINE:
                 row = param & 0xffffff
