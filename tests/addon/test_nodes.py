@@ -111,6 +111,20 @@ class Bake:
         whitted = np.stack([image for image, _ in results]) - OFFSET
         return cycles, whitted, results[0][1], reports
 
+    def run_shader(self, tree, shader):
+        """run() for a shader output linked to the Material Output itself (emission that is never negative)."""
+        tree.links.new(shader, tree.nodes["Material Output"].inputs["Surface"])
+        engines.use_cycles(bpy.context.scene, 1)
+        self.count += 1
+        path = self.folder / f"{self.count}.exr"
+        engines.render_exr(bpy, bpy.context.scene, path)
+        reports = []
+        exported = self.export.export_scene(bpy.context.evaluated_depsgraph_get(),
+                                            lambda level, message: reports.append(message))
+        shifts = ((0, 0), (SHIFT, SHIFT), (SHIFT, -SHIFT), (-SHIFT, SHIFT), (-SHIFT, -SHIFT))
+        results = [self.evaluate(exported, shift) for shift in shifts]
+        return engines.read_exr(path), np.stack([image for image, _ in results]), results[0][1], reports
+
     def evaluate(self, scene, shift=(0, 0)):
         """The emission channel of the exported scene's programs (or rows) at the pixel centres moved by shift
         (pixels), top row first."""
@@ -684,3 +698,31 @@ def test_bump(bake, case):
     # Cycles offsets along the pixel's ray differentials, Whitted along a tangent frame of the same size: the
     # same gradient of the bilinear height, but for where a finite difference crosses a texel's edge
     check(f"bump-{case}", cycles, whitted, hit, absolute=2e-2, relative=0, outliers=0.05)
+
+
+@pytest.mark.parametrize("case", ["mix_shader", "add_shader", "principled_emission"])
+def test_shaders_combined_per_hit(bake, case):
+    # a Mix Shader whose factor comes from nodes mixes its shaders per hit; the lobes are expressions, so
+    # the mixed emission is the program's; a Principled's emission from a texture likewise (its black base
+    # and no specular layer in a black world add nothing)
+    _, _, tree = bake.scene()
+    first, second, factor, _, _ = two_colours(tree)
+    if case == "principled_emission":
+        shader = new(tree, "ShaderNodeBsdfPrincipled")
+        shader.inputs["Base Color"].default_value = (0, 0, 0, 1)
+        shader.inputs["Specular IOR Level"].default_value = 0.0
+        tree.links.new(first, shader.inputs["Emission Color"])
+        tree.links.new(affine(tree, factor, 2.0, 0.5), shader.inputs["Emission Strength"])
+    else:
+        red, blue = new(tree, "ShaderNodeEmission"), new(tree, "ShaderNodeEmission")
+        tree.links.new(first, red.inputs["Color"])
+        tree.links.new(second, blue.inputs["Color"])
+        blue.inputs["Strength"].default_value = 1.5
+        shader = new(tree, "ShaderNodeMixShader" if case == "mix_shader" else "ShaderNodeAddShader")
+        if case == "mix_shader":
+            tree.links.new(factor, shader.inputs["Fac"])
+        tree.links.new(red.outputs[0], shader.inputs[-2])
+        tree.links.new(blue.outputs[0], shader.inputs[-1])
+    cycles, whitted, hit, reports = bake.run_shader(tree, shader.outputs[0])
+    assert reports == []
+    check(case, cycles, whitted, hit, absolute=3e-4, relative=3e-4)
