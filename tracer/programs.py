@@ -551,6 +551,13 @@ def _interpolate(values, tri, w, component):
 
 
 @njit(nogil=True, cache=True)
+def _interpolate_set(values, index, tri, w, component):
+    """_interpolate of attribute set `index` of values (S, T, 3, k), without a view of the set."""
+    return (w[0] * values[index, tri, 0, component] + w[1] * values[index, tri, 1, component]
+            + w[2] * values[index, tri, 2, component])
+
+
+@njit(nogil=True, cache=True)
 def _interpolate3(values, tri, w):
     """Components 0-2 of corner attribute values (T, 3, k) at barycentric weights w, float64."""
     x = w[0] * values[tri, 0, 0] + w[1] * values[tri, 1, 0] + w[2] * values[tri, 2, 0]
@@ -562,7 +569,7 @@ def _interpolate3(values, tri, w):
 # -- the machine -------------------------------------------------------------------------------------
 
 @njit(nogil=True, cache=True)
-def _vector_math(kind, regs, a, b, c, d, out):
+def _vector_math(kind, regs, a, b, c, d, dst):
     """Cycles' svm_vector_math for the operations that are not per component: dst.xyz vector, dst.w value."""
     ax, ay, az = np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2])
     bx, by, bz = (np.float64(regs[b, 0]), np.float64(regs[b, 1]), np.float64(regs[b, 2])) if b >= 0 else (0.0, 0.0, 0.0)
@@ -597,11 +604,11 @@ def _vector_math(kind, regs, a, b, c, d, out):
         value = math.sqrt(ax * ax + ay * ay + az * az)
     elif kind == _NORMALIZE:
         x, y, z = _normalize(ax, ay, az)
-    out[0], out[1], out[2], out[3] = x, y, z, value
+    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, value
 
 
 @njit(nogil=True, cache=True)
-def _normal_map(param, regs, a, b, out, normals, tangents, object_index, to_object, tri, weights, normal, front):
+def _normal_map(param, regs, a, b, dst, normals, tangents, object_index, to_object, tri, weights, normal, front):
     """Cycles' svm_node_normal_map: the world-space normal of colour a at strength b.x."""
     space, tangent_set = param & 0xf, (param >> 4) - 1
     cx, cy, cz = 2.0 * (regs[a, 0] - 0.5), 2.0 * (regs[a, 1] - 0.5), 2.0 * (regs[a, 2] - 0.5)
@@ -610,7 +617,7 @@ def _normal_map(param, regs, a, b, out, normals, tangents, object_index, to_obje
     side = 1.0 if front else -1.0
     if space == NORMAL_MAP_TANGENT:
         if tangent_set < 0:
-            out[0], out[1], out[2], out[3] = nx, ny, nz, 0.0
+            regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = nx, ny, nz, 0.0
             return
         t = tangents[tangent_set]
         tx, ty, tz = _interpolate3(t, tri, weights)
@@ -638,11 +645,11 @@ def _normal_map(param, regs, a, b, out, normals, tangents, object_index, to_obje
             x, y, z = _normalize(nx + (x - nx) * strength, ny + (y - ny) * strength, nz + (z - nz) * strength)
     if (x == 0.0 and y == 0.0 and z == 0.0) or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         x, y, z = nx, ny, nz
-    out[0], out[1], out[2], out[3] = x, y, z, 0.0
+    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, 0.0
 
 
 @njit(nogil=True, cache=True)
-def _bump(param, regs, a, b, c, out, normal, geometric, footprint):
+def _bump(param, regs, a, b, c, dst, normal, geometric, footprint):
     """Cycles' svm_node_set_bump: the normal tilted by the height differences a = (centre, dx, dy)."""
     nx, ny, nz = (np.float64(regs[c, 0]), np.float64(regs[c, 1]), np.float64(regs[c, 2])) if c >= 0 else \
         (np.float64(normal[0]), np.float64(normal[1]), np.float64(normal[2]))
@@ -671,7 +678,7 @@ def _bump(param, regs, a, b, c, out, normal, geometric, footprint):
     else:
         x, y, z = _normalize(strength * x + (1.0 - strength) * nx, strength * y + (1.0 - strength) * ny,
                              strength * z + (1.0 - strength) * nz)
-    out[0], out[1], out[2], out[3] = x, y, z, 0.0
+    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, 0.0
 
 
 @njit(nogil=True, cache=True)
@@ -690,14 +697,14 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
             continue
         tri = triangle[i]
         for instruction in range(start[program], start[program] + count[program]):
-            ins = instructions[instruction]
-            if (ins[MASK] & channels) == 0:
+            if (instructions[instruction, MASK] & channels) == 0:
                 continue
-            op, dst, a, b, c, d, param = ins[OP], ins[DST], ins[A], ins[B], ins[C], ins[D], ins[PARAM]
-            out = regs[dst]
+            op, dst, param = instructions[instruction, OP], instructions[instruction, DST], instructions[instruction, PARAM]
+            a, b = instructions[instruction, A], instructions[instruction, B]
+            c, d = instructions[instruction, C], instructions[instruction, D]
             if op == OP_CONST:
                 for k in range(4):
-                    out[k] = constants[param, k]
+                    regs[dst, k] = constants[param, k]
             elif op == OP_MATH:
                 kind = param & 0xff
                 for k in range(((param >> 8) & 3) + 1):
@@ -707,7 +714,7 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                     value = math_operation(kind, np.float64(x), np.float64(y), np.float64(z))
                     if param & 0x400:
                         value = min(max(value, 0.0), 1.0)
-                    out[k] = value
+                    regs[dst, k] = value
             elif op == OP_INPUT or op == OP_UV or op == OP_ATTRIBUTE:
                 kind, offset = param & 0xff, param >> 8
                 w = weights[i]
@@ -722,79 +729,79 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                     px, py, pz = px + dx, py + dy, pz + dz
                 if op == OP_UV:
                     for k in range(2):
-                        out[k] = _interpolate(uvs[kind], tri, w, k)
-                    out[2] = out[3] = 0.0
+                        regs[dst, k] = _interpolate_set(uvs, kind, tri, w, k)
+                    regs[dst, 2] = regs[dst, 3] = 0.0
                 elif op == OP_ATTRIBUTE:
                     for k in range(4):
-                        out[k] = _interpolate(colors[kind], tri, w, k)
+                        regs[dst, k] = _interpolate_set(colors, kind, tri, w, k)
                 elif kind == INPUT_POSITION:
-                    out[0], out[1], out[2], out[3] = px, py, pz, 0.0
+                    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = px, py, pz, 0.0
                 elif kind == INPUT_NORMAL:
                     if offset == BUMP_CENTER:
-                        out[0], out[1], out[2] = normal[i, 0], normal[i, 1], normal[i, 2]
+                        regs[dst, 0], regs[dst, 1], regs[dst, 2] = normal[i, 0], normal[i, 1], normal[i, 2]
                     else:       # the smooth normal at the offset point, on the viewer's side as at the hit
                         side = 1.0 if front[i] else -1.0
                         x, y, z = _interpolate3(normals, tri, w)
                         x, y, z = _normalize(x, y, z)
-                        out[0], out[1], out[2] = x * side, y * side, z * side
-                    out[3] = 0.0
+                        regs[dst, 0], regs[dst, 1], regs[dst, 2] = x * side, y * side, z * side
+                    regs[dst, 3] = 0.0
                 elif kind == INPUT_GENERATED:
                     for k in range(3):
-                        out[k] = _interpolate(generated, tri, w, k) if len(generated) else 0.0
-                    out[3] = 0.0
+                        regs[dst, k] = _interpolate(generated, tri, w, k) if len(generated) else 0.0
+                    regs[dst, 3] = 0.0
                 elif kind == INPUT_OBJECT:
                     if len(object_index):
                         m = to_object[object_index[tri]]
                         for k in range(3):
-                            out[k] = m[k, 0] * px + m[k, 1] * py + m[k, 2] * pz + m[k, 3]
+                            regs[dst, k] = m[k, 0] * px + m[k, 1] * py + m[k, 2] * pz + m[k, 3]
                     else:
-                        out[0], out[1], out[2] = px, py, pz
-                    out[3] = 0.0
+                        regs[dst, 0], regs[dst, 1], regs[dst, 2] = px, py, pz
+                    regs[dst, 3] = 0.0
                 elif kind == INPUT_TRUE_NORMAL:
-                    out[0], out[1], out[2], out[3] = geometric[i, 0], geometric[i, 1], geometric[i, 2], 0.0
+                    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = geometric[i, 0], geometric[i, 1], geometric[i, 2], 0.0
                 elif kind == INPUT_INCOMING:
-                    out[0], out[1], out[2], out[3] = wo[i, 0], wo[i, 1], wo[i, 2], 0.0
+                    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = wo[i, 0], wo[i, 1], wo[i, 2], 0.0
                 elif kind == INPUT_BACKFACING:
-                    out[0] = out[1] = out[2] = out[3] = 0.0 if front[i] else 1.0
+                    regs[dst, 0] = regs[dst, 1] = regs[dst, 2] = regs[dst, 3] = 0.0 if front[i] else 1.0
                 elif kind == INPUT_OBJECT_NORMAL:
                     x, y, z = np.float64(normal[i, 0]), np.float64(normal[i, 1]), np.float64(normal[i, 2])
                     if len(object_index):       # Cycles' object_inverse_normal_transform: M^T n, normalised
                         m = to_world[object_index[tri]]
                         x, y, z = _normalize(m[0, 0] * x + m[1, 0] * y + m[2, 0] * z, m[0, 1] * x + m[1, 1] * y + m[2, 1] * z,
                                              m[0, 2] * x + m[1, 2] * y + m[2, 2] * z)
-                    out[0], out[1], out[2], out[3] = x, y, z, 0.0
+                    regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, 0.0
                 elif kind == INPUT_REFLECTION:
                     cos = normal[i, 0] * wo[i, 0] + normal[i, 1] * wo[i, 1] + normal[i, 2] * wo[i, 2]
                     for k in range(3):
-                        out[k] = 2.0 * cos * normal[i, k] - wo[i, k]
-                    out[3] = 0.0
+                        regs[dst, k] = 2.0 * cos * normal[i, k] - wo[i, k]
+                    regs[dst, 3] = 0.0
             elif op == OP_IMAGE:
                 row = param & 0xffffff
                 _image(texels, tex_offset[row], tex_width[row], tex_height[row], tex_interp[row], tex_ext[row],
                        tex_srgb[row], np.float64(regs[a, 0]), np.float64(regs[a, 1]),
                        ((param >> 24) & 1) * (1 + ((param >> 26) & 1)), (param >> 25) & 1, texel)
                 for k in range(4):
-                    out[k] = texel[k]
+                    regs[dst, k] = texel[k]
             elif op == OP_CHECKER:
                 first = _checker(regs[a, 0], regs[a, 1], regs[a, 2], np.float64(regs[d, 0]))
                 for k in range(3):
-                    out[k] = regs[b, k] if first == 1.0 else regs[c, k]
-                out[3] = first
+                    regs[dst, k] = regs[b, k] if first == 1.0 else regs[c, k]
+                regs[dst, 3] = first
             elif op == OP_COMBINE:
                 x = regs[a, 0] if a >= 0 else 0.0
                 y = regs[b, 0] if b >= 0 else 0.0
                 z = regs[c, 0] if c >= 0 else 0.0
                 v = regs[d, 0] if d >= 0 else 0.0
-                out[0], out[1], out[2], out[3] = x, y, z, v
+                regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, v
             elif op == OP_COMPONENT:
                 value = regs[a, param]
-                out[0] = out[1] = out[2] = out[3] = value
+                regs[dst, 0] = regs[dst, 1] = regs[dst, 2] = regs[dst, 3] = value
             elif op == OP_MIX:
                 for k in range(param & 0xf):
                     factor = np.float64(regs[c, k if param & 0x20 else 0])
                     if param & 0x10:
                         factor = min(max(factor, 0.0), 1.0)
-                    out[k] = regs[a, k] * (1.0 - factor) + regs[b, k] * factor
+                    regs[dst, k] = regs[a, k] * (1.0 - factor) + regs[b, k] * factor
             elif op == OP_MIX_COLOR:
                 factor = np.float64(regs[a, 0])
                 if param & 0x100:
@@ -803,7 +810,7 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                                       np.float64(regs[c, 0]), np.float64(regs[c, 1]), np.float64(regs[c, 2]))
                 if param & 0x200:
                     r, g, bl = min(max(r, 0.0), 1.0), min(max(g, 0.0), 1.0), min(max(bl, 0.0), 1.0)
-                out[0], out[1], out[2], out[3] = r, g, bl, 0.0
+                regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = r, g, bl, 0.0
             elif op == OP_RAMP:
                 table = ramps[param & 0xffffff]
                 f = min(max(np.float64(regs[a, 0]), 0.0), 1.0) * (RAMP_SIZE - 1)
@@ -815,7 +822,7 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                     value = table[entry, k]
                     if (param >> 24) != 0 and between > 0.0:
                         value = (1.0 - between) * value + between * table[entry + 1, k]
-                    out[k] = value
+                    regs[dst, k] = value
             elif op == OP_HSV:
                 fac = np.float64(regs[c, 0])
                 r, g, bl = np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2])
@@ -825,20 +832,20 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 s = min(max(s * regs[b, 1], 0.0), 1.0)
                 v *= regs[b, 2]
                 hr, hg, hb = _hsv_to_rgb(h, s, v)
-                out[0] = max(fac * hr + (1.0 - fac) * r, 0.0)
-                out[1] = max(fac * hg + (1.0 - fac) * g, 0.0)
-                out[2] = max(fac * hb + (1.0 - fac) * bl, 0.0)
-                out[3] = 0.0
+                regs[dst, 0] = max(fac * hr + (1.0 - fac) * r, 0.0)
+                regs[dst, 1] = max(fac * hg + (1.0 - fac) * g, 0.0)
+                regs[dst, 2] = max(fac * hb + (1.0 - fac) * bl, 0.0)
+                regs[dst, 3] = 0.0
             elif op == OP_COLOR_SPACE:
                 x, y, z = _color_space(param, np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2]))
-                out[0], out[1], out[2], out[3] = x, y, z, 0.0
+                regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, 0.0
             elif op == OP_MAP_RANGE:
-                out[0] = _map_range(np.float64(regs[a, 0]), np.float64(regs[b, 0]), np.float64(regs[b, 1]),
+                regs[dst, 0] = _map_range(np.float64(regs[a, 0]), np.float64(regs[b, 0]), np.float64(regs[b, 1]),
                                     np.float64(regs[b, 2]), np.float64(regs[b, 3]), np.float64(regs[c, 0]) if c >= 0 else 4.0,
                                     param & 0xf, (param & 0x10) != 0, (param & 0x20) != 0)
-                out[1] = out[2] = out[3] = out[0]
+                regs[dst, 1] = regs[dst, 2] = regs[dst, 3] = regs[dst, 0]
             elif op == OP_VECTOR_MATH:
-                _vector_math(param, regs, a, b, c, d, out)
+                _vector_math(param, regs, a, b, c, d, dst)
             elif op == OP_MAPPING:
                 x, y, z = np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2])
                 rx, ry, rz = np.float64(regs[c, 0]), np.float64(regs[c, 1]), np.float64(regs[c, 2])
@@ -857,7 +864,7 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                     x, y, z = _normalize(x, y, z)
                 elif param == MAPPING_POINT:
                     x, y, z = x + regs[b, 0], y + regs[b, 1], z + regs[b, 2]
-                out[0], out[1], out[2], out[3] = x, y, z, 0.0
+                regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = x, y, z, 0.0
             elif op == OP_AFFINE:
                 row = param & 0xffffff
                 x, y, z = np.float64(regs[a, 0]), np.float64(regs[a, 1]), np.float64(regs[a, 2])
@@ -866,28 +873,28 @@ def evaluate_kernel(tables, material, triangle, weights, position, normal, geome
                 rz = constants[row + 2, 0] * x + constants[row + 2, 1] * y + constants[row + 2, 2] * z + constants[row + 2, 3]
                 if param >> 24:
                     rx, ry, rz = _normalize(rx, ry, rz)
-                out[0], out[1], out[2], out[3] = rx, ry, rz, 0.0
+                regs[dst, 0], regs[dst, 1], regs[dst, 2], regs[dst, 3] = rx, ry, rz, 0.0
             elif op == OP_FRESNEL or op == OP_LAYER_WEIGHT:
                 nx, ny, nz = (regs[b, 0], regs[b, 1], regs[b, 2]) if b >= 0 else (normal[i, 0], normal[i, 1], normal[i, 2])
                 cos = np.float64(wo[i, 0] * nx + wo[i, 1] * ny + wo[i, 2] * nz)
                 if op == OP_FRESNEL:
                     eta = max(np.float64(regs[a, 0]), 1e-5)
-                    out[0] = _fresnel_dielectric_cos(cos, eta if front[i] else 1.0 / eta)
-                    out[1] = 0.0
+                    regs[dst, 0] = _fresnel_dielectric_cos(cos, eta if front[i] else 1.0 / eta)
+                    regs[dst, 1] = 0.0
                 else:
                     blend = np.float64(regs[a, 0])
                     eta = max(1.0 - blend, 1e-5)
-                    out[0] = _fresnel_dielectric_cos(cos, 1.0 / eta if front[i] else eta)
+                    regs[dst, 0] = _fresnel_dielectric_cos(cos, 1.0 / eta if front[i] else eta)
                     facing = abs(cos)
                     if blend != 0.5:
                         blend = min(max(blend, 0.0), 1.0 - 1e-5)
                         facing = facing ** (2.0 * blend if blend < 0.5 else 0.5 / (1.0 - blend))
-                    out[1] = 1.0 - facing
-                out[2] = out[3] = 0.0
+                    regs[dst, 1] = 1.0 - facing
+                regs[dst, 2] = regs[dst, 3] = 0.0
             elif op == OP_NORMAL_MAP:
-                _normal_map(param, regs, a, b, out, normals, tangents, object_index, to_object, tri, weights[i], normal[i], front[i])
+                _normal_map(param, regs, a, b, dst, normals, tangents, object_index, to_object, tri, weights[i], normal[i], front[i])
             elif op == OP_BUMP:
-                _bump(param, regs, a, b, c, out, normal[i], geometric[i], footprint[i])
+                _bump(param, regs, a, b, c, dst, normal[i], geometric[i], footprint[i])
             elif op == OP_STORE:
                 column = param & 0xff
                 for k in range(param >> 8):
