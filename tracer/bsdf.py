@@ -15,23 +15,25 @@ import numpy as np
 
 from . import optics, surface as columns, vector
 from .jit import device, kernel
-from .scene import TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION
-from .textures import texture_lookup
 
 # Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
 SHARP_ALPHA2 = 5e-7
 # Columns of MaterialTable.lobe_tables.
 LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
+# Roughnesses 0..1 tabulated for materials whose program computes the roughness (per hit, interpolated).
+ROUGHNESS_LEVELS = 17
 
-MaterialTable = namedtuple("MaterialTable", "surface texture texture_mask lobe_grid lobe_tables energy_average "
-                                            "coat_average_fresnel area_pdf radiance emission_texture")
+MaterialTable = namedtuple("MaterialTable", "surface lobe_grid lobe_tables lobe_levels energy_average "
+                                            "coat_average_fresnel area_pdf radiance programmed")
 MaterialTable.__doc__ = """Per material (M rows), what the kernels read: surface (M, SURFACE_WIDTH) float32 its
-constant surface row (tracer.surface); texture, texture_mask (M,) its texture and the TEX_* colours it
-multiplies; on the cos_o grid lobe_grid (K,) float64, lobe_tables (M, K, 3) float32 (its rough layer's
-directional albedo with its Fresnel, E(cos_o) of its GGX lobe with F = 1, Schlick's edge term E5), with
-energy_average (M,) E_avg and coat_average_fresnel (M, 3) the layer's F_avg x Specular Tint; as an emitter,
-area_pdf (M,) the area density points are drawn on it with (0 where it does not emit), radiance (M, 3)
-what it emits (x alpha), emission_texture (M,) the texture on its emission or -1."""
+constant surface row (tracer.surface); on the cos_o grid lobe_grid (K,) float64, lobe_tables (M + ..., K, 3)
+float32 (its rough layer's directional albedo with its Fresnel, E(cos_o) of its GGX lobe with F = 1, Schlick's
+edge term E5), with energy_average E_avg and coat_average_fresnel the layer's F_avg x Specular Tint, a row
+per material and, for a material whose program computes its roughness, ROUGHNESS_LEVELS rows from
+lobe_levels[m] on (-1: its own row), at roughnesses 0..1; as an emitter, area_pdf (M,) the area density
+points are drawn on it with (0 where it does not emit), radiance (M, 3) what it emits (x alpha; for a
+programmed emission the export's estimate of its mean); programmed (M,) int32: the tracer.programs
+CHANNEL_BIT bits its program computes (0 without one)."""
 
 Closure = namedtuple("Closure", "diffuse reflectance rough alpha coat coat_boost metal_boost metal_albedo "
                                 "glass_fresnel eta glass_tint")
@@ -42,46 +44,15 @@ scattering factors; metal_albedo a rough metal's single-scattering albedo; for g
 relative IOR per channel (inverted on the way out) and tint (transmission weight x colour)."""
 
 
-@device
-def texture_at(textures, geometry, texture, tri, w0, w1, w2):
-    """RGBA of texture `texture` at the point of triangle tri with barycentric weights w0, w1, w2: its UVs
-    and Generated coordinates interpolated (zeros where the mesh has none)."""
-    uv = (0.0, 0.0)
-    if len(geometry.uvs):
-        uvs = geometry.uvs
-        uv = (w0 * uvs[tri, 0, 0] + w1 * uvs[tri, 1, 0] + w2 * uvs[tri, 2, 0],
-              w0 * uvs[tri, 0, 1] + w1 * uvs[tri, 1, 1] + w2 * uvs[tri, 2, 1])
-    generated = (0.0, 0.0, 0.0)
-    if len(geometry.generated):
-        g = geometry.generated
-        generated = (w0 * g[tri, 0, 0] + w1 * g[tri, 1, 0] + w2 * g[tri, 2, 0],
-                     w0 * g[tri, 0, 1] + w1 * g[tri, 1, 1] + w2 * g[tri, 2, 1],
-                     w0 * g[tri, 0, 2] + w1 * g[tri, 1, 2] + w2 * g[tri, 2, 2])
-    return texture_lookup(textures, texture, uv, generated)
-
-
 @kernel
-def surface_rows(materials, textures, geometry, hits, count, out):
-    """Each hit's surface row (out[j], tracer.surface's columns): its material's constants, with the
-    colours its texture multiplies looked up at the hit."""
+def surface_rows(materials, hits, count, out):
+    """Each hit's surface row (out[j], tracer.surface's columns): its material's constants (material programs
+    then compute the channels they have, tracer.programs.evaluate)."""
     width = out.shape[1]
     for j in range(count):
         m = hits.material[j]
         for c in range(width):
             out[j, c] = materials.surface[m, c]
-        texture = materials.texture[m]
-        if texture < 0:
-            continue
-        w = hits.weights
-        rgba = texture_at(textures, geometry, texture, hits.triangle[j], np.float64(w[j, 0]), np.float64(w[j, 1]),
-                          np.float64(w[j, 2]))
-        mask = materials.texture_mask[m]
-        for bit, column in ((TEX_DIFFUSE, columns.DIFFUSE), (TEX_METAL, columns.METAL),
-                            (TEX_MIRROR, columns.MIRROR), (TEX_TRANSMISSION, columns.TRANSMISSION_COLOR),
-                            (TEX_EMISSION, columns.EMISSION)):
-            if mask & bit:
-                for c in range(3):
-                    out[j, column + c] *= rgba[c]
 
 
 @device
@@ -92,7 +63,7 @@ def color(row, column):
 
 @device
 def _table_at(materials, m, cos):
-    """Material m's lobe table row at cos (linear between the grid's points): (layer, energy, edge)."""
+    """Lobe table row m at cos (linear between the grid's points): (layer, energy, edge)."""
     grid = materials.lobe_grid
     last = len(grid) - 1
     cos = min(max(cos, grid[0]), 1.0)
@@ -120,9 +91,25 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
     layer_albedo = 0.0
     lobed = rough and rough_lobes and (coat_weight > 0.0 or metal_weight > 0.0)
     if lobed:
-        layer_albedo, energy, edge = _table_at(materials, m, cos_o)
-        average = np.float64(materials.energy_average[m])
-        fresnel_average = materials.coat_average_fresnel[m]
+        row_m = m
+        levels = materials.lobe_levels[m]
+        if levels >= 0:
+            # a roughness its program computes: between the two tabulated roughnesses around it
+            position = min(max(np.float64(row[columns.ROUGHNESS]), 0.0), 1.0) * (ROUGHNESS_LEVELS - 1)
+            low = min(np.int64(position), ROUGHNESS_LEVELS - 2)
+            fraction = position - low
+            row_m = levels + low
+            layer_low, energy_low, edge_low = _table_at(materials, row_m, cos_o)
+            layer_high, energy_high, edge_high = _table_at(materials, row_m + 1, cos_o)
+            layer_albedo = layer_low * (1.0 - fraction) + layer_high * fraction
+            energy = energy_low * (1.0 - fraction) + energy_high * fraction
+            edge = edge_low * (1.0 - fraction) + edge_high * fraction
+            average = (np.float64(materials.energy_average[row_m]) * (1.0 - fraction)
+                       + np.float64(materials.energy_average[row_m + 1]) * fraction)
+        else:
+            layer_albedo, energy, edge = _table_at(materials, m, cos_o)
+            average = np.float64(materials.energy_average[m])
+        fresnel_average = materials.coat_average_fresnel[row_m]
         coat_boost = (optics.multiscatter(energy, average, np.float64(fresnel_average[0])),
                       optics.multiscatter(energy, average, np.float64(fresnel_average[1])),
                       optics.multiscatter(energy, average, np.float64(fresnel_average[2])))
@@ -249,3 +236,28 @@ def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2
     factor = p_g * pdf_g / max(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
     bleed = vector.scale(vector.mul(diffuse, throughput), pdf_d * factor / max(drawn, 1e-30) * share)
     return True, factor, bleed
+
+
+@device
+def valid_reflection_normal(geometric, wo, normal):
+    """A mapped shading normal (Normal Map, Bump) raised towards the geometric normal just enough that the
+    mirror direction of wo stays above the surface, at least min(0.9 cos_g, 0.01) above it (Cycles'
+    ensure_valid_specular_reflection). All unit 3-tuples, geometric and wo on the same side."""
+    cos_i = vector.dot(wo, normal)
+    reflected = vector.sub(vector.scale(normal, 2.0 * cos_i), wo)
+    cos_g = vector.dot(wo, geometric)
+    threshold = min(0.9 * cos_g, 0.01)
+    if vector.dot(geometric, reflected) >= threshold:
+        return normal
+    # the normal's part along the surface, and how far to tilt it up: a quadratic in the new normal's height
+    x = vector.sub(normal, vector.scale(geometric, vector.dot(normal, geometric)))
+    size = vector.length(x)
+    x = vector.scale(x, 1.0 / size) if size > 0.0 else normal
+    ix = vector.dot(wo, x)
+    a = ix * ix + cos_g * cos_g
+    b = 2.0 * (a + cos_g * threshold)
+    c = (threshold + cos_g) ** 2
+    root = math.sqrt(max(b * b - 4.0 * a * c, 0.0))
+    height2 = (0.25 * (b + root) if ix < 0.0 else 0.25 * (b - root)) / max(a, 1e-30)
+    return vector.add(vector.scale(x, math.sqrt(max(1.0 - height2, 0.0))),
+                      vector.scale(geometric, math.sqrt(max(height2, 0.0))))

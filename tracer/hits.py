@@ -13,10 +13,10 @@ import numpy as np
 from . import vector
 from .jit import device, kernel
 
-Geometry = namedtuple("Geometry", "vertices triangles normals material_index uvs generated curved")
+Geometry = namedtuple("Geometry", "vertices triangles normals material_index curved")
 Geometry.__doc__ = """The scene's triangles as the kernels take them: tracer.Mesh's arrays (vertices (V, 3),
-triangles (T, 3), per-corner normals (T, 3, 3), material_index (T,), uvs (T, 3, 2) and generated (T, 3, 3)
-or (0, 3, k) when absent) and curved (T,) bool (curved_triangles)."""
+triangles (T, 3), per-corner normals (T, 3, 3), material_index (T,)) and curved (T,) bool (curved_triangles).
+(The attributes material programs read are in their own tables, tracer.programs.)"""
 
 HitBatch = namedtuple("HitBatch", "position geometric shading smooth cos_o front material triangle weights offset")
 HitBatch.__doc__ = """A batch of hits, structure of arrays: position, geometric (facing the ray), shading (the

@@ -33,6 +33,13 @@ direction (n, 3) float32, weight (n, 3) float32 (throughput x albedo / rays per 
 the smooth normal, sample (n,) int32."""
 
 
+EmittedQueue = namedtuple("EmittedQueue", "shadow light sample triangle weights toward")
+EmittedQueue.__doc__ = """Points drawn on emitters whose material program computes the emission: the row of their
+shadow ray (n,) int64 (-1: no shadows, the light goes to the film), the light without the emission (n, 3)
+float32, sample (n,) int32, the triangle (n,) int32 and barycentric weights (n, 3) float32 of the point, the
+direction towards it (n, 3) float32 (the emission is seen along its reverse)."""
+
+
 def ray_queue(count):
     return RayQueue(np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
                     np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
@@ -49,6 +56,11 @@ def shadow_queue(count):
 def probe_queue(count):
     return ProbeQueue(np.empty((count, 3), np.float32), np.empty((count, 3), np.float32),
                       np.empty((count, 3), np.float32), np.empty(count, np.float32), np.empty(count, np.int32))
+
+
+def emitted_queue(count):
+    return EmittedQueue(np.empty(count, np.int64), np.empty((count, 3), np.float32), np.empty(count, np.int32),
+                        np.empty(count, np.int32), np.empty((count, 3), np.float32), np.empty((count, 3), np.float32))
 
 
 def head(queue, count):
@@ -120,3 +132,15 @@ def push_probe(queue, k, origin, direction, weight, cos_s, sample):
     vector.store(queue.weight, k, weight)
     queue.cos_s[k] = cos_s
     queue.sample[k] = sample
+
+
+@device
+def push_emitted(queue, k, shadow, light, sample, triangle, weights, toward):
+    if k >= len(queue.sample):
+        return
+    queue.shadow[k] = shadow
+    vector.store(queue.light, k, light)
+    queue.sample[k] = sample
+    queue.triangle[k] = triangle
+    vector.store(queue.weights, k, weights)
+    vector.store(queue.toward, k, toward)

@@ -16,9 +16,9 @@ from . import bsdf, hits as hit_geometry, optics, queues, sampling, surface as c
 from .bsdf import color
 from .jit import device, kernel
 from .lights import emitter_point, illuminate
-from .textures import texture_lookup, world_map_uv, world_pdf, world_radiance1, world_radiance_uv, world_sample
+from .textures import world_map_uv, world_pdf, world_radiance1, world_radiance_uv, world_sample
 
-SceneTables = namedtuple("SceneTables", "geometry materials textures lights emitters world")
+SceneTables = namedtuple("SceneTables", "geometry materials lights emitters world")
 
 Strata = namedtuple("Strata", "light world world_deep world_image world_image_deep glossy glossy_deep")
 Strata.__doc__ = """The joint stratification tables (sampling.joint_tables) a pass uses, each (columns, rows,
@@ -40,6 +40,11 @@ alone), closure_cut, escape_uncut (the world and emitters seen by glossy rays ke
 emitter_light (the emitters' shadow rays and probes)."""
 
 MIS_BALANCE, MIS_GLOSSY_ONLY, MIS_SHADOW_ONLY = 0, 1, 2
+# tracer.programs.CHANNEL_BIT of the channels an emitter's radiance comes from (emission x alpha), and of
+# what alpha lets through
+_CHANNEL_NAMES = [name for name, _ in columns.CHANNELS]
+EMISSION_BITS = (1 << _CHANNEL_NAMES.index("emission")) | (1 << _CHANNEL_NAMES.index("alpha"))
+TRANSPARENT_BIT = 1 << _CHANNEL_NAMES.index("transparent_color")
 
 
 @device
@@ -84,20 +89,22 @@ def _point(table, at, purpose, key, k):
 
 @kernel
 def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, coverage, passes, depth_pass,
-          normal_pass, camera_position, forward, shadows, probes, spawned, cursor):
+          normal_pass, camera_position, forward, shadows, probes, spawned, emitted, cursor):
     """Shade hits[0:count] of the rays rows[j] of `rays`, with their surface rows `surfaces`.
 
     Adds emission and ambient light to film (samples, 3) and coverage to coverage (samples,), records the
     first hit's depth and normal (passes), and appends shadow rays, emitter probes and the next bounce's
     rays to the queues at cursor[0], cursor[1], cursor[2] (the integrator sizes the queues for the most a
-    hit can add).
+    hit can add). Points drawn on emitters whose program computes their emission go to `emitted` too
+    (cursor[3]), with their shadow ray's row (or -1 without shadows): the integrator evaluates the program
+    there and multiplies the ray's light by it (apply_emitted).
     """
     materials, lights, emitters, geometry = scene.materials, scene.lights, scene.emitters, scene.geometry
     per_light = params.light_samples * params.light_samples
     schlick = params.schlick
     # the queues' fill counts in locals: a store into a queue could alias cursor's memory as far as LLVM
     # knows, and would make it reload the count after every ray
-    n_shadows, n_probes, n_spawned = cursor[0], cursor[1], cursor[2]
+    n_shadows, n_probes, n_spawned, n_emitted = cursor[0], cursor[1], cursor[2], cursor[3]
     for j in range(count):
         r = rows[j]
         m = np.int64(hits.material[j])
@@ -116,6 +123,13 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         sample, depth, stratum = np.int64(rays.sample[r]), np.int64(rays.depth[r]), np.int64(rays.stratum[r])
         key, group = rays.key[r], rays.group[r]
         alpha = np.float64(row[columns.ALPHA])
+        mapped = bsdf.color(row, columns.NORMAL)
+        if mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0:
+            # a normal from the material's Normal Map or Bump: diffuse light takes it as it is (as Cycles'
+            # diffuse closures), specular rays bent so that the mirror direction stays above the surface
+            smooth = mapped
+            shading = bsdf.valid_reflection_normal(geometric, wo, mapped)
+            cos_o = min(max(vector.dot(wo, shading), 0.0), 1.0)
         lobes = bsdf.closure(materials, row, m, cos_o, front, schlick, params.rough_lobes)
         diffuse, reflectance = lobes.diffuse, lobes.reflectance
 
@@ -234,16 +248,17 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         share = 1.0
                     response = vector.madd(response, bsdf.highlight(row, lobes, toward, wo, shading, cos_o, cos_s,
                                                                     front, schlick), share)
-                radiance = vector.load(emitters.radiance, chosen)
-                texture = materials.emission_texture[emitter_material]
-                if texture >= 0:
-                    # the emission texture at the drawn point, by its barycentric weights
-                    rgba = bsdf.texture_at(scene.textures, geometry, texture, emitters.triangle[chosen], 1.0 - s,
-                                           s * (1.0 - t), s * t)
-                    radiance = vector.mul(radiance, (rgba[0], rgba[1], rgba[2]))
+                programmed = (materials.programmed[emitter_material] & EMISSION_BITS) != 0
+                # a programmed emission is evaluated at the drawn point after this kernel (apply_emitted)
+                radiance = (1.0, 1.0, 1.0) if programmed else vector.load(emitters.radiance, chosen)
                 light_in = vector.scale(vector.mul(vector.mul(throughput, response), radiance), point_weight)
+                if programmed:
+                    queues.push_emitted(emitted, n_emitted, n_shadows if params.shadows else -1, light_in, sample,
+                                        emitters.triangle[chosen], (1.0 - s, s * (1.0 - t), s * t), toward)
+                    n_emitted += 1
                 if not params.shadows:
-                    _add(film, sample, light_in)
+                    if not programmed:
+                        _add(film, sample, light_in)
                     continue
                 # the shadow ray stops short of the emitter's own surface
                 reach = distance * (1.0 - 1e-4) - 2.0 * offset
@@ -367,7 +382,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                                 sampling.child_key(key, sampling.BRANCH_THROUGH, np.int64(0)),
                                 sampling.child_key(group, sampling.BRANCH_THROUGH, np.int64(0)), stratum)
                 n_spawned += 1
-    cursor[0], cursor[1], cursor[2] = n_shadows, n_probes, n_spawned
+    cursor[0], cursor[1], cursor[2], cursor[3] = n_shadows, n_probes, n_spawned, n_emitted
 
 
 @device
@@ -454,18 +469,20 @@ def add_unblocked(shadows, count, blocked, film):
 
 
 @kernel
-def pass_through(geometry, materials, shadows, active, triangle, t, step, transmittance, still):
+def pass_through(geometry, materials, shadows, active, triangle, t, step, transparency, transmittance, still):
     """One layer of transparent shadows: shadow rays active[j] found triangle[j] at t[j] (-1: nothing more
-    in the way). Their transmittance takes the surface's transparent colour, they move past it (step
-    beyond), and still[j] says whether they go on looking (else: through, or fully blocked)."""
+    in the way). Their transmittance takes the surface's transparent colour (transparency[j] where its
+    material's program computes it), they move past it (step beyond), and still[j] says whether they go on
+    looking (else: through, or fully blocked)."""
     for j in range(len(active)):
         i = active[j]
         still[j] = False
         if triangle[j] < 0:
             continue
-        row = materials.surface[geometry.material_index[triangle[j]]]
+        m = geometry.material_index[triangle[j]]
+        programmed = (materials.programmed[m] & TRANSPARENT_BIT) != 0
         for c in range(3):
-            transmittance[i, c] *= row[columns.TRANSPARENT + c]
+            transmittance[i, c] *= transparency[j, c] if programmed else materials.surface[m, columns.TRANSPARENT + c]
         advance = t[j] + step
         vector.store(shadows.origin, i, vector.madd(vector.load(shadows.origin, i), vector.load(shadows.direction, i),
                                                     advance))
@@ -480,10 +497,10 @@ def add_transmitted(shadows, count, transmittance, film):
 
 
 @kernel
-def add_probes(scene, probes, count, triangle, t, u, v, raw_normal, film):
-    """Probes [0, count) that found an emitter (triangle, t, u, v, Embree's Ng): its emission (its texture
-    looked up there) x their weight, by the balance heuristic cos / pi / (cos / pi + pdf_l) against the
-    emitter shadow rays (pdf_l = area pdf x t^2 / cos_l)."""
+def add_probes(scene, probes, count, triangle, t, u, v, raw_normal, radiance_found, film):
+    """Probes [0, count) that found an emitter (triangle, t, u, v, Embree's Ng): its emission (radiance_found
+    where its program computes it) x their weight, by the balance heuristic cos / pi / (cos / pi + pdf_l)
+    against the emitter shadow rays (pdf_l = area pdf x t^2 / cos_l)."""
     materials, geometry = scene.materials, scene.geometry
     for i in range(count):
         tri = triangle[i]
@@ -498,9 +515,20 @@ def add_probes(scene, probes, count, triangle, t, u, v, raw_normal, film):
         cos_s = max(np.float64(probes.cos_s[i]), 0.0)
         light_pdf = area_pdf * t[i] * t[i] / max(cos_l, 1e-6)
         weight = cos_s / math.pi / max(cos_s / math.pi + light_pdf, 1e-30)
-        radiance = vector.load(materials.radiance, m)
-        texture = materials.emission_texture[m]
-        if texture >= 0:
-            rgba = bsdf.texture_at(scene.textures, geometry, texture, tri, 1.0 - u[i] - v[i], np.float64(u[i]), np.float64(v[i]))
-            radiance = vector.mul(radiance, (rgba[0], rgba[1], rgba[2]))
+        if materials.programmed[m] & EMISSION_BITS:
+            radiance = vector.load(radiance_found, i)
+        else:
+            radiance = vector.load(materials.radiance, m)
         _add(film, np.int64(probes.sample[i]), vector.scale(vector.mul(radiance, vector.load(probes.weight, i)), weight))
+
+
+@kernel
+def apply_emitted(emitted, count, radiance, shadows, film):
+    """The programmed emission (radiance (count, 3), evaluated at the points shade recorded in `emitted`) into
+    the light of their shadow rays, or, without shadows, straight into the film."""
+    for i in range(count):
+        light = vector.mul(vector.load(emitted.light, i), vector.load(radiance, i))
+        if emitted.shadow[i] >= 0:
+            vector.store(shadows.light, emitted.shadow[i], light)
+        else:
+            _add(film, np.int64(emitted.sample[i]), light)

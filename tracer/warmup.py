@@ -12,6 +12,7 @@ import os
 import numpy as np
 
 from . import jit
+from .programs import texture_programs
 from .scene import (COORDS_UV, Lights, Materials, Scene, Settings, Textures, World, checker_texture,
                     image_texture, light_row, material_row)
 from .shapes import box, look_at, merge, quad, sphere
@@ -27,27 +28,37 @@ def kernels_ready():
 
 
 def _materials(alpha):
-    return Materials.make([
-        material_row(name="floor", diffuse_color=(0.8, 0.8, 0.8), coat_weight=0.5, roughness=0.4, texture=0,
-                     texture_mask=1, specular_color=(1, 1, 1)),
+    """(material rows, the material programs: textures on the floor's colour and roughness, the metal's
+    colour, the emitter's emission and the veil's transparency)."""
+    rows = [
+        material_row(name="floor", diffuse_color=(0.8, 0.8, 0.8), coat_weight=0.5, roughness=0.4,
+                     specular_color=(1, 1, 1)),
         material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1.0, ior=(1.45, 1.5, 1.55),
                      roughness=0.0),
         material_row(name="metal", diffuse_color=(0, 0, 0), metal_weight=1.0, metal_color=(0.9, 0.6, 0.3),
-                     roughness=0.3, texture=1, texture_mask=2),
-        material_row(name="emitter", diffuse_color=(0, 0, 0), emission=(4, 4, 4), texture=1, texture_mask=16),
+                     roughness=0.3),
+        material_row(name="emitter", diffuse_color=(0, 0, 0), emission=(4, 4, 4)),
         material_row(name="veil", diffuse_color=(0.5, 0.5, 0.5), alpha=alpha),
         material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(0.9, 0.9, 0.9), roughness=0.0),
         material_row(name="rough glass", diffuse_color=(0, 0, 0), transmission_weight=1.0, roughness=0.3),
-    ])
+    ]
+    textured = {0: (0, ["diffuse_color", "roughness"]), 2: (1, ["metal_color"]), 3: (1, ["emission"])}
+    if alpha < 1:
+        textured[4] = (1, ["transparent_color"])
+    programs = texture_programs(rows, _textures(), textured)
+    return Materials.make(rows), programs
+
+
+def _textures():
+    image = np.random.default_rng(0).random((4, 4, 3)).astype(np.float32)
+    return Textures.build([checker_texture((0.9, 0.9, 0.9), (0.1, 0.1, 0.1)),
+                           image_texture(image, coordinates=COORDS_UV, srgb=True)])
 
 
 def _scenes():
     """Two small scenes: one with an emitter (its probes), one with alpha (transparent shadows); glass
     standing on the floor (the coincident-surface probe), textures, rough and sharp lobes of every kind,
     every light type with and without a size, an HDRI world."""
-    image = np.random.default_rng(0).random((4, 4, 3)).astype(np.float32)
-    textures = Textures.build([checker_texture((0.9, 0.9, 0.9), (0.1, 0.1, 0.1)),
-                               image_texture(image, coordinates=COORDS_UV, srgb=True)])
     lights = Lights.make([light_row(kind="POINT", position=(0, 0, 3), strength=100),
                           light_row(kind="POINT", position=(1, 0, 3), strength=100, radius=0.2),
                           light_row(kind="SPOT", position=(0, 1, 3), strength=100, radius=0.1),
@@ -63,8 +74,11 @@ def _scenes():
               sphere((0, 1.2, 0.4), 0.3, material=6, segments=8, rings=4)]
     lit = merge(*common, quad((0, 0, 2.5), (0.3, 0, 0), (0, -0.3, 0), material=3))
     veiled = merge(*common, quad((0, -1, 0.5), (0.5, 0, 0), (0, 0, 0.5), material=4))
-    return [Scene(mesh, _materials(alpha), camera, lights, world, textures, settings)
-            for mesh, alpha in ((lit, 1.0), (veiled, 0.5))]
+    scenes = []
+    for mesh, alpha in ((lit, 1.0), (veiled, 0.5)):
+        materials, programs = _materials(alpha)
+        scenes.append(Scene(mesh, materials, camera, lights, world, _textures(), settings, programs=programs))
+    return scenes
 
 
 def warm_up():
