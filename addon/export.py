@@ -852,14 +852,20 @@ def light_strength(light):
     return strength * 2.0 ** compat.light_exposure(light)
 
 
-def light_row_from_blender(light, matrix):
-    """One tracer light row from a bpy Light and its world matrix (4, 4)."""
+def light_row_from_blender(light, matrix, obj=None):
+    """One tracer light row from a bpy Light and its world matrix (4, 4); obj, its object (its ray visibility)."""
     axes = matrix[:3, :3]
     scale = np.linalg.norm(axes, axis=0)
     safe_scale = np.where(scale > 1e-30, scale, 1.0)
     unit = axes / safe_scale
     row = dict(kind=light.type, position=matrix[:3, 3], direction=-unit[:, 2], axis_u=unit[:, 0],
                axis_v=unit[:, 1], strength=light_strength(light))
+    if obj is not None:
+        # Object > Visibility > Ray Visibility: which rays see a light with a size (Cycles' defaults: not the
+        # camera, glossy and transmission rays)
+        row["visibility"] = ((tracer.scene.VISIBLE_CAMERA if obj.visible_camera else 0)
+                             | (tracer.scene.VISIBLE_GLOSSY if obj.visible_glossy else 0)
+                             | (tracer.scene.VISIBLE_TRANSMISSION if obj.visible_transmission else 0))
     radius = float(getattr(light, "shadow_soft_size", 0.0))
     # Blender 4.5+ "normalize" off: the power is not divided by the emitter's area.
     normalize = bool(getattr(light, "normalize", True))
@@ -899,7 +905,7 @@ def export_lights(depsgraph, report=None):
             if report is not None:
                 report("WARNING", f"Light '{obj.name}': type {light.type} is not supported; left out")
             continue
-        rows.append(light_row_from_blender(light, _matrix(instance.matrix_world)))
+        rows.append(light_row_from_blender(light, _matrix(instance.matrix_world), obj))
     return tracer.Lights.make(rows)
 
 

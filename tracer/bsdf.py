@@ -19,7 +19,8 @@ from .jit import device, kernel
 # Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
 SHARP_ALPHA2 = 5e-7
 # Columns of MaterialTable.lobe_tables.
-LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
+LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE, LOBE_GLASS_FRONT, LOBE_GLASS_BACK = range(5)
+LOBE_COLUMNS = 5
 # Roughnesses 0..1 tabulated for materials whose program computes the roughness (per hit, interpolated).
 ROUGHNESS_LEVELS = 17
 
@@ -36,12 +37,13 @@ programmed emission the export's estimate of its mean); programmed (M,) int32: t
 CHANNEL_BIT bits its program computes (0 without one)."""
 
 Closure = namedtuple("Closure", "diffuse reflectance rough alpha coat coat_boost metal_boost metal_albedo "
-                                "glass_fresnel eta glass_tint")
+                                "glass_fresnel eta glass_tint glass_reflectance glass_energy")
 Closure.__doc__ = """A hit's lobes towards its viewer: diffuse albedo (x alpha, less what the layer reflects) and
 the specular reflectance of all lobes together (x alpha) as 3-tuples; rough: GGX, not a mirror; alpha =
 roughness^2; coat the layer's reflectance (its albedo when rough); coat_boost, metal_boost the multiple
 scattering factors; metal_albedo a rough metal's single-scattering albedo; for glass its Fresnel per channel,
-relative IOR per channel (inverted on the way out) and tint (transmission weight x colour)."""
+relative IOR per channel (inverted on the way out), tint (transmission weight x colour), its share of the
+reflectance (x alpha) and, rough, its energy scale 1 / E (Cycles' multiscatter glass; 1 when sharp)."""
 
 
 @kernel
@@ -76,6 +78,21 @@ def _table_at(materials, m, cos):
     return (table[m, cell, 0] * (1.0 - fraction) + table[m, cell + 1, 0] * fraction,
             table[m, cell, 1] * (1.0 - fraction) + table[m, cell + 1, 1] * fraction,
             table[m, cell, 2] * (1.0 - fraction) + table[m, cell + 1, 2] * fraction)
+
+
+@device
+def _glass_albedo_at(materials, m, cos, front):
+    """Lobe table row m's rough glass albedo at cos, seen from the front or the back."""
+    grid = materials.lobe_grid
+    last = len(grid) - 1
+    cos = min(max(cos, grid[0]), 1.0)
+    cell = min(max(np.int64(cos * last), 0), last - 1)
+    while cell > 0 and grid[cell] > cos:
+        cell -= 1
+    fraction = (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+    column = LOBE_GLASS_FRONT if front else LOBE_GLASS_BACK
+    table = materials.lobe_tables
+    return table[m, cell, column] * (1.0 - fraction) + table[m, cell + 1, column] * fraction
 
 
 @device
@@ -121,6 +138,19 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
                        optics.multiscatter(energy, average, f0[2] + (1.0 - f0[2]) / 21.0))
         metal_albedo = (f0[0] * energy + (1.0 - f0[0]) * edge, f0[1] * energy + (1.0 - f0[1]) * edge,
                         f0[2] * energy + (1.0 - f0[2]) * edge)
+    glass_energy = 1.0
+    transmission = np.float64(row[columns.TRANSMISSION])
+    if rough and rough_lobes and transmission > 0.0:
+        levels = materials.lobe_levels[m]
+        if levels >= 0:
+            position = min(max(np.float64(row[columns.ROUGHNESS]), 0.0), 1.0) * (ROUGHNESS_LEVELS - 1)
+            low = min(np.int64(position), ROUGHNESS_LEVELS - 2)
+            fraction = position - low
+            albedo = (_glass_albedo_at(materials, levels + low, cos_o, front) * (1.0 - fraction)
+                      + _glass_albedo_at(materials, levels + low + 1, cos_o, front) * fraction)
+        else:
+            albedo = _glass_albedo_at(materials, m, cos_o, front)
+        glass_energy = 1.0 / max(albedo, 0.05)
     coat = 0.0
     if coat_weight > 0.0:
         # a rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse base
@@ -138,7 +168,7 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
             metal_fresnel = optics.fresnel_schlick3(cos_o, color(row, columns.METAL))
         reflectance = vector.madd(reflectance, metal_fresnel, metal_weight)
     glass_fresnel, eta, glass_tint = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
-    transmission = np.float64(row[columns.TRANSMISSION])
+    glass_reflectance = (0.0, 0.0, 0.0)
     if transmission > 0.0:
         # entering or leaving is the side of the face the ray arrives on; eta inverts on the way out
         ior = color(row, columns.IOR)
@@ -151,12 +181,13 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
             glass_fresnel = (f, optics.fresnel(cos_o, eta[1], schlick) * share,
                              optics.fresnel(cos_o, eta[2], schlick) * share)
         glass_tint = vector.scale(color(row, columns.TRANSMISSION_COLOR), transmission)
+        glass_reflectance = vector.scale(vector.mul(glass_tint, glass_fresnel), alpha_coverage)
         reflectance = vector.add(reflectance, vector.mul(glass_tint, glass_fresnel))
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light
     reflectance = vector.scale(reflectance, alpha_coverage)
     diffuse = vector.scale(color(row, columns.DIFFUSE), alpha_coverage * max(1.0 - layer, 0.0))
     return Closure(diffuse, reflectance, rough, alpha, coat, coat_boost, metal_boost, metal_albedo, glass_fresnel,
-                   eta, glass_tint)
+                   eta, glass_tint, glass_reflectance, glass_energy)
 
 
 @device
@@ -204,7 +235,7 @@ def highlight(row, lobes, direction, wo, shading, cos_o, cos_s, front, schlick):
     glass = np.float64(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
     if glass > 0.0:
         ior = np.float64(row[columns.IOR])
-        glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick)
+        glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick) * lobes.glass_energy
         fresnel = vector.madd(fresnel, color(row, columns.TRANSMISSION_COLOR), glass)
     lobe = ggx(cos_h, max(cos_s, 1e-6), max(cos_o, 1e-6), max(lobes.alpha, 1e-4))
     return vector.scale(fresnel, row[columns.ALPHA] * lobe)

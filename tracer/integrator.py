@@ -117,7 +117,8 @@ def _lobe_tables(materials, schlick, channels):
     bits = programs.CHANNEL_BIT
     varying = (channels & bits["roughness"]) != 0
     coated = (materials.coat_weight > 0) | ((channels & bits["coat_weight"]) != 0)
-    lobed = coated | (materials.metal_weight > 0) | ((channels & bits["metal_weight"]) != 0)
+    glass = (materials.transmission_weight > 0) | ((channels & bits["transmission_weight"]) != 0)
+    lobed = coated | glass | (materials.metal_weight > 0) | ((channels & bits["metal_weight"]) != 0)
     alpha = materials.roughness.astype(np.float32) ** 2
     rows = np.flatnonzero(lobed & ~varying & (alpha * alpha > bsdf.SHARP_ALPHA2))
     with_levels = np.flatnonzero(lobed & varying)
@@ -125,8 +126,9 @@ def _lobe_tables(materials, schlick, channels):
     levels = np.full(materials.count, -1, np.int32)
     levels[with_levels] = materials.count + bsdf.ROUGHNESS_LEVELS * np.arange(len(with_levels))
     grid = optics.ggx_dielectric_albedo_grid()
-    tables = np.zeros((count, len(grid), 3), np.float32)
+    tables = np.zeros((count, len(grid), bsdf.LOBE_COLUMNS), np.float32)
     tables[:, :, bsdf.LOBE_ENERGY] = 1.0
+    tables[:, :, bsdf.LOBE_GLASS_FRONT] = tables[:, :, bsdf.LOBE_GLASS_BACK] = 1.0
     average = np.ones(count, np.float32)
     coat_average_fresnel = np.zeros((count, 3), np.float32)
     # one per material (and level), not per ray; the tables are cached by alpha and IOR
@@ -143,6 +145,11 @@ def _lobe_tables(materials, schlick, channels):
                                                                           schlick)
             fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[material]), schlick)
             coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[material], 0.0, 1.0)
+        if glass[material]:
+            # rough glass: its albedo from either side (Cycles scales its lobes by 1 / E)
+            ior = float(materials.ior[material, 0])
+            tables[row, :, bsdf.LOBE_GLASS_FRONT] = optics.ggx_glass_albedo(grid, a, ior, schlick)
+            tables[row, :, bsdf.LOBE_GLASS_BACK] = optics.ggx_glass_albedo(grid, a, 1.0 / ior, schlick)
     return grid.astype(np.float64), tables, levels, average, coat_average_fresnel, bool(len(rows) or len(with_levels))
 
 
@@ -209,6 +216,9 @@ class _Context:
             settings.light_samples, settings.glossy_samples, settings.env_samples,
             _deep_world_samples(settings.env_samples, self.image_world), self.image_world, settings.samples ** 2,
             **TECHNIQUES)
+        lights = self.tables.lights
+        # some ray can see a light with a size (Cycles' lights are seen by glossy and transmission rays)
+        self.lamps_visible = bool(np.any(lights.soft & (lights.visibility != 0)))
         self.camera = camera_table(scene.camera, settings.filter_width)
         self.camera_position = tuple(float(c) for c in scene.camera.matrix[:3, 3])
         self.forward = tuple(float(c) for c in -scene.camera.matrix[:3, 2])
@@ -263,12 +273,15 @@ def _spawn_bound(materials, glossy_samples, channels):
     """(M,) int64: the most rays a hit on each material sends on: its reflection (Glossy Samples of them
     where rough), a refraction per colour channel where dispersive, one through alpha. A material with a
     program gets the most any hit can (its channels vary from hit to hit)."""
+    rays = max(glossy_samples, 1)
     reflects = ((materials.mirror_color.max(axis=1) > 0) | (materials.coat_weight > 0) | (materials.metal_weight > 0)
                 | (materials.transmission_weight * materials.glass_reflection > 0))
     dispersive = (materials.ior != materials.ior[:, :1]).any(axis=1)
-    refracts = np.where(materials.transmission_weight > 0, np.where(dispersive, 3, 1), 0)
-    bound = reflects * max(glossy_samples, 1) + refracts + (materials.transparent_color.max(axis=1) > 0)
-    return np.where(channels != 0, max(glossy_samples, 1) + 3 + 1, bound).astype(np.int64)
+    # rough glass refracts about each of its reflection rays' microfacets
+    rough = (materials.roughness.astype(np.float32) ** 4 > bsdf.SHARP_ALPHA2) | (channels != 0)
+    refracts = np.where(materials.transmission_weight > 0, np.where(dispersive, 3, 1) * np.where(rough, rays, 1), 0)
+    bound = reflects * rays + refracts + (materials.transparent_color.max(axis=1) > 0)
+    return np.where(channels != 0, rays + 3 * rays + 1, bound).astype(np.int64)
 
 
 def _deep_world_samples(samples, image):
@@ -429,6 +442,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
     rays.camera.fill(True)
     rays.cover.fill(1.0)
     rays.stratum[:] = rays.sample % per_pixel
+    rays.absorption.fill(0.0)
+    rays.kind.fill(queues.RAY_CAMERA)
     film = np.zeros((count, 3), np.float64)
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else np.zeros(1)
@@ -452,7 +467,10 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
         if ctx.probe is not None:
             prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, ctx.offset_scene, ctx.offset_relative,
                           rays.origin, rays.direction, triangle, t, u, v, raw_normal)
-        shading.escaped(tables.world, rays, np.flatnonzero(triangle < 0), film, coverage, settings.film_transparent)
+        if ctx.lamps_visible:
+            # rays that meet a light with a size end there (triangle -2)
+            shading.lamps_in_view(tables.lights, params, rays, triangle, t, film, coverage)
+        shading.escaped(tables.world, rays, np.flatnonzero(triangle == -1), film, coverage, settings.film_transparent)
         hit = np.flatnonzero(triangle >= 0)
         # the next bounce's queue (the other of the two), sized for the most the hits can send on
         spawned = workspace.queue("rays1" if iteration % 2 == 0 else "rays0", queues.ray_queue, int(np.take(

@@ -9,10 +9,13 @@ from .jit import device, kernel
 from .scene import AREA, ELLIPSE, POINT, SPOT, SUN
 
 LightTable = namedtuple("LightTable", "kind position direction axis_u axis_v strength radius spot_size spot_blend "
-                                      "angle shape size_u size_v spot_scale soft spot_cos_half")
-LightTable.__doc__ = """tracer.Lights as the kernels take it (C-contiguous arrays, one row per light), and soft
-(L,) bool: the light has an extent to sample (is_soft); spot_cos_half (L,) float64 the cosine of a spot's
-half cone angle."""
+                                      "angle shape size_u size_v spot_scale visibility soft spot_cos_half "
+                                      "sun_cos_half area radiance")
+LightTable.__doc__ = """tracer.Lights as the kernels take it (C-contiguous arrays, one row per light), and derived
+per light: soft (L,) bool, it has an extent to sample (is_soft); spot_cos_half (L,) float64 the cosine of a
+spot's half cone angle, sun_cos_half of a sun's half angle; area (L,) float64 an area light's; radiance (L, 3)
+float64 what a ray that meets a light with a size sees (sphere S / (4 pi^2 r^2), sun S / its solid angle,
+area S / (pi A))."""
 
 
 def is_soft(lights, index):
@@ -27,8 +30,18 @@ def is_soft(lights, index):
 
 def light_table(lights):
     soft = np.array([is_soft(lights, index) for index in range(lights.count)], np.bool_)
-    return LightTable(*(np.ascontiguousarray(getattr(lights, name)) for name in LightTable._fields[:-2]), soft,
-                      np.cos(0.5 * lights.spot_size.astype(np.float64)))
+    strength = lights.strength.astype(np.float64)
+    radius, angle = lights.radius.astype(np.float64), lights.angle.astype(np.float64)
+    area = lights.size_u.astype(np.float64) * lights.size_v * np.where(lights.shape == ELLIPSE, np.pi / 4, 1.0)
+    sun_cos_half = np.cos(0.5 * angle)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per_kind = np.select([(lights.kind == POINT) | (lights.kind == SPOT), lights.kind == SUN, lights.kind == AREA],
+                             [1.0 / (4.0 * np.pi ** 2 * radius ** 2), 1.0 / (2.0 * np.pi * (1.0 - sun_cos_half)),
+                              1.0 / (np.pi * area)], 0.0)
+    radiance = np.where(soft[:, None], strength * np.where(np.isfinite(per_kind), per_kind, 0.0)[:, None], 0.0)
+    return LightTable(*(np.ascontiguousarray(getattr(lights, name)) for name in LightTable._fields[:15]), soft,
+                      np.cos(0.5 * lights.spot_size.astype(np.float64)), sun_cos_half, area,
+                      np.ascontiguousarray(radiance))
 
 
 @device
@@ -131,6 +144,69 @@ def illuminate(lights, index, point, sampled, u, v):
     direction = vector.scale(offset, 1.0 / distance)
     cos_light = max(-vector.dot(direction, vector.load(lights.direction, index)), 0.0)
     return direction, distance, vector.scale(strength, cos_light / (math.pi * distance * distance))
+
+
+@device
+def light_pdf(lights, index, origin, direction, distance):
+    """The solid-angle density with which illuminate() draws the direction from origin that meets light
+    `index` (with a size) at distance: uniform in the cone of a sphere or the sun, uniform over an area."""
+    kind = lights.kind[index]
+    if kind == SUN:
+        return 1.0 / (2.0 * math.pi * (1.0 - lights.sun_cos_half[index]))
+    if kind == POINT or kind == SPOT:
+        radius = np.float64(lights.radius[index])
+        center_distance = vector.length(vector.sub(vector.load(lights.position, index), origin))
+        if center_distance <= radius * 1.0001:
+            return 0.0
+        sin_max = radius / center_distance
+        return 1.0 / (2.0 * math.pi * (1.0 - math.sqrt(max(1.0 - sin_max * sin_max, 0.0))))
+    cos_light = abs(vector.dot(direction, vector.load(lights.direction, index)))
+    return distance * distance / max(lights.area[index] * cos_light, 1e-30)
+
+
+@device
+def meet_light(lights, index, origin, direction, tmax):
+    """Where a ray meets light `index` with a size before tmax: (met, distance, radiance 3-tuple). A sphere
+    (point and spot lights with a radius; a spot's cone seen from the ray's origin), the sun's disc (rays
+    that escape, within its angle), an area light's emitting side (a rectangle or an ellipse)."""
+    none = (False, 0.0, (0.0, 0.0, 0.0))
+    if not lights.soft[index]:
+        return none
+    kind = lights.kind[index]
+    radiance = vector.load(lights.radiance, index)
+    if kind == SUN:
+        if tmax < np.inf or vector.dot(direction, vector.neg(vector.load(lights.direction, index))) < \
+                lights.sun_cos_half[index]:
+            return none
+        return True, np.inf, radiance
+    position = vector.load(lights.position, index)
+    if kind == POINT or kind == SPOT:
+        radius = np.float64(lights.radius[index])
+        to_center = vector.sub(position, origin)
+        along = vector.dot(to_center, direction)
+        miss2 = vector.dot(to_center, to_center) - along * along
+        if miss2 > radius * radius:
+            return none
+        t = along - math.sqrt(radius * radius - miss2)
+        if t <= 0.0 or t >= tmax:
+            return none
+        if kind == SPOT:
+            radiance = vector.scale(radiance, spot_attenuation(lights, index, vector.normalize(vector.neg(to_center))))
+        return True, t, radiance
+    axis = vector.load(lights.direction, index)
+    facing = vector.dot(direction, axis)
+    if facing >= 0.0:       # one-sided: it emits along its axis (local -Z), towards the ray
+        return none
+    t = vector.dot(vector.sub(position, origin), axis) / facing
+    if t <= 0.0 or t >= tmax:
+        return none
+    local = vector.sub(vector.madd(origin, direction, t), position)
+    x = vector.dot(local, vector.load(lights.axis_u, index)) / lights.size_u[index]
+    y = vector.dot(local, vector.load(lights.axis_v, index)) / lights.size_v[index]
+    inside = 4.0 * (x * x + y * y) <= 1.0 if lights.shape[index] == ELLIPSE else abs(x) <= 0.5 and abs(y) <= 0.5
+    if not inside:
+        return none
+    return True, t, radiance
 
 
 @kernel

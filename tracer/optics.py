@@ -314,6 +314,39 @@ def _ggx_albedo_quadrature(alpha, count, strata):
     return cos_o, cos_oh.reshape(count, -1), weight.reshape(count, -1)
 
 
+@functools.lru_cache(maxsize=256)
+def _ggx_glass_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
+    """(cos_o grid (count,), E (count,)): the directional albedo of a rough GGX glass (reflection and
+    refraction at each microfacet, split by its dielectric Fresnel of relative IOR eta, no radiance scaling by
+    eta^2 as Cycles), what single scattering keeps of the light from wo; Cycles' glass scales both lobes by
+    1 / E (its multiscatter energy preservation)."""
+    cos_o = ggx_dielectric_albedo_grid(count)
+    grid = (np.arange(strata) + 0.5) / strata
+    u, v = (a.ravel() for a in np.meshgrid(grid, grid))
+    mu = np.repeat(cos_o, len(u))
+    half = ggx_visible_normals(mu, alpha, np.tile(u, count), np.tile(v, count))
+    wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=-1)
+    cos_oh = np.maximum(dot(wo, half), 0.0)
+    alpha2 = alpha * alpha
+    fresnel = (fresnel_dielectric_schlick_rows if schlick else fresnel_dielectric_rows)(cos_oh, np.float64(eta))
+    g1 = 1.0 + ggx_lambda_rows(mu, alpha2)          # 1 / G1(wo)
+    reflected = 2.0 * cos_oh[:, None] * half - wo
+    cos_r = reflected[:, 2]
+    reflect = np.where(cos_r > 0, fresnel * ggx_masking_shadowing_rows(np.maximum(cos_r, 1e-6), mu, alpha2) * g1, 0.0)
+    refracted, _, total = refract_rows(wo, half, np.full(len(mu), eta))
+    cos_t = -refracted[:, 2]
+    refract = np.where(~total & (cos_t > 0),
+                       (1.0 - fresnel) * ggx_masking_shadowing_rows(np.maximum(cos_t, 1e-6), mu, alpha2) * g1, 0.0)
+    return cos_o, (reflect + refract).reshape(count, -1).mean(axis=1)
+
+
+def ggx_glass_albedo(cos_o, alpha, eta, schlick=False):
+    """_ggx_glass_albedo_table at cos_o (n,) for one alpha and relative IOR eta (entering: the IOR; leaving:
+    its inverse). Tends to 1 as alpha -> 0."""
+    grid, albedo = _ggx_glass_albedo_table(float(alpha), float(eta), bool(schlick))
+    return np.interp(np.clip(cos_o, 0.0, 1.0), grid, albedo).astype(np.float32)
+
+
 @functools.lru_cache(maxsize=128)
 def _ggx_dielectric_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=48):
     """(cos_o grid (count,), albedo (count,)) of one GGX lobe with the dielectric Fresnel of eta."""

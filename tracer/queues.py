@@ -11,7 +11,9 @@ from . import vector
 from .jit import device
 
 RayQueue = namedtuple("RayQueue", "origin direction tmax throughput escape sampled sample depth camera cover key "
-                                  "group stratum")
+                                  "group stratum absorption kind")
+# RayQueue.kind: what made the ray (which lights with a size it sees: scene.VISIBLE_*)
+RAY_CAMERA, RAY_REFLECTION, RAY_TRANSMISSION = 0, 1, 2
 RayQueue.__doc__ = """Rays to intersect: origin, direction (n, 3) float32 (unit), tmax (n,) float32;
 throughput (n, 3) float32 (from the ray to its camera sample); escape (n, 3) float32, the weight of the light
 the ray itself finds (the world where it escapes, the emission of what it hits): the throughput, except on
@@ -21,7 +23,9 @@ importance sampling of the emitters they find), else 0; sample (n,) int32 the ca
 film); depth (n,) int32 specular bounces so far; camera (n,) bool reached straight from the camera (alpha
 pass-through only); cover (n,) float32 the share of the sample's coverage carried; key (n,) uint32 the ray's
 random key, group (n,) uint32 the key shared by the pixel's samples on the same path, stratum (n,) int32
-which of the pixel's camera samples the ray serves (sampling.py)."""
+which of the pixel's camera samples the ray serves (sampling.py); absorption (n, 3) float32 the Beer-Lambert
+coefficient (per metre) of the medium the ray travels through (0: none); kind (n,) int8 RAY_CAMERA,
+RAY_REFLECTION or RAY_TRANSMISSION (through alpha a ray keeps its kind)."""
 
 ShadowQueue = namedtuple("ShadowQueue", "origin direction tmax light sample")
 ShadowQueue.__doc__ = """Shadow rays: origin, direction (n, 3) float32, tmax (n,) float32, light (n, 3) float32
@@ -45,7 +49,7 @@ def ray_queue(count):
                     np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
                     np.empty(count, np.int32), np.empty(count, np.int32), np.empty(count, np.bool_),
                     np.empty(count, np.float32), np.empty(count, np.uint32), np.empty(count, np.uint32),
-                    np.empty(count, np.int32))
+                    np.empty(count, np.int32), np.empty((count, 3), np.float32), np.empty(count, np.int8))
 
 
 def shadow_queue(count):
@@ -94,7 +98,7 @@ def check_fill(queue, count, what):
 
 @device
 def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, depth, camera, cover, key, group,
-             stratum):
+             stratum, absorption, kind):
     if k >= len(queue.sample):
         return
     vector.store(queue.origin, k, origin)
@@ -110,6 +114,8 @@ def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, d
     queue.key[k] = key
     queue.group[k] = group
     queue.stratum[k] = stratum
+    vector.store(queue.absorption, k, absorption)
+    queue.kind[k] = kind
 
 
 @device

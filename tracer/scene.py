@@ -20,6 +20,8 @@ POINT, SPOT, SUN, AREA = 0, 1, 2, 3
 LIGHT_KINDS = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
 # Area light shapes (Lights.shape)
 RECTANGLE, ELLIPSE = 0, 1
+# Which rays see a light with a size (Lights.visibility bits; as Cycles' light Ray Visibility)
+VISIBLE_CAMERA, VISIBLE_GLOSSY, VISIBLE_TRANSMISSION = 1, 2, 4
 # Camera projections (Camera.projection)
 PERSPECTIVE, ORTHOGRAPHIC = 0, 1
 # Sensor fit (Camera.sensor_fit)
@@ -541,16 +543,20 @@ class Lights:
     size_u: np.ndarray              # (L,) float32, area extent along axis_u, object scale applied (m)
     size_v: np.ndarray              # (L,) float32, area extent along axis_v
     spot_scale: np.ndarray = None   # (L, 2) float32, spot cone scale from the object's x/y scale
+    visibility: np.ndarray = None   # (L,) int32, VISIBLE_* bits: which rays see a light with a size (Object >
+    #                                 Visibility > Ray Visibility); None = glossy and transmission (Cycles' default)
 
     def __post_init__(self):
         if self.spot_scale is None:
             self.spot_scale = np.ones((len(np.atleast_1d(self.kind)), 2), np.float32)
+        if self.visibility is None:
+            self.visibility = np.full(len(np.atleast_1d(self.kind)), VISIBLE_GLOSSY | VISIBLE_TRANSMISSION, np.int32)
         _check_fields(self, {
             "kind": (np.int32, (None,)), "position": (np.float32, (None, 3)), "direction": (np.float32, (None, 3)),
             "axis_u": (np.float32, (None, 3)), "axis_v": (np.float32, (None, 3)), "strength": (np.float32, (None, 3)),
             "radius": (np.float32, (None,)), "spot_size": (np.float32, (None,)), "spot_blend": (np.float32, (None,)),
             "angle": (np.float32, (None,)), "shape": (np.int32, (None,)), "size_u": (np.float32, (None,)),
-            "size_v": (np.float32, (None,)), "spot_scale": (np.float32, (None, 2)),
+            "size_v": (np.float32, (None,)), "spot_scale": (np.float32, (None, 2)), "visibility": (np.int32, (None,)),
         })
         _same_length(self, [f.name for f in dataclasses.fields(self)], len(self.kind), "light")
         if np.any((self.kind < POINT) | (self.kind > AREA)):
@@ -573,12 +579,14 @@ class Lights:
 
 def light_row(kind="POINT", position=(0, 0, 0), direction=(0, 0, -1), axis_u=(1, 0, 0), axis_v=(0, 1, 0),
               strength=(1000, 1000, 1000), radius=0.0, spot_size=np.pi / 4, spot_blend=0.15, angle=0.0,
-              shape=RECTANGLE, size_u=1.0, size_v=1.0, spot_scale=(1.0, 1.0)):
+              shape=RECTANGLE, size_u=1.0, size_v=1.0, spot_scale=(1.0, 1.0), visibility=None):
     kind = LIGHT_KINDS[kind] if isinstance(kind, str) else int(kind)
     strength = np.broadcast_to(np.asarray(strength, np.float32), (3,)).copy()
+    if visibility is None:
+        visibility = VISIBLE_GLOSSY | VISIBLE_TRANSMISSION
     return dict(kind=kind, position=position, direction=direction, axis_u=axis_u, axis_v=axis_v,
                 strength=strength, radius=radius, spot_size=spot_size, spot_blend=spot_blend, angle=angle,
-                shape=shape, size_u=size_u, size_v=size_v, spot_scale=spot_scale)
+                shape=shape, size_u=size_u, size_v=size_v, spot_scale=spot_scale, visibility=visibility)
 
 
 @dataclass

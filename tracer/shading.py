@@ -15,7 +15,8 @@ import numpy as np
 from . import bsdf, hits as hit_geometry, optics, queues, sampling, surface as columns, vector
 from .bsdf import color
 from .jit import device, kernel
-from .lights import emitter_point, illuminate
+from .lights import emitter_point, illuminate, light_pdf, meet_light
+from .scene import VISIBLE_CAMERA, VISIBLE_GLOSSY, VISIBLE_TRANSMISSION
 from .textures import world_map_uv, world_pdf, world_radiance1, world_radiance_uv, world_sample
 
 SceneTables = namedtuple("SceneTables", "geometry materials lights emitters world")
@@ -62,6 +63,44 @@ def _lift_above(direction, normal):
     if below >= minimum:
         return direction
     return vector.normalize(vector.madd(direction, normal, minimum - below))
+
+
+@device
+def _shadow_share(params, shadow_pdf, glossy_pdf):
+    """The balance heuristic's weight of a shadow ray's light that glossy rays can find too (pdfs times the
+    rays drawn with them), or the switch of Params.emission_mis."""
+    if params.emission_mis == MIS_GLOSSY_ONLY:
+        return 0.0
+    if params.emission_mis == MIS_SHADOW_ONLY:
+        return 1.0
+    return shadow_pdf / max(shadow_pdf + glossy_pdf, 1e-30)
+
+
+@device
+def _glossy_share(params, glossy_pdf, shadow_pdf):
+    """The other side of _shadow_share: the weight of what a glossy ray finds that shadow rays sample too."""
+    if params.emission_mis == MIS_GLOSSY_ONLY:
+        return 1.0
+    if params.emission_mis == MIS_SHADOW_ONLY:
+        return 0.0
+    return glossy_pdf / max(glossy_pdf + shadow_pdf, 1e-30)
+
+
+@device
+def _started(weight, sigma, direction, geometric, offset):
+    """The weight of a ray that leaves a surface into an absorbing medium (sigma): it starts one ray offset
+    off the surface, inside the medium already, so the offset's share of its path is taken here."""
+    if sigma[0] <= 0.0 and sigma[1] <= 0.0 and sigma[2] <= 0.0:
+        return weight
+    length = offset / max(abs(vector.dot(direction, geometric)), 0.05)
+    return (weight[0] * math.exp(-sigma[0] * length), weight[1] * math.exp(-sigma[1] * length),
+            weight[2] * math.exp(-sigma[2] * length))
+
+
+@device
+def _channel(rgb, channel):
+    """Colour rgb with only one channel kept."""
+    return (rgb[0] if channel == 0 else 0.0, rgb[1] if channel == 1 else 0.0, rgb[2] if channel == 2 else 0.0)
 
 
 @device
@@ -120,6 +159,13 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         direction = vector.load(rays.direction, r)
         wo = vector.neg(direction)
         throughput = vector.load(rays.throughput, r)
+        escape = vector.load(rays.escape, r)
+        sigma = vector.load(rays.absorption, r)
+        if sigma[0] > 0.0 or sigma[1] > 0.0 or sigma[2] > 0.0:
+            # the ray came through an absorbing medium: Beer-Lambert over its length
+            length = vector.length(vector.sub(position, vector.load(rays.origin, r)))
+            attenuation = (math.exp(-sigma[0] * length), math.exp(-sigma[1] * length), math.exp(-sigma[2] * length))
+            throughput, escape = vector.mul(throughput, attenuation), vector.mul(escape, attenuation)
         sample, depth, stratum = np.int64(rays.sample[r]), np.int64(rays.depth[r]), np.int64(rays.stratum[r])
         key, group = rays.key[r], rays.group[r]
         alpha = np.float64(row[columns.ALPHA])
@@ -147,23 +193,37 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         diffusing = vector.max3(diffuse) > 0.0
         rough = lobes.rough and vector.max3(reflectance) > 0.0
 
+        # what the hit sends on (below), decided here: its glossy rays find lights and emitters too, weighed
+        # against the shadow rays by multiple importance sampling
+        minimum = params.min_contribution
+        deeper = depth < params.max_depth
+        medium = vector.load(rays.absorption, r)
+        transmission = np.float64(row[columns.TRANSMISSION])
+        # rough glass reflects and refracts about the same microfacets (_rough_glass_rays); its reflection
+        # is then not one of the other specular lobes'
+        rough_glass = transmission > 0.0 and lobes.rough and params.glossy_samples > 0
+        reflect_throughput = vector.mul(throughput, reflectance)
+        if rough_glass:
+            reflect_throughput = vector.sub(reflect_throughput, vector.mul(throughput, lobes.glass_reflectance))
+        # (rays that carry nothing are not traced, also at Min Contribution 0)
+        reflecting = deeper and vector.max3(reflect_throughput) > 1e-12 and vector.max3(reflect_throughput) >= minimum
+        glossy = reflecting and lobes.rough and params.glossy_samples > 0
+        glossy_count = 0
+        if glossy or (rough_glass and deeper):
+            glossy_count = params.glossy_samples if depth == 0 else min(params.glossy_samples, 1)
+
         if not params.env_sampling:
             _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
         if params.has_emission:
-            seen = vector.scale(vector.mul(color(row, columns.EMISSION), vector.load(rays.escape, r)), alpha)
+            seen = vector.scale(vector.mul(color(row, columns.EMISSION), escape), alpha)
             drawn = np.float64(rays.sampled[r])
             if drawn > 0.0 and params.has_emitters and materials.area_pdf[m] > 0.0:
                 # multiple importance sampling against the emitter shadow rays of the hit the glossy ray left
                 # (the balance heuristic: n_g pdf_g / (n_g pdf_g + n_l pdf_l), pdf_l = area pdf x t^2 / cos_l)
                 to_hit = vector.sub(position, vector.load(rays.origin, r))
                 cos_l = abs(vector.dot(direction, geometric))
-                light_pdf = materials.area_pdf[m] * vector.dot(to_hit, to_hit) / max(cos_l, 1e-6)
-                mis_weight = drawn / (drawn + per_light * light_pdf)
-                if params.emission_mis == MIS_GLOSSY_ONLY:
-                    mis_weight = 1.0
-                elif params.emission_mis == MIS_SHADOW_ONLY:
-                    mis_weight = 0.0
-                seen = vector.scale(seen, mis_weight)
+                point_pdf = materials.area_pdf[m] * vector.dot(to_hit, to_hit) / max(cos_l, 1e-6)
+                seen = vector.scale(seen, _glossy_share(params, drawn, per_light * point_pdf))
             _add(film, sample, seen)
 
         # -- lamps: Lambert and the GGX highlight, behind shadow rays (N x N for lights with a size) --------
@@ -186,8 +246,16 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         continue
                     response = vector.scale(diffuse, 1.0 / math.pi)
                     if rough:
-                        response = vector.add(response, bsdf.highlight(row, lobes, to_light, wo, shading, cos_o,
-                                                                       cos_s, front, schlick))
+                        highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front, schlick)
+                        if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
+                            # the glossy rays see this light too: the balance heuristic against them
+                            half = vector.normalize(vector.add(wo, to_light))
+                            cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
+                            glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(abs(vector.dot(wo, half)), 1e-6),
+                                                                       lobes.alpha * lobes.alpha)
+                            shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
+                            highlight = vector.scale(highlight, _shadow_share(params, shadow_pdf, glossy_pdf))
+                        response = vector.add(response, highlight)
                     light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance), cos_s * share)
                     if not params.shadows:
                         _add(film, sample, light_in)
@@ -213,7 +281,6 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         lifted, curved, patch, geometric, smooth, toward), toward, probe_weight,
                         vector.dot(smooth, toward), sample)
                     n_probes += 1
-            glossy_count = params.glossy_samples if depth == 0 else min(params.glossy_samples, 1)
             at = _strata_rows(strata.light, group, stratum, sampling.EMITTER, params.strata)
             for k in range(per_light):
                 u, v = _point(strata.light, at, sampling.EMITTER, key, k)
@@ -229,23 +296,18 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 area_pdf = np.float64(materials.area_pdf[emitter_material])
                 # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l in solid angle
                 point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / per_light
-                light_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
+                point_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
                 response = vector.scale(diffuse, 1.0 / math.pi)
                 if params.cosine_rays:
                     # balance heuristic against the probes (as many per hit): pdf_l / (pdf_l + cos_s / pi)
-                    response = vector.scale(response, light_pdf / (light_pdf + cos_s / math.pi))
+                    response = vector.scale(response, point_pdf / (point_pdf + cos_s / math.pi))
                 if glossy_emitters:
                     # the rough lobes' share, weighed against the glossy rays that could have found the point
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
                     cos_oh = max(abs(vector.dot(wo, half)), 1e-6)
                     glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, cos_oh, lobes.alpha * lobes.alpha)
-                    shadow_pdf = per_light * light_pdf
-                    share = shadow_pdf / (shadow_pdf + glossy_pdf)
-                    if params.emission_mis == MIS_GLOSSY_ONLY:
-                        share = 0.0
-                    elif params.emission_mis == MIS_SHADOW_ONLY:
-                        share = 1.0
+                    share = _shadow_share(params, per_light * point_pdf, glossy_pdf)
                     response = vector.madd(response, bsdf.highlight(row, lobes, toward, wo, shading, cos_o, cos_s,
                                                                     front, schlick), share)
                 programmed = (materials.programmed[emitter_material] & EMISSION_BITS) != 0
@@ -320,54 +382,44 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 n_shadows += 1
 
         # -- the rays the hit sends on ----------------------------------------------------------------------
-        minimum = params.min_contribution
-        deeper = depth < params.max_depth
-        reflect_throughput = vector.mul(throughput, reflectance)
-        # (rays that carry nothing are not traced, also at Min Contribution 0)
-        reflecting = deeper and vector.max3(reflect_throughput) > 0.0 and vector.max3(reflect_throughput) >= minimum
-        glossy = reflecting and lobes.rough and params.glossy_samples > 0
         if reflecting and not glossy:
             mirrored = _lift_above(optics.reflect(wo, shading), geometric)
-            queues.push_ray(spawned, n_spawned, lifted, mirrored, reflect_throughput, reflect_throughput, 0.0,
+            mirror_weight = _started(reflect_throughput, medium, mirrored, geometric, offset)
+            queues.push_ray(spawned, n_spawned, lifted, mirrored, mirror_weight, mirror_weight, 0.0,
                             sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0)),
-                            sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum)
+                            sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum, medium,
+                            queues.RAY_REFLECTION)
             n_spawned += 1
         if glossy:
-            n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput,
-                                     reflect_throughput, sample, depth, key, group, stratum, spawned, n_spawned,
-                                     schlick)
-        transmission = np.float64(row[columns.TRANSMISSION])
-        if transmission > 0.0:
+            n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset,
+                                     throughput, reflect_throughput, sample, depth, key, group, stratum, medium,
+                                     spawned, n_spawned, schlick)
+        # entering glass, a ray takes its medium's absorption; leaving it, none (media do not nest)
+        inside = bsdf.color(row, columns.ABSORPTION) if front else (0.0, 0.0, 0.0)
+        if rough_glass and deeper:
+            n_spawned = _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, position, offset,
+                                          throughput, alpha, sample, depth, key, group, stratum, medium, inside,
+                                          spawned, n_spawned, schlick)
+        elif transmission > 0.0:
             refract_weight = vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
                                         vector.sub((1.0, 1.0, 1.0), lobes.glass_fresnel))
             if deeper and vector.max3(refract_weight) > 0.0 and vector.max3(refract_weight) >= minimum:
                 eta = lobes.eta
                 dispersive = eta[1] != eta[0] or eta[2] != eta[0]
-                normal = shading
-                if lobes.rough and params.glossy_samples > 0:
-                    # rough glass: refract about a microfacet normal drawn from the GGX lobe
-                    normal = bsdf.sample_ggx_normal(shading, lobes.alpha,
-                                                    sampling.uniform(key, sampling.REFRACT, np.int64(0), np.int64(0)),
-                                                    sampling.uniform(key, sampling.REFRACT, np.int64(0), np.int64(1)))
-                    if vector.dot(wo, normal) <= 0.0:
-                        normal = shading
                 below = vector.madd(position, geometric, -offset)
                 # where the IOR differs per colour channel, each channel refracts on its own ray
                 for channel in range(3 if dispersive else 1):
-                    channel_weight = refract_weight
-                    if dispersive:
-                        channel_weight = (refract_weight[0] if channel == 0 else 0.0,
-                                          refract_weight[1] if channel == 1 else 0.0,
-                                          refract_weight[2] if channel == 2 else 0.0)
-                    total_internal, refracted, _ = optics.refract(wo, normal, eta[channel])
+                    channel_weight = _channel(refract_weight, channel) if dispersive else refract_weight
+                    total_internal, refracted, _ = optics.refract(wo, shading, eta[channel])
                     if total_internal or vector.max3(channel_weight) < minimum or vector.max3(channel_weight) <= 0.0:
                         continue
                     refracted = _lift_above(refracted, vector.neg(geometric))
                     branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
+                    channel_weight = _started(channel_weight, inside, refracted, geometric, offset)
                     queues.push_ray(spawned, n_spawned, below, refracted, channel_weight, channel_weight, 0.0,
-                                    sample, depth + 1,
-                                    False, 0.0, sampling.child_key(key, branch, channel),
-                                    sampling.child_key(group, branch, channel), stratum)
+                                    sample, depth + 1, False, 0.0, sampling.child_key(key, branch, channel),
+                                    sampling.child_key(group, branch, channel), stratum, inside,
+                                    queues.RAY_TRANSMISSION)
                     n_spawned += 1
         transparent = color(row, columns.TRANSPARENT)
         if vector.max3(transparent) > 0.0:
@@ -376,18 +428,18 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 # a glossy ray keeps its pdf through alpha (the emitter it then finds is weighed by the
                 # distance from the alpha surface on: a little more than its share, not all of it)
                 queues.push_ray(spawned, n_spawned, vector.madd(position, geometric, -offset), direction,
-                                through_weight,
-                                vector.mul(vector.load(rays.escape, r), transparent), np.float64(rays.sampled[r]),
+                                through_weight, vector.mul(escape, transparent), np.float64(rays.sampled[r]),
                                 sample, depth, rays.camera[r], np.float64(rays.cover[r]) * (1.0 - alpha),
                                 sampling.child_key(key, sampling.BRANCH_THROUGH, np.int64(0)),
-                                sampling.child_key(group, sampling.BRANCH_THROUGH, np.int64(0)), stratum)
+                                sampling.child_key(group, sampling.BRANCH_THROUGH, np.int64(0)), stratum, medium,
+                                rays.kind[r])
                 n_spawned += 1
     cursor[0], cursor[1], cursor[2], cursor[3] = n_shadows, n_probes, n_spawned, n_emitted
 
 
 @device
-def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, throughput, reflect_throughput,
-                 sample, depth, key, group, stratum, spawned, n_spawned, schlick):
+def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset, throughput,
+                 reflect_throughput, sample, depth, key, group, stratum, medium, spawned, n_spawned, schlick):
     """Distributed reflection over the GGX lobe: Glossy Samples rays at camera hits, one deeper down, their
     microfacet normals stratified jointly over the pixel's camera samples.
 
@@ -436,12 +488,88 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
                 ray_throughput = vector.add(vector.scale(ray_throughput, factor), bleed)
         if not params.escape_uncut:
             escape = ray_throughput
-        # count per hit x the pdf the direction was drawn with, for the emitters it finds
-        sampled = drawn / share if params.has_emitters else 0.0
+        # count per hit x the pdf the direction was drawn with, for the lights and emitters it finds
+        sampled = drawn / share
+        ray_throughput = _started(ray_throughput, medium, direction, geometric, offset)
+        escape = _started(escape, medium, direction, geometric, offset)
         queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
                         False, 0.0, sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
-                        sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum)
+                        sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
+                        queues.RAY_REFLECTION)
         n_spawned += 1
+    return n_spawned
+
+
+@device
+def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, position, offset, throughput, alpha,
+                      sample, depth, key, group, stratum, medium, inside, spawned, n_spawned, schlick):
+    """Rough glass: Glossy Samples microfacet normals at camera hits, one deeper down (drawn with density
+    D(h) cos(h), stratified jointly over the pixel's camera samples like the glossy rays), each sending a
+    reflection ray and a refraction ray (one per colour channel where the IOR differs per channel) split
+    by the dielectric Fresnel at that microfacet. Drawing h by D(h) cos(h) makes f |cos_i| / pdf =
+    F G2 |wo.h| / (cos_o cos_h) for the reflection and (1 - F) G2 |wo.h| / (cos_o cos_h) for the refraction
+    (no radiance scaling by eta^2, as Cycles); both are scaled by 1 / E, the lobe's albedo (Cycles'
+    multiscatter glass). Returns the queue's new fill count."""
+    count = params.glossy_samples if depth == 0 else 1
+    table = strata.glossy if depth == 0 else strata.glossy_deep
+    at = _strata_rows(table, group, stratum, sampling.REFRACT, params.strata)
+    share = 1.0 / count
+    a2 = lobes.alpha * lobes.alpha
+    cos_o = max(cos_o, 1e-6)
+    eta = lobes.eta
+    dispersive = eta[1] != eta[0] or eta[2] != eta[0]
+    reflection_share = np.float64(row[columns.GLASS_REFLECTION])
+    weight = vector.scale(vector.mul(throughput, lobes.glass_tint), alpha * lobes.glass_energy * share)
+    lifted = vector.madd(position, geometric, offset)
+    below = vector.madd(position, geometric, -offset)
+    minimum = params.min_contribution
+    for k in range(count):
+        u, v = _point(table, at, sampling.REFRACT, key, k)
+        normal = bsdf.sample_ggx_normal(shading, lobes.alpha, u, v)
+        cos_oh = vector.dot(wo, normal)
+        if cos_oh <= 0.0:
+            continue
+        cos_h = max(vector.dot(normal, shading), 1e-6)
+        scale = cos_oh / (cos_o * cos_h)
+        first = optics.fresnel(cos_oh, eta[0], schlick)
+        fresnel = (first, first, first)
+        if dispersive:
+            fresnel = (first, optics.fresnel(cos_oh, eta[1], schlick), optics.fresnel(cos_oh, eta[2], schlick))
+        fresnel = vector.scale(fresnel, reflection_share)
+        reflected = optics.reflect(wo, normal)
+        cos_i = vector.dot(reflected, shading)
+        if cos_i > 0.0 and vector.dot(reflected, geometric) > 0.0:
+            ray_weight = vector.scale(vector.mul(weight, fresnel),
+                                      optics.ggx_masking_shadowing(cos_i, cos_o, a2) * scale)
+            ray_weight = _started(ray_weight, medium, reflected, geometric, offset)
+            if vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum:
+                drawn = bsdf.drawn_pdf(cos_h, cos_oh, a2)
+                queues.push_ray(spawned, n_spawned, lifted, reflected, ray_weight, ray_weight,
+                                drawn / share, sample, depth + 1, False, 0.0,
+                                sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
+                                sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
+                        queues.RAY_REFLECTION)
+                n_spawned += 1
+        for channel in range(3 if dispersive else 1):
+            total_internal, refracted, _ = optics.refract(wo, normal, eta[channel])
+            if total_internal:
+                continue
+            cos_t = -vector.dot(refracted, shading)
+            if cos_t <= 0.0 or vector.dot(refracted, geometric) >= 0.0:
+                continue
+            passed = vector.sub((1.0, 1.0, 1.0), fresnel)
+            ray_weight = vector.scale(vector.mul(weight, passed), optics.ggx_masking_shadowing(cos_t, cos_o, a2) * scale)
+            if dispersive:
+                ray_weight = _channel(ray_weight, channel)
+            ray_weight = _started(ray_weight, inside, refracted, geometric, offset)
+            if vector.max3(ray_weight) <= 0.0 or vector.max3(ray_weight) < minimum:
+                continue
+            branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
+            index = np.int64(k * 3 + channel)
+            queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, 0.0, sample, depth + 1,
+                            False, 0.0, sampling.child_key(key, branch, index), sampling.child_key(group, branch, index),
+                            stratum, inside, queues.RAY_TRANSMISSION)
+            n_spawned += 1
     return n_spawned
 
 
@@ -458,6 +586,44 @@ def escaped(world, rays, rows, film, coverage, film_transparent):
                 continue
             coverage[sample] += rays.cover[r]
         _add(film, sample, light)
+
+
+@kernel
+def lamps_in_view(lights, params, rays, triangle, t, film, coverage):
+    """Rays that meet a light with a size before the surface they hit (or the sun, escaping), where the light's
+    Ray Visibility lets their kind of ray see it: the light's radiance (x their escape weight) goes to the
+    film and the ray ends there (triangle set to -2). A glossy ray's share is the balance heuristic against
+    the shadow rays of the hit it left (which drew the light with light_pdf, Light Samples^2 of them); a
+    sharp reflection's or refraction's is all (no shadow ray sees a light through a mirror or glass)."""
+    per_light = params.light_samples * params.light_samples
+    sampled_lights = per_light * params.strata > 1
+    for r in range(len(triangle)):
+        kind = rays.kind[r]
+        bit = VISIBLE_CAMERA if kind == queues.RAY_CAMERA else (
+            VISIBLE_GLOSSY if kind == queues.RAY_REFLECTION else VISIBLE_TRANSMISSION)
+        tmax = np.float64(t[r]) if triangle[r] >= 0 else np.inf
+        origin, direction = vector.load(rays.origin, r), vector.load(rays.direction, r)
+        nearest, found, radiance = tmax, -1, (0.0, 0.0, 0.0)
+        for light in range(len(lights.kind)):
+            if not lights.visibility[light] & bit:
+                continue
+            met, distance, seen = meet_light(lights, light, origin, direction, tmax)
+            if met and distance <= nearest:
+                nearest, found, radiance = distance, light, seen
+        if found < 0:
+            continue
+        drawn = np.float64(rays.sampled[r])
+        if drawn > 0.0:
+            # the hit this glossy ray left drew the light by its shadow rays as well (as a point, without a
+            # density to weigh against, where it drew only its centre: then those took all of it)
+            weight = _glossy_share(params, drawn, per_light * light_pdf(lights, found, origin, direction, nearest)) \
+                if sampled_lights else 0.0
+            radiance = vector.scale(radiance, weight)
+        sample = np.int64(rays.sample[r])
+        if rays.camera[r]:
+            coverage[sample] += rays.cover[r]
+        _add(film, sample, vector.mul(radiance, vector.load(rays.escape, r)))
+        triangle[r] = -2
 
 
 @kernel

@@ -22,6 +22,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "out" / "test-artifacts"
 sys.path.insert(0, str(REPO / "scripts" / "compare"))
 import engines  # noqa: E402
+import blender_versions  # noqa: E402
 
 OFFSET = 200.0          # added to every baked value: Cycles clamps negative emission to 0
 SHIFT = 0.003           # pixels: how far from the centre Whitted also evaluates (Cycles' sample is 0.001 off)
@@ -269,11 +270,11 @@ VECTOR_OPERATIONS = ["ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MULTIPLY_ADD", "C
 
 @pytest.mark.parametrize("operation", VECTOR_OPERATIONS)
 def test_vector_math(bake, operation):
+    if operation in ("POWER", "SIGN") and not blender_versions.VECTOR_MATH_POWER_SIGN:
+        pytest.skip(f"Vector Math {operation} is not in Blender 4.2")
     _, _, tree = bake.scene()
     a, b, c, u, v = varying_inputs(tree)
     node = new(tree, "ShaderNodeVectorMath", operation=operation)
-    if operation not in bpy.types.ShaderNodeVectorMath.bl_rna.properties["operation"].enum_items.keys():
-        pytest.skip(f"this Blender has no Vector Math {operation}")
     tree.links.new(combine(tree, a, b, 0.5), node.inputs[0])
     tree.links.new(combine(tree, v, 0.7, c), node.inputs[1])
     node.inputs[2].default_value = (0.2, -0.4, 0.9)
@@ -696,8 +697,10 @@ def test_bump(bake, case):
     cycles, whitted, hit, reports = bake.run(f"bump-{case}", tree, node.outputs["Normal"])
     assert reports == []
     # Cycles offsets along the pixel's ray differentials, Whitted along a tangent frame of the same size: the
-    # same gradient of the bilinear height, but for where a finite difference crosses a texel's edge
-    check(f"bump-{case}", cycles, whitted, hit, absolute=2e-2, relative=0, outliers=0.05)
+    # same gradient of the bilinear height, but for where a finite difference crosses a texel's edge. Blender
+    # 4.2's Bump steps a whole pixel (4.3+: a tenth, its Filter Width), crossing texel edges about 4x as often.
+    outliers = 0.05 if blender_versions.BUMP_FILTER_WIDTH else 0.25
+    check(f"bump-{case}", cycles, whitted, hit, absolute=2e-2, relative=0, outliers=outliers)
 
 
 @pytest.mark.parametrize("case", ["mix_shader", "add_shader", "principled_emission"])
