@@ -12,7 +12,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="Max Depth",
         description="How many mirror reflections and glass refractions a ray may follow "
                     "(0 = direct light only, no reflections or refractions)",
-        default=8, min=0, max=64)
+        default=64, min=0, max=256)
     min_contribution: FloatProperty(
         name="Min Contribution",
         description="Stop following a reflected or refracted ray once it can change the pixel by less than "

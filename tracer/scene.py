@@ -661,7 +661,8 @@ class World:
 class Settings:
     """Render settings; the add-on fills them from scene.whitted, the command line from flags."""
     samples: int = 4                # N: N x N stratified samples per pixel
-    max_depth: int = 8              # reflection/refraction recursion limit (0 = no secondary rays)
+    max_depth: int = 64             # reflection/refraction recursion limit (0 = no secondary rays); 64 converges
+    #                                 in TIR-heavy glass (tests/tracer/test_depth.py)
     min_contribution: float = 0.001  # stop a ray once its throughput falls below this
     fresnel: str = "EXACT"          # EXACT (Cycles) or SCHLICK
     shadows: bool = True
