@@ -11,19 +11,24 @@ import OpenEXR
 
 import blender_env
 
+# How many bounces the references follow: twice Whitted's default Max Depth (64), so that they are converged in
+# depth (on every glass tested, doubling Whitted's depth from 64 changes no pixel) and a Whitted render that
+# stopped short would show it; chains end by themselves long before, so the extra depth costs Cycles little.
+REFERENCE_DEPTH = 128
+
 # The Cycles settings that compute exactly Whitted's light paths (../../../shared/FACTS.md): no caustics,
-# no diffuse bounces, enough specular bounces for Whitted's default Max Depth 8, no clamping, no denoising,
-# no adaptive sampling (a fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
+# no diffuse bounces, REFERENCE_DEPTH specular bounces, no clamping, no denoising, no adaptive sampling (a
+# fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
 WHITTED_PATHS = {
     "device": "CPU",
     "use_adaptive_sampling": False,
     "use_denoising": False,
     "caustics_reflective": False,
     "caustics_refractive": False,
-    "max_bounces": 8,
+    "max_bounces": REFERENCE_DEPTH,
     "diffuse_bounces": 0,
-    "glossy_bounces": 8,
-    "transmission_bounces": 8,
+    "glossy_bounces": REFERENCE_DEPTH,
+    "transmission_bounces": REFERENCE_DEPTH,
     "transparent_max_bounces": 16,
     "volume_bounces": 0,
     "sample_clamp_direct": 0.0,

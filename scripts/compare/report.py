@@ -56,10 +56,10 @@ def _limit_row(result):
 
 LIMITS_TEXT = (
     "Whitted follows one sharp specular ray per reflection and refraction and lights diffuse surfaces only "
-    "directly, so three things Cycles renders cannot appear in it: caustics (light focused through glass onto "
-    "the floor; Whitted's glass casts a plain shadow there), diffuse interreflection (the red wall does not "
-    "tint the white floor, and shadowed areas get no bounced light), and rough transmission beyond the sampled "
-    "GGX lobe (Whitted's rough glass is sharp or only approximately blurred). The scene below is rendered by "
+    "directly, so two things Cycles renders cannot appear in it: caustics (light focused through glass onto "
+    "the floor; Whitted's glass casts a plain shadow there) and diffuse interreflection (the red wall does not "
+    "tint the white floor, and shadowed areas get no bounced light; behind the rough glass pane the wall lacks "
+    "the bounced light too, though the pane itself is rough glass as Cycles renders it). The scene below is rendered by "
     "Whitted at its defaults and by Cycles with its own default light paths (caustics on, 4 diffuse bounces, "
     "clamping as Cycles sets it), 2048 samples; it does not count towards the target.")
 
@@ -82,8 +82,9 @@ def write_markdown(path, parity, limits, settings, total_seconds):
         "# Whitted vs Cycles",
         "",
         f"{settings['width']} x {settings['height']} pixels. Reference: Cycles {settings['samples']} samples "
-        f"(seed 0) set to Whitted's light paths: caustics off, 0 diffuse bounces, 8 glossy / transmission "
-        "bounces, no clamping, no denoising, no adaptive sampling, Blackman-Harris 1.5 px. "
+        f"(seed 0) set to Whitted's light paths: caustics off, 0 diffuse bounces, {settings['reference_depth']} "
+        "glossy / transmission bounces (twice Whitted's default Max Depth: converged in depth), no clamping, no "
+        "denoising, no adaptive sampling, Blackman-Harris 1.5 px. "
         f"Cycles {settings['low_samples']} samples uses seed 1, so its noise is independent of the reference's. "
         + ("Whitted renders at its default settings." if not settings.get("whitted") else
          "Whitted renders at its defaults except " + ", ".join(f"{k} = {v}" for k, v in settings["whitted"].items())

@@ -3,11 +3,13 @@ and write out/compare/ (a strip per scene, report.md, index.html, results.json).
 
     .venv/bin/python scripts/compare/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out/compare
 
-Cycles renders are cached under <out>/cache/, keyed by a hash of the scene-building and engine-setting code
-(scenes.py, engines.py) and the render settings, so a second run only renders Whitted.
+Cycles renders are cached under <out>/cache/, keyed by a hash of the code that builds that scene (scenes.py's
+shared helpers and the scene's own builder), of engines.py and of the render settings, so a second run only
+renders Whitted, and a new scene renders only its own references.
 """
 import argparse
 import hashlib
+import inspect
 import json
 import pathlib
 import shutil
@@ -40,6 +42,8 @@ def main():
     out = pathlib.Path(arguments.out).resolve()
     settings = {"width": arguments.width, "height": arguments.height, "samples": arguments.samples,
                 "low_samples": arguments.low_samples, "whitted": overrides}
+    import engines
+    settings["reference_depth"] = engines.REFERENCE_DEPTH
     started = time.perf_counter()
     with blender_env.installed(arguments.zip) as bpy:
         import scenes
@@ -66,12 +70,24 @@ def main():
           f"see {out / 'index.html'} and {out / 'report.md'}")
 
 
+def scene_code(name):
+    """The code that builds scene `name`: scenes.py's shared part (materials, textures, objects: everything
+    above its scene builders) and that scene's builder. Adding or editing another scene keeps this one's key."""
+    import scenes
+    source = (HERE / "scenes.py").read_text()
+    shared = source[:source.index(SCENES_MARKER)]
+    return shared + inspect.getsource(scenes.ALL[name])
+
+
+SCENES_MARKER = "# -- the scenes --"
+
+
 def cache_key(name, settings, samples, seed, paths):
     """A hash of the code that builds the scene and sets Cycles up, and of everything the render depends on."""
     import bpy
     digest = hashlib.sha256()
-    for module in ("scenes.py", "engines.py"):
-        digest.update((HERE / module).read_bytes())
+    digest.update(scene_code(name).encode())
+    digest.update((HERE / "engines.py").read_bytes())
     digest.update(json.dumps([name, settings["width"], settings["height"], samples, seed, paths,
                               bpy.app.version_string], sort_keys=True).encode())
     return digest.hexdigest()[:16]
@@ -115,8 +131,9 @@ def compare_scene(bpy, name, out, settings):
         low_path, seconds_low, low_cached = cycles_render(
             bpy, scene, name, out, settings, settings["low_samples"], 1, paths)
         low = engines.read_exr(low_path)
+        flip_low, low_heatmap = metrics.flip(reference, low)
         result.update(seconds_low=seconds_low, low_cached=low_cached,
-                      flip_low=metrics.flip(reference, low)[0], psnr_low=metrics.psnr(reference, low))
+                      flip_low=flip_low, psnr_low=metrics.psnr(reference, low))
 
     engines.use_whitted(scene)
     for key, value in settings["whitted"].items():
@@ -131,12 +148,14 @@ def compare_scene(bpy, name, out, settings):
     result["passed"] = bool(parity and result["flip_whitted"] <= result["flip_low"])
     reference_label = f"Cycles {settings['samples']}" + ("" if parity else " (full GI)")
     strip = folder / "strip.png"
-    report.write_strip([whitted, reference, (heatmap, True)],
-                       [f"Whitted ({result['seconds_whitted']:.1f} s)",
-                        f"{reference_label} ({seconds_reference:.0f} s)",
-                        f"FLIP {flip_whitted:.4f}" + (f" (Cycles {settings['low_samples']}: {result['flip_low']:.4f})"
-                                                      if parity else "")],
-                       strip)
+    panels = [whitted, reference, (heatmap, True)]
+    labels = [f"Whitted ({result['seconds_whitted']:.1f} s)", f"{reference_label} ({seconds_reference:.0f} s)",
+              f"FLIP map, Whitted: {flip_whitted:.4f}"]
+    if parity:
+        # the same map for the render Whitted must beat, so the reader sees where each one's error lies
+        panels.append((low_heatmap, True))
+        labels.append(f"FLIP map, Cycles {settings['low_samples']}: {result['flip_low']:.4f}")
+    report.write_strip(panels, labels, strip)
     result["strip"] = strip.relative_to(out).as_posix()
     print(f"compare: {name}: FLIP {flip_whitted:.4f}, {strip}", flush=True)
     return result

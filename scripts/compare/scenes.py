@@ -6,7 +6,8 @@
 PARITY lists the scenes that count towards the target (Whitted computes the same light paths as Cycles set to
 them); LIMITS the scenes that show what Whitted cannot do. Textures (an HDRI, a floor image) are made here
 from formulas and written under `assets`, so nothing is downloaded. Lights have radius 0 / angle 0 (hard
-shadows, delta lights) except the area light, whose size is part of what is compared.
+shadows, delta lights) unless a scene gives them a size: then their soft shadows, and their images in mirrors
+and glass, are part of what is compared.
 """
 import math
 
@@ -38,6 +39,18 @@ def glass(name="Glass", color=(1, 1, 1), ior=1.5, roughness=0.0):
         node.inputs["Roughness"].default_value = roughness
         return node
     return _material(name, nodes_)
+
+
+def absorbing_glass(name, color, density, ior=1.5):
+    """Clear Glass BSDF on the Surface and a Volume Absorption (color, density) on the Volume output: glass
+    tinted by its thickness."""
+    material = glass(name, ior=ior)
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    volume = nodes.new("ShaderNodeVolumeAbsorption")
+    volume.inputs["Color"].default_value = (*color, 1)
+    volume.inputs["Density"].default_value = density
+    links.new(volume.outputs[0], nodes["Material Output"].inputs["Volume"])
+    return material
 
 
 def metal(name, color, roughness=0.0):
@@ -148,9 +161,13 @@ def floor_texture(path, size=256):
 # -- objects -----------------------------------------------------------------------------------------
 
 def _active(name, material=None, smooth=False):
+    """The object just added, named, with material; smooth True shades every face smooth, "angle" only across
+    edges under 30 degrees (Shade Auto Smooth's default: flat caps stay flat)."""
     obj = bpy.context.active_object
     obj.name = name
-    if smooth:
+    if smooth == "angle":
+        bpy.ops.object.shade_smooth_by_angle()
+    elif smooth:
         bpy.ops.object.shade_smooth()
     if material is not None:
         obj.data.materials.append(material)
@@ -346,9 +363,119 @@ def limits_caustics_bleeding_rough(width, height, assets):
     return scene
 
 
+def bumpy_glass_blob_hdri(width, height, assets):
+    """A bumpy glass blob (an ico sphere of 81,920 triangles under a Displace modifier with a Clouds texture,
+    IOR 1.6) on a checkerboard in the procedural HDRI: total internal reflection keeps many rays inside for
+    more than 8 bounces."""
+    scene = _new_scene(width, height)
+    floor(checker(scale=12.0, light=(0.75, 0.7, 0.6), dark=(0.1, 0.12, 0.15)), size=16.0)
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=6, radius=1.0, location=(0.2, 0.3, 1.25))
+    blob = _active("Bumpy Glass", glass("Dense Glass", ior=1.6), smooth=True)
+    texture = bpy.data.textures.new("Bumps", "CLOUDS")
+    texture.noise_scale = 0.45
+    texture.noise_depth = 1
+    displace = blob.modifiers.new("Displace", "DISPLACE")
+    displace.texture = texture
+    displace.strength = 0.45
+    displace.mid_level = 0.5
+    world_image(scene, sky_hdri(assets / "sky.exr"), strength=0.8)
+    camera(scene, (-2.5, -5.5, 2.6), (0.2, 0.3, 1.0), lens=45.0)
+    return scene
+
+
+def thin_glassware_area_spot(width, height, assets):
+    """Thin-walled glassware: a bowl (a half sphere under a Solidify modifier, walls 3 cm thick), an upright
+    glass torus and a tall tube (an open cylinder with Solidify) on a white table under a square area light and a
+    soft spot light (radius 0.1, blend 0.3), a dark blue world. The glass stands 1 cm above the table: faces
+    that coincide with the table's are drawn either way by either engine."""
+    scene = _new_scene(width, height)
+    floor(diffuse("Table", (0.75, 0.75, 0.72)), size=12.0)
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=96, ring_count=48, radius=0.8, location=(-1.2, 0.2, 0.8))
+    bowl = _active("Glass Bowl", glass("Bowl Glass", ior=1.5), smooth=True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="DESELECT")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for vertex in bowl.data.vertices:
+        vertex.select = vertex.co.z > 1e-4           # the upper half goes: a bowl
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.delete(type="VERT")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    solidify = bowl.modifiers.new("Solidify", "SOLIDIFY")
+    solidify.thickness = 0.03
+    solidify.offset = -1.0
+    bpy.ops.mesh.primitive_torus_add(major_radius=0.55, minor_radius=0.12, major_segments=96, minor_segments=32,
+                                     location=(0.4, 0.6, 0.67), rotation=(math.radians(90), 0, math.radians(25)))
+    _active("Glass Ring", glass("Ring Glass", color=(0.95, 0.9, 0.8), ior=1.52), smooth=True)
+    bpy.ops.mesh.primitive_cylinder_add(vertices=96, radius=0.35, depth=1.6, location=(1.5, -0.3, 0.81),
+                                        end_fill_type="NOTHING")
+    tube = _active("Glass Tube", glass("Tube Glass", color=(0.85, 0.95, 0.9), ior=1.47), smooth="angle")
+    tube_solidify = tube.modifiers.new("Solidify", "SOLIDIFY")
+    tube_solidify.thickness = 0.025
+    tube_solidify.offset = -1.0
+    light(scene, "AREA", (-1.0, -2.0, 3.5), 180.0, target=(0, 0, 0.5), shape="SQUARE", size=1.2)
+    light(scene, "SPOT", (3.0, -2.0, 3.0), 450.0, color=(1.0, 0.85, 0.7), target=(0.5, 0.2, 0.5),
+          spot_size=math.radians(45), spot_blend=0.3, shadow_soft_size=0.1)
+    world_color(scene, (0.04, 0.06, 0.1))
+    camera(scene, (0.3, -5.5, 2.3), (0.1, 0.1, 0.6), lens=42.0)
+    return scene
+
+
+def glass_cylinder_mirror_sized_lights(width, height, assets):
+    """Lights with a size seen in sharp glass and a mirror: a glass cylinder and a chrome sphere beside a tall
+    0.4 x 1.6 m rectangular area light (its image on the cylinder's front and, inverted, on its inner back), a point light of radius 0.25 (visible to reflection rays, hidden from refraction
+    rays by its Ray Visibility) and a sun 4 degrees across, on a dark floor (the cylinder 1 cm above it)."""
+    scene = _new_scene(width, height)
+    floor(diffuse("Slate", (0.12, 0.12, 0.13)), size=14.0)
+    bpy.ops.mesh.primitive_cylinder_add(vertices=128, radius=0.6, depth=1.8, location=(-0.8, 0.2, 0.91))
+    _active("Glass Cylinder", glass("Cylinder Glass", ior=1.5), smooth="angle")
+    uv_sphere("Chrome Ball", (1.1, -0.2, 0.7), 0.7, metal("Mirror", (0.95, 0.95, 0.95)))
+    light(scene, "AREA", (-2.4, -2.2, 1.2), 300.0, target=(-0.8, 0.2, 0.9), shape="RECTANGLE", size=0.4,
+          size_y=1.6)
+    point = light(scene, "POINT", (2.5, -2.5, 2.8), 500.0, color=(1.0, 0.8, 0.6), shadow_soft_size=0.25)
+    point.visible_transmission = False
+    light(scene, "SUN", (0, 0, 10), 1.5, color=(0.9, 0.95, 1.0), target=(-1.0, -3.0, -2.0),
+          angle=math.radians(4.0))
+    world_color(scene, (0.03, 0.03, 0.04))
+    camera(scene, (0.4, -6.0, 1.6), (0.1, 0, 0.8), lens=45.0)
+    return scene
+
+
+def far_checker_mirror_spheres(width, height, assets):
+    """Edges: a checkerboard of 1 m squares receding 150 m to the horizon under a sun, and mirror and gold
+    spheres of three sizes at 4, 9 and 22 m whose silhouettes cross the bright sky and the checks."""
+    scene = _new_scene(width, height)
+    floor(checker("Far Checker", scale=150.0, light=(0.85, 0.85, 0.85), dark=(0.04, 0.04, 0.04)), size=300.0)
+    uv_sphere("Near Mirror", (-1.4, 4.0, 0.6), 0.6, metal("Near Chrome", (0.9, 0.9, 0.9)))
+    uv_sphere("Gold Ball", (1.8, 9.0, 1.2), 1.2, metal("Gold", (1.0, 0.77, 0.34)))
+    uv_sphere("Far Mirror", (-4.0, 22.0, 2.5), 2.5, metal("Far Chrome", (0.9, 0.9, 0.9)))
+    light(scene, "SUN", (0, 0, 10), 3.0, target=(1.0, 2.5, -1.5))
+    world_color(scene, (0.45, 0.6, 0.9))
+    camera(scene, (0, -1.0, 1.1), (0, 10.0, 0.9), lens=32.0)
+    return scene
+
+
+def rough_and_tinted_glass_hdri(width, height, assets):
+    """Glass that is not clear: a rough glass sphere (roughness 0.15), a cube of absorbing glass (Volume
+    Absorption, blue-green, density 1.2) and a glass cylinder tinted by its Glass BSDF colour, on a grey floor in
+    the procedural HDRI, with a spot light of blend 0.5 (the glass 1 cm above the floor)."""
+    scene = _new_scene(width, height)
+    floor(diffuse("Grey", (0.45, 0.45, 0.45)), size=14.0)
+    uv_sphere("Rough Glass Ball", (-1.5, 0.4, 0.75), 0.75, glass("Frosted", roughness=0.15))
+    bpy.ops.mesh.primitive_cube_add(size=1.1, location=(0.3, 0.9, 0.56), rotation=(0, 0, math.radians(35)))
+    _active("Tinted Block", absorbing_glass("Absorbing Glass", (0.25, 0.7, 0.85), 1.2))
+    bpy.ops.mesh.primitive_cylinder_add(vertices=96, radius=0.4, depth=1.2, location=(1.7, -0.3, 0.61))
+    _active("Amber Cylinder", glass("Amber", color=(1.0, 0.65, 0.25), ior=1.5), smooth="angle")
+    world_image(scene, sky_hdri(assets / "sky.exr"), strength=0.7)
+    light(scene, "SPOT", (-2.5, -3.0, 4.0), 800.0, target=(0, 0.3, 0.3), spot_size=math.radians(40),
+          spot_blend=0.5)
+    camera(scene, (0.6, -5.5, 2.2), (0.1, 0.3, 0.6), lens=40.0)
+    return scene
+
+
 PARITY = {builder.__name__: builder for builder in (
     glass_sphere_checker, glass_monkey_hdri, metal_glass_sun_point, glass_instances_ortho,
-    textured_floor_spot_area, dense_glass_mesh)}
+    textured_floor_spot_area, dense_glass_mesh, bumpy_glass_blob_hdri, thin_glassware_area_spot,
+    glass_cylinder_mirror_sized_lights, far_checker_mirror_spheres, rough_and_tinted_glass_hdri)}
 LIMITS = {builder.__name__: builder for builder in (limits_caustics_bleeding_rough,)}
 ALL = {**PARITY, **LIMITS}
 

@@ -215,3 +215,41 @@ def test_light_exposure_and_temperature_light_as_in_cycles(whitted, tmp_path):
         means[name] = engines.read_exr(tmp_path / f"{name}.exr")[..., :3].mean(axis=(0, 1))
     np.testing.assert_allclose(means["whitted"], means["cycles"], rtol=0.005)
     assert means["cycles"][0] > 5 * means["cycles"][2]      # 3000 K: orange
+
+
+# -- lights with a size seen in sharp glass and mirrors -------------------------------------------------
+
+def test_lights_with_a_size_appear_in_glass_and_mirror_where_and_as_bright_as_in_cycles(whitted, tmp_path):
+    # make compare's glass cylinder and chrome ball beside a tall rectangular area light, with a point light of
+    # radius 0.25 (hidden from refraction rays by its Ray Visibility) and a sun 4 degrees across, at 160 x 90.
+    # The lights' images are the pixels far brighter than anything lit (linear luminance > 2; 99 % of the
+    # frame is below 0.9). Before lamps were seen by reflection and refraction rays Whitted had none of them.
+    # Measured against Cycles 1024: 99 bright pixels in Whitted, 105 in Cycles, overlap (intersection over
+    # union) 0.81 (the rest are edge pixels at this size); their light 0.983 of Cycles' (the cylinder's
+    # 293 / 290, the ball's 1520 / 1553); the rest of the frame 0.995.
+    import bpy
+    import engines
+    import scenes
+
+    scene = scenes.build("glass_cylinder_mirror_sized_lights", 160, 90, tmp_path / "assets")
+    engines.use_cycles(scene, 1024)
+    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
+    engines.use_whitted(scene)
+    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
+    reference, image = (engines.read_exr(tmp_path / f"{name}.exr") for name in ("cycles", "whitted"))
+
+    def luminance(rgb):
+        return rgb @ np.array([0.2126, 0.7152, 0.0722])
+
+    bright_reference, bright = luminance(reference) > 2.0, luminance(image) > 2.0
+    either = bright_reference | bright
+    overlap = (bright_reference & bright).sum() / either.sum()
+    light_ratio = luminance(image)[either].sum() / luminance(reference)[either].sum()
+    rest = ~either
+    rest_ratio = luminance(image)[rest].mean() / luminance(reference)[rest].mean()
+    print(f"bright pixels: {bright_reference.sum()} in Cycles, {bright.sum()} in Whitted, overlap {overlap:.3f}; "
+          f"their light Whitted / Cycles {light_ratio:.4f}; the rest of the frame {rest_ratio:.4f}")
+    assert bright_reference.sum() > 50
+    assert overlap > 0.7
+    assert light_ratio == pytest.approx(1.0, abs=0.05)
+    assert rest_ratio == pytest.approx(1.0, abs=0.015)
