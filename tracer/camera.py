@@ -108,12 +108,21 @@ def primary_ray(camera, px, py, lens_u, lens_v):
 def film_sample(camera, x, y, stratum, samples, salt):
     """Film position (px, py) and keys (key, group) of stratified sample `stratum` of samples x samples in
     pixel (x, y): keys (and so jitter) depend only on the pixel's place in the frame, the sample and salt,
-    not on tiles or threads; group is shared by the pixel's samples."""
+    not on tiles or threads; group is shared by the pixel's samples.
+
+    Multi-jittered (Chiu, Shirley and Wang): sample (column i, row j) lies in cell (i, j) of the N x N grid
+    and, within it, in sub-column p(j) and sub-row q(i) of N, p and q permutations drawn per pixel (the same
+    for every column and row: "correlated"). So the N^2 samples also fall one in each of N^2 columns and one
+    in each of N^2 rows: an edge or a texture that varies along one axis (a checkerboard receding to the
+    horizon, a near-horizontal silhouette) is sampled at N^2 levels instead of the grid's N."""
     pixel_id = np.uint32(y * camera.width + x)
     key = np.uint32(sampling.hash3(pixel_id, stratum, salt))
     group = np.uint32(sampling.hash3(pixel_id, salt, np.int64(0x5EED)))
-    sx = (stratum % samples + sampling.uniform(key, sampling.FILM_X, np.int64(0), np.int64(0))) / samples
-    sy = (stratum // samples + sampling.uniform(key, sampling.FILM_Y, np.int64(0), np.int64(0))) / samples
+    column, row = stratum % samples, stratum // samples
+    sub_column = sampling.permute(row, samples, sampling.draw(group, sampling.FILM_X, np.int64(0), np.int64(1)))
+    sub_row = sampling.permute(column, samples, sampling.draw(group, sampling.FILM_Y, np.int64(0), np.int64(1)))
+    sx = (column + (sub_column + sampling.uniform(key, sampling.FILM_X, np.int64(0), np.int64(0))) / samples) / samples
+    sy = (row + (sub_row + sampling.uniform(key, sampling.FILM_Y, np.int64(0), np.int64(0))) / samples) / samples
     px = x + 0.5 + filter_offset1(camera.filter, sx)
     py = y + 0.5 + filter_offset1(camera.filter, sy)
     return px, py, key, group

@@ -67,6 +67,34 @@ def uniform(key, purpose, index, dimension):
 
 
 @device
+def permute(index, count, seed):
+    """Element `index` of a permutation of 0 .. count - 1 drawn by `seed` (a 32-bit hash): a bijection on the
+    smallest power-of-two range holding count (xor, odd multiplications, xor-shifts, all invertible modulo
+    2^bits), applied again while the value falls outside the range, which ends back inside it (cycle
+    walking). int64."""
+    count = np.int64(count)
+    if count <= 1:
+        return np.int64(0)
+    bits = np.int64(1)
+    while (np.int64(1) << bits) < count:
+        bits += 1
+    mask = np.uint64((1 << bits) - 1)
+    seed = np.uint64(seed)
+    odd1, odd2 = (seed >> np.uint64(8)) | np.uint64(1), (seed >> np.uint64(20)) | np.uint64(1)
+    shift = np.uint64(max(bits // 2, 1))
+    value = np.uint64(index)
+    while True:
+        value = (value ^ seed) & mask
+        value = (value * odd1) & mask
+        value ^= value >> shift
+        value = (value * odd2) & mask
+        value ^= value >> shift
+        value = (value + (seed >> np.uint64(12))) & mask
+        if value < np.uint64(count):
+            return np.int64(value)
+
+
+@device
 def child_key(key, branch, index):
     """The key of child `index` along `branch` of a ray with `key` (uint32)."""
     return np.uint32(hash3(key, branch, index))

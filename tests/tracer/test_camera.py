@@ -91,6 +91,23 @@ def test_stratified_samples_cover_each_pixel():
         assert sorted(cell[pixel == p]) == list(range(16))
 
 
+def test_samples_are_multi_jittered_one_in_each_of_n_squared_columns_and_rows():
+    # Multi-jittered: beyond one sample per cell of the 4 x 4 grid, the 16 samples of a pixel fall one in each
+    # of 16 columns and one in each of 16 rows (quantiles of the filter along each axis), and the pattern
+    # differs from pixel to pixel (permutations drawn per pixel).
+    samples = 4
+    px, py, pixel, keys, groups = pixel_samples(10, 20, 8, 8, samples, 1.5, 100)
+    fine = filter_offset(np.arange(samples**2 + 1) / samples**2, 1.5)
+    column = np.clip(np.digitize(px - (10 + pixel % 8 + 0.5), fine) - 1, 0, samples**2 - 1)
+    row = np.clip(np.digitize(py - (20 + pixel // 8 + 0.5), fine) - 1, 0, samples**2 - 1)
+    patterns = set()
+    for p in range(64):
+        assert sorted(column[pixel == p]) == list(range(samples**2))
+        assert sorted(row[pixel == p]) == list(range(samples**2))
+        patterns.add(tuple(column[pixel == p] % samples))
+    assert len(patterns) > 8
+
+
 def test_depth_of_field_blurs_by_the_thin_lens_circle_of_confusion():
     """A bright half-plane x < 0 at depth d, focus at f, aperture R: each pixel sees the half-plane
     through a disk of radius r = R (d - f) / f around its central ray, so it gets the part of that

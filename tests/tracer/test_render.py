@@ -584,7 +584,9 @@ def test_glass_standing_on_a_floor_shows_the_floor_through_its_bottom():
     images = [render(Scene(merge(*parts), materials, camera, lights, World(color=(1, 1, 1))),
                      settings(samples=2, adaptive_threshold=0)).combined[:, :, :3] for parts in ((floor, cube), (cube, floor))]
     np.testing.assert_allclose(images[1], images[0], atol=1e-4)
-    assert images[1].mean() == pytest.approx(0.737, abs=0.01)
+    # 2 x 2 samples on 16 x 16 pixels: the mean moves with the sample pattern (0.737 jittered, 0.750
+    # multi-jittered), far from the 1.20 of the bug
+    assert images[1].mean() == pytest.approx(0.745, abs=0.015)
     assert images[1][6:10, 6:10].mean() < 0.5
 
 

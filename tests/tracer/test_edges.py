@@ -1,0 +1,41 @@
+"""Edges converge: a pixel the edge of a bright shape crosses gets the share of the filtered pixel that the
+shape covers, as a converged render does, without noise or stair-steps."""
+import numpy as np
+import pytest
+
+from tracer import Materials, Scene, Settings, World, material_row, render
+from tracer.scene import ORTHOGRAPHIC
+from tracer.shapes import look_at, merge
+
+
+def half_plane_scene(angle_degrees, pixels=48):
+    """An emitting half plane (y above a line through the centre at angle_degrees to the x axis) on black,
+    seen straight down by an orthographic camera, one pixel per unit."""
+    angle = np.radians(angle_degrees)
+    along, across = np.array([np.cos(angle), np.sin(angle), 0.0]), np.array([-np.sin(angle), np.cos(angle), 0.0])
+    corners = np.array([-100 * along, 100 * along, 100 * along + 100 * across, -100 * along + 100 * across])
+    mesh = merge((corners, np.array([[0, 1, 2], [0, 2, 3]]), np.tile([0.0, 0.0, 1.0], (2, 3, 1)), 0))
+    materials = Materials.make([material_row(diffuse_color=(0, 0, 0), emission=(1, 1, 1))])
+    camera = look_at((0.3, 0.2, 10), (0.3, 0.2, 0), up=(0, 1, 0), projection=ORTHOGRAPHIC, ortho_scale=pixels,
+                     width=pixels, height=pixels, clip_start=0.1, clip_end=100)
+    return Scene(mesh, materials, camera, world=World(color=(0, 0, 0)))
+
+
+@pytest.mark.parametrize("angle", [2.0, 5.0, 30.0, 85.0, 88.0])
+def test_an_edge_is_sampled_at_n_squared_levels(angle, save_images):
+    # 4 x 4 camera samples, no adaptive supersampling, against 32 x 32. An edge nearly along a pixel axis
+    # varies along one axis only: jittered samples meet it at 4 levels per pixel, multi-jittered ones at 16.
+    # Measured on the edge's pixels, mean error (largest): jittered 2 degrees 0.0384 (0.156), 30 degrees
+    # 0.0394 (0.133), 88 degrees 0.0419 (0.164); multi-jittered 2: 0.0230 (0.072), 5: 0.0248 (0.093),
+    # 30: 0.0320 (0.094), 85: 0.0258 (0.096), 88: 0.0242 (0.067).
+    scene = half_plane_scene(angle)
+    image = render(scene, Settings(samples=4, adaptive_threshold=0)).combined[..., 0]
+    reference = render(scene, Settings(samples=32, adaptive_threshold=0)).combined[..., 0]
+    save_images(image=image, reference=reference)
+    edge = (reference > 0.01) & (reference < 0.99)
+    error = np.abs(image - reference)[edge].mean()
+    print(f"{angle} degrees: {edge.sum()} edge pixels, mean error {error:.5f}, largest {np.abs(image - reference).max():.4f}")
+    largest = np.abs(image - reference).max()
+    assert largest < 0.11
+    if min(angle, 90 - angle) <= 5:
+        assert error < 0.030
