@@ -131,10 +131,12 @@ def _lobe_tables(materials, schlick):
 class _Context:
     """Everything tiles share, computed once per render."""
 
-    def __init__(self, scene, settings):
+    def __init__(self, scene, settings, accel=None):
         self.scene = scene
         self.settings = settings
-        self.accel = Accelerator(scene.mesh)
+        # accel: an Accelerator (or one with its interface) already built over scene.mesh (tracer.session)
+        self.accel = Accelerator(scene.mesh) if accel is None else accel
+        self.salt = 0
         mesh, materials = scene.mesh, scene.materials
         finite = mesh.vertices[np.all(np.isfinite(mesh.vertices), axis=1)]
         points = np.concatenate([finite.astype(np.float64), scene.camera.matrix[None, :3, 3]])
@@ -430,7 +432,7 @@ def _render_tile(ctx, x0, y0, width, height, region):
     index = np.arange(pixels)
     params, strata_tables = ctx.pass_params(settings.light_samples, settings.env_samples, settings.glossy_samples, spp)
     started, embree = time.perf_counter(), _embree_thread_seconds(ctx)
-    color, coverage, depth, normal = _trace(ctx, x0 + index % width, y0 + index // width, settings.samples, 0,
+    color, coverage, depth, normal = _trace(ctx, x0 + index % width, y0 + index // width, settings.samples, ctx.salt,
                                             params, strata_tables, counts, passes)
     counts["base_thread_seconds"] += time.perf_counter() - started
     counts["base_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
@@ -517,8 +519,12 @@ def tiles_of(region, tile_size):
             for y in range(y0, y1, tile_size) for x in range(x0, x1, tile_size)]
 
 
+# How often render() asks cancel() while tiles run (seconds): an interactive view wants a stop within 50 ms.
+CANCEL_POLL = 0.01
+
+
 def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile=None, region=None,
-           keep_image=True):
+           keep_image=True, context=None, salt=0):
     """Render scene; see the module docstring.
 
     settings: overrides scene.settings. progress(fraction): called after each tile. cancel() -> bool:
@@ -527,6 +533,9 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     thread. region: (x0, y0, x1, y1) pixels of the full frame, bottom-up, exclusive ends; default whole.
     keep_image: False hands the pixels to on_tile only (the result's images are None), so that memory
     stays bounded by the tiles in flight: a caller that stores tiles itself (Blender) needs no second frame.
+    context: a prepared context for this scene and settings (tracer.session.Session.context) instead of a new
+    one. salt: a pass number; camera samples (and so every sample after them) of pass k are drawn apart from
+    those of other passes, so that passes of one sample each add up to a smoother image (0: as always).
     """
     settings = settings or scene.settings
     started = time.perf_counter()
@@ -537,7 +546,9 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     x0, y0, x1, y1 = region
     if not (0 <= x0 < x1 <= camera.width and 0 <= y0 < y1 <= camera.height):
         raise SceneError(f"render region {region} lies outside the {camera.width} x {camera.height} frame")
-    ctx = _Context(scene, settings)
+    ctx = _Context(scene, settings) if context is None else context
+    ctx.salt = int(salt)
+    ctx.cancel_event.clear()
     width, height = x1 - x0, y1 - y0
     if not keep_image and on_tile is None:
         raise ValueError("render(keep_image=False) needs an on_tile callback to hand the pixels to")
@@ -578,7 +589,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
                 running.add(pool.submit(_render_tile, ctx, *tile, region))
             if not running:
                 break
-            finished, running = wait(running, timeout=0.1, return_when=FIRST_COMPLETED)
+            finished, running = wait(running, timeout=CANCEL_POLL, return_when=FIRST_COMPLETED)
             for future in finished:
                 try:
                     finish(future.result())
