@@ -10,6 +10,12 @@ import numpy as np
 
 from . import dependencies, properties
 
+# The Rendered viewport's error, shown in the 3D view's header and the status bar (ui.py) while it lasts.
+viewport_error = None
+# Each engine's viewport worker by id(engine): __del__ may run after Blender freed the engine's RNA struct,
+# when its attributes can no longer be read.
+_viewports = {}
+
 # The last finished render's numbers (tracer stats plus export_seconds, total_seconds, triangles), for
 # scripts/bench and anyone else scripting Blender: update_stats text is for people, this is for programs.
 last_render_stats = {}
@@ -63,8 +69,20 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
     bl_use_preview = True
     # False keeps the Cycles shader nodes (Principled, Glass, ...) in the editor for this engine.
     bl_use_shading_nodes_custom = False
-    # Material Preview in the viewport uses EEVEE; there is no interactive Whitted viewport.
+    # Material Preview in the viewport uses EEVEE; Rendered mode is Whitted's own (view_update / view_draw).
     bl_use_eevee_viewport = True
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._viewport = None       # viewport.ViewportRenderer: the Rendered view's worker
+        self._viewport_sync = None  # sync.SceneSync of the view
+        self._persistent = None     # (sync.SceneSync, tracer Session) kept between frames: Persistent Data
+        self._drawn_version = -1
+
+    def __del__(self):
+        viewport = _viewports.pop(id(self), None)
+        if viewport is not None:
+            viewport.stop()
 
     def render(self, depsgraph):
         try:
@@ -72,6 +90,79 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         except Exception as error:  # noqa: BLE001 - a bug in our code is reported, never crashes Blender
             traceback.print_exc(file=sys.stderr)
             self._error(f"Whitted: internal error: {type(error).__name__}: {error}")
+
+    # -- the Rendered viewport (viewport.py): Blender-side reads here, the tracing on the worker ------------
+    def view_update(self, context, depsgraph):
+        try:
+            self._view_update(depsgraph)
+        except Exception as error:  # noqa: BLE001 - shown in the view, never a crash
+            traceback.print_exc(file=sys.stderr)
+            self._show_viewport_error(f"Whitted: internal error: {type(error).__name__}: {error}")
+
+    def view_draw(self, context, depsgraph):
+        try:
+            self._view_draw(context, depsgraph)
+        except Exception as error:  # noqa: BLE001 - shown in the view, never a crash
+            traceback.print_exc(file=sys.stderr)
+            self._show_viewport_error(f"Whitted: internal error: {type(error).__name__}: {error}")
+
+    def _show_viewport_error(self, message):
+        global viewport_error
+        viewport_error = message
+        self.update_stats("", message)
+
+    def _view_update(self, depsgraph):
+        global viewport_error
+        if problem := dependencies.problem():
+            self._show_viewport_error(problem)
+            return
+        from . import export, sync, viewport
+        if self._viewport is None:
+            self._viewport = _viewports[id(self)] = viewport.ViewportRenderer()
+            self._viewport_sync = sync.SceneSync(self._report_viewport)
+        try:
+            changes = self._viewport_sync.update(depsgraph, with_camera=False)
+            if changes is None:
+                self._viewport.reset(*self._viewport_sync.full(depsgraph, with_camera=False))
+            else:
+                self._viewport.push(changes)
+        except (export.ExportError, ValueError) as error:
+            self._show_viewport_error(f"Whitted: {error}")
+            return
+        viewport_error = None
+        self._viewport.set_paused(bool(depsgraph.scene.whitted.preview_pause))
+        _poll_viewport(self._viewport)
+
+    def _report_viewport(self, level, message):
+        # the viewport has no report list: warnings go to the console, as Cycles' viewport does
+        print(f"{level.title()}: {message}", file=sys.stderr)
+
+    def _view_draw(self, context, depsgraph):
+        global viewport_error
+        renderer = self._viewport
+        if renderer is None:
+            return
+        from . import viewport
+        scene = depsgraph.scene
+        renderer.set_paused(bool(scene.whitted.preview_pause))
+        renderer.set_view(viewport.view_from_context(depsgraph, context.region, context.space_data,
+                                                     context.region_data))
+        version, image = renderer.image()
+        region = context.region
+        if image is not None and image.shape[:2] == (region.height, region.width):
+            viewport.draw_image(self, scene, image)
+        self._drawn_version = version
+        renderer.drawn_version = version
+        if renderer.error is not None:
+            viewport_error = f"Whitted: {renderer.error}"
+            self.update_stats("", viewport_error)
+            return
+        if viewport_error and viewport_error.startswith("Whitted: ") and renderer.error is None:
+            viewport_error = None
+        samples = renderer._view.samples ** 2 if renderer._view is not None else 0
+        state = "Paused" if scene.whitted.preview_pause else ("Done" if not renderer.busy else "Rendering")
+        self.update_stats("", f"{state} | Sample {renderer.passes_done}/{samples}")
+        _poll_viewport(renderer)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
@@ -106,10 +197,18 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         rss_start, _ = _memory(reset_peak=True)
         started = time.perf_counter()
         self.update_stats("", "Exporting scene")
+        session = None
+        self._persistent_changes = None
         try:
-            tracer_scene = export.export_scene(depsgraph, self._report_export)
+            if scene.render.use_persistent_data:
+                session = self._persistent_session(depsgraph)
+                tracer_scene = session.scene
+            else:
+                self._persistent = None     # nothing kept: the memory goes back
+                tracer_scene = export.export_scene(depsgraph, self._report_export)
             tracer_scene.settings = properties.settings_from_scene(scene, view_layer)
         except (export.ExportError, tracer.SceneError) as error:
+            self._persistent = None
             self._error(f"Whitted: {error}")
             return
         if self.cancel_requested():
@@ -134,8 +233,16 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
 
         try:
             # Tiles go straight into Blender's result: the tracer keeps no second full frame (8K stays lean).
-            result = tracer.render(tracer_scene, progress=progress, cancel=self.cancel_requested,
-                                   on_tile=writer.write, region=region, keep_image=False)
+            if session is not None:
+                counts = dict(session.counts)
+                session.accel()     # built now at the first frame (or after a merge), else kept
+                bvh_seconds = sum(session.counts[k] - counts[k] for k in ("bvh_seconds", "instance_seconds"))
+                result = session.render(tracer_scene.settings, camera=tracer_scene.camera, progress=progress,
+                                        cancel=self.cancel_requested, on_tile=writer.write, region=region,
+                                        keep_image=False)
+            else:
+                result = tracer.render(tracer_scene, progress=progress, cancel=self.cancel_requested,
+                                       on_tile=writer.write, region=region, keep_image=False)
         except tracer.SceneError as error:
             self._error(f"Whitted: {error}")
             return
@@ -146,6 +253,10 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         last_render_stats.update(stats, export_seconds=export_seconds, total_seconds=seconds,
                                  triangles=tracer_scene.mesh.triangle_count, cancelled=result.cancelled,
                                  blender_evaluation_seconds=export.last_export_stats.get("blender_evaluation_seconds"))
+        if session is not None:
+            # Persistent Data: what this frame re-exported and rebuilt; moved objects' own BVHs are in bvh_seconds
+            last_render_stats.update(persistent_changes=self._persistent_changes, persistent_bvh_seconds=bvh_seconds,
+                                     persistent_counts=dict(session.counts))
         if rss_start is not None:
             _, peak = _memory()
             last_render_stats.update(rss_start_mb=rss_start, rss_exported_mb=rss_exported,
@@ -162,6 +273,51 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
 
     def _report_export(self, level, message):
         self.report({level}, message)
+
+    def _persistent_session(self, depsgraph):
+        """Persistent Data: the scene exported at the first frame, updated by what changed since (sync.py),
+        with its Embree scene kept in a tracer Session; a fresh export when update() cannot follow."""
+        from ..tracer.session import Session
+        from . import export, sync
+        if self._persistent is not None:
+            scene_sync, session = self._persistent
+            scene_sync.report = self._report_export
+            changes = scene_sync.update(depsgraph)
+            if changes is not None:
+                sync.apply_changes(session, changes)
+                # the camera is read each frame (a few numbers): animated lenses and focus need no update flag
+                session.set_camera(export.export_camera(depsgraph, self._report_export))
+                self._persistent_changes = [change.kind for change in changes]
+                return session
+        scene_sync = sync.SceneSync(self._report_export)
+        session = Session(*scene_sync.full(depsgraph))
+        self._persistent = (scene_sync, session)
+        self._persistent_changes = ["full"]
+        return session
+
+
+def _poll_viewport(renderer):
+    """While the viewport's worker renders, redraw the 3D views whenever it has a newer image (a timer on the
+    main thread: the worker never touches bpy); the timer ends when the worker is done, paused or failed."""
+    if getattr(renderer, "_polling", False):
+        return
+    renderer._polling = True
+
+    def poll():
+        if renderer.version != getattr(renderer, "drawn_version", -1) or renderer.error is not None:
+            for window in bpy.context.window_manager.windows:
+                for area in window.screen.areas:
+                    if area.type == "VIEW_3D":
+                        area.tag_redraw()
+        if renderer.busy or renderer.version != getattr(renderer, "drawn_version", -1):
+            return 1.0 / 30.0
+        renderer._polling = False
+        return None
+
+    if not bpy.app.background:
+        bpy.app.timers.register(poll, first_interval=1.0 / 30.0)
+    else:
+        renderer._polling = False
 
 
 class _TileWriter:

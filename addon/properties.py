@@ -8,6 +8,15 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="Samples",
         description="Anti-aliasing: N gives N x N stratified camera rays per pixel",
         default=4, min=1, soft_max=8, max=64)
+    viewport_samples: IntProperty(
+        name="Viewport Samples",
+        description="The Rendered viewport refines its image up to N x N camera rays per pixel, one pass of one "
+                    "ray per pixel at a time, then stops",
+        default=2, min=1, soft_max=8, max=64)
+    preview_pause: BoolProperty(
+        name="Pause Preview",
+        description="Pause all viewport preview renders",
+        default=False)
     max_depth: IntProperty(
         name="Max Depth",
         description="How many mirror reflections and glass refractions a ray may follow "

@@ -57,6 +57,7 @@ class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
         settings = context.scene.whitted
         column = layout.column()
         column.prop(settings, "samples")
+        column.prop(settings, "viewport_samples", text="Viewport")
         column.prop(settings, "max_depth")
         column.prop(settings, "min_contribution")
         column.prop(settings, "fresnel")
@@ -101,6 +102,8 @@ class WHITTED_RENDER_PT_performance(WhittedPanel, bpy.types.Panel):
         layout = self.split_layout()
         layout.prop(context.scene.whitted, "threads")
         layout.prop(context.scene.whitted, "tile_size")
+        # Blender's own flag, as Cycles shows it: keep the exported scene and its BVH between frames
+        layout.prop(context.scene.render, "use_persistent_data", text="Persistent Data")
 
 
 class WHITTED_VIEW_LAYER_PT_passes(WhittedPanel, bpy.types.Panel):
@@ -140,12 +143,48 @@ def borrowed_panels():
     return panels
 
 
+def _rendered_view(context):
+    space = context.space_data
+    return (context.engine == ENGINE and space is not None and space.type == "VIEW_3D"
+            and space.shading.type == "RENDERED")
+
+
+def draw_view_header(self, context):
+    """The 3D view's header in Rendered mode: Pause Preview (as Cycles), and the viewport's error if it has one."""
+    if not _rendered_view(context):
+        return
+    layout = self.layout
+    paused = context.scene.whitted.preview_pause
+    layout.prop(context.scene.whitted, "preview_pause", icon="PLAY" if paused else "PAUSE", text="")
+    if viewport_error():
+        row = layout.row()
+        row.alert = True
+        row.label(text=viewport_error(), icon="ERROR")
+
+
+def draw_status_bar(self, context):
+    """The status bar: the viewport's error, while there is one."""
+    if viewport_error():
+        row = self.layout.row()
+        row.alert = True
+        row.label(text=viewport_error(), icon="ERROR")
+
+
+def viewport_error():
+    from . import engine
+    return engine.viewport_error
+
+
 def register():
     for panel in borrowed_panels():
         panel.COMPAT_ENGINES.add(ENGINE)
+    bpy.types.VIEW3D_HT_header.append(draw_view_header)
+    bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
 
 
 def unregister():
+    bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
+    bpy.types.VIEW3D_HT_header.remove(draw_view_header)
     for panel in borrowed_panels():
         panel.COMPAT_ENGINES.discard(ENGINE)
 
