@@ -257,6 +257,11 @@ class ViewportRenderer:
                 if self.on_error is not None:
                     self.on_error(self.error)
 
+    def _cancelled(self):
+        """A pass stopped by a change: how long after the change it returned (the cancel latency)."""
+        if self._last_restart is not None:
+            self.timings.append(("cancel", time.perf_counter() - self._last_restart))
+
     def _camera_of_size(self, camera, width, height):
         import dataclasses
         return dataclasses.replace(camera, width=width, height=height)
@@ -274,6 +279,7 @@ class ViewportRenderer:
                                 cancel=self._cancel.is_set)
         seconds = time.perf_counter() - started
         if result.cancelled:
+            self._cancelled()
             return False
         # the next coarse pass aims at COARSE_SECONDS: its pixel count scales with 1 / divisor^2
         if seconds > 2 * COARSE_SECONDS and divisor < 32:
@@ -322,6 +328,7 @@ class ViewportRenderer:
         result = session.render(pass_settings(view.settings), camera=camera, region=rect, salt=salt,
                                 cancel=self._cancel.is_set, on_tile=on_tile, keep_image=False)
         if result.cancelled:
+            self._cancelled()
             return False
         with self._condition:
             if self._cancel.is_set():

@@ -27,3 +27,26 @@ use_nodes = blender_env.use_nodes
 
 # 32-bit OpenEXR output, multilayer=True for every pass: Blender 5.0 moved that choice to media_type.
 openexr_output = blender_env.openexr_output
+
+# gpu.init() came with Blender 5.2: an offscreen OpenGL context in background mode (Mesa's llvmpipe through
+# EGL), so drawing can be tested without a window. Before 5.2 every gpu call there raises "GPU functions for
+# drawing are not available in background mode": the drawing tests run on the newest Blender only.
+HEADLESS_GPU = VERSION >= (5, 2, 0)
+needs_headless_gpu = pytest.mark.skipif(
+    not HEADLESS_GPU, reason="gpu.init() (an offscreen GPU context in background mode) is Blender 5.2+")
+
+
+def init_headless_gpu():
+    """Open the offscreen GPU context once per process (a second gpu.init() is harmless but slow)."""
+    import gpu
+    if not getattr(init_headless_gpu, "done", False):
+        gpu.init()
+        init_headless_gpu.done = True
+
+
+# Material previews (bpy.ops.ed.lib_id_generate_preview): Blender 4.2 renders them in background mode, on
+# a job thread; 5.0 queues the render as a job that background mode never runs, and 5.3's operator refuses to run
+# without a window (its poll fails). The preview test runs where the render happens.
+SYNCHRONOUS_PREVIEWS = VERSION < (5, 0, 0)
+needs_synchronous_previews = pytest.mark.skipif(
+    not SYNCHRONOUS_PREVIEWS, reason="ID previews render in background mode only on Blender 4.x")
