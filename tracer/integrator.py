@@ -11,6 +11,8 @@ keys (sampling.py), so the image is the same bits whatever the thread count, til
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 import threading
 import time
@@ -185,6 +187,17 @@ class _Context:
         self.probe_ids, self.probe = opaque_near_glass(mesh, transmissive, self.offset_scene, self.offset_relative)
         self.transmissive_triangle = transmissive[mesh.material_index] if self.probe is not None else None
         self._workspaces = threading.local()
+
+    def with_camera(self, camera):
+        """A context sharing everything with this one but the camera (an interactive view that moves): the
+        ray offsets keep the scene size they were computed with, camera position included."""
+        ctx = copy.copy(self)
+        ctx.scene = dataclasses.replace(self.scene, camera=camera)
+        ctx.camera = camera_table(camera, self.settings.filter_width)
+        ctx.camera_position = tuple(float(c) for c in camera.matrix[:3, 3])
+        ctx.forward = tuple(float(c) for c in -camera.matrix[:3, 2])
+        ctx.cancel_event = threading.Event()
+        return ctx
 
     def workspace(self):
         """The calling thread's _Workspace."""

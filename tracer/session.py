@@ -191,12 +191,14 @@ class Session:
         self._accel = None
         self._context = None
         self._context_key = None
+        self._view_contexts = {}        # settings -> context, for context(..., exact=False)
         self.counts = dict(bvh_builds=0, bvh_seconds=0.0, instance_builds=0, instance_seconds=0.0, moves=0,
                            contexts=0, context_seconds=0.0)
 
     # -- changes ---------------------------------------------------------------------------------
     def _changed(self):
         self._context = self._context_key = None
+        self._view_contexts.clear()
 
     def set_mesh(self, mesh, objects=None):
         """A new merged mesh (shapes changed, objects added or removed): the BVH is rebuilt on next use."""
@@ -281,8 +283,22 @@ class Session:
             self.counts["bvh_seconds"] += time.perf_counter() - started
         return self._accel
 
-    def context(self, settings, camera=None):
-        """The render context for settings (and camera, else the scene's), rebuilt only after a change."""
+    def context(self, settings, camera=None, exact=True):
+        """The render context for settings (and camera, else the scene's), rebuilt only after a change.
+
+        exact=False (the interactive view): a camera that moved swaps the camera alone into the context kept
+        for these settings, so a view change costs no rebuild; the ray offsets keep the scene size (which
+        counts the camera's position) of that context's build. exact=True renders what render() would."""
+        if not exact:
+            key = repr(settings)
+            kept = self._view_contexts.get(key)
+            if kept is None:
+                kept = self._view_contexts[key] = self.context(settings, camera)
+                return kept
+            if camera is None or _camera_key(camera) == _camera_key(kept.scene.camera):
+                return kept
+            kept = self._view_contexts[key] = kept.with_camera(camera)
+            return kept
         scene = self.scene if camera is None else dataclasses.replace(self.scene, camera=camera)
         key = (repr(settings), _camera_key(scene.camera))
         if self._context is None or self._context_key != key:
@@ -294,10 +310,11 @@ class Session:
             self.counts["context_seconds"] += time.perf_counter() - started
         return self._context
 
-    def render(self, settings=None, camera=None, **kwargs):
-        """tracer.render of the session's scene (with camera, if given) through the kept context."""
+    def render(self, settings=None, camera=None, exact=True, **kwargs):
+        """tracer.render of the session's scene (with camera, if given) through the kept context (see
+        context() for exact)."""
         settings = settings or self.scene.settings
-        context = self.context(settings, camera)
+        context = self.context(settings, camera, exact)
         if not isinstance(context.accel, LayeredAccelerator):
             raise SceneError("session context without its accelerator")
         return render(context.scene, settings, context=context, **kwargs)

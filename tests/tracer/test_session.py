@@ -143,3 +143,15 @@ def test_a_cancelled_pass_stops_and_says_so():
     # the same context renders again afterwards, whole
     again = session.render(SETTINGS)
     assert not again.cancelled and time.perf_counter() > started
+
+
+def test_a_view_that_moves_swaps_the_camera_into_the_kept_context():
+    scene, objects = scene_with(np.eye(4))
+    session = Session(scene, objects)
+    session.render(SETTINGS, exact=False)
+    moved = look_at((1.5, -4.5, 2.0), (0, 0, 0.5), width=48, height=32)
+    swapped = session.render(SETTINGS, camera=moved, exact=False).combined
+    assert session.counts["contexts"] == 1
+    # the same image as a fresh render but for the ray offsets, which keep the first camera's scene size
+    fresh = render(Scene(scene.mesh, scene.materials, moved, scene.lights, scene.world), SETTINGS).combined
+    assert np.mean(np.abs(swapped - fresh).max(axis=2) > 1e-3) < 0.01
