@@ -37,7 +37,10 @@ def opaque_near_glass(mesh, transmissive, offset_scene, offset_relative):
         ids = opaque[near].astype(np.int32)
     if not len(ids):
         return None, None
-    return ids, Accelerator(_TriangleSet(mesh.vertices, mesh.triangles[ids]))
+    # only the vertices these triangles use: embreex copies every vertex it is given, one by one (a few
+    # opaque triangles under a million-triangle glass took 0.16 s to copy the glass's vertices too)
+    used, corners = np.unique(mesh.triangles[ids], return_inverse=True)
+    return ids, Accelerator(_TriangleSet(mesh.vertices[used], corners.reshape(-1, 3).astype(np.int32)))
 
 
 def _vertex_bounds(mesh, rows):
