@@ -65,13 +65,18 @@ for frame in range(1, 11):
     rows.append(dict(frame=frame, export=stats["export_seconds"], bvh=bvh, total=time.perf_counter() - started,
                      changes=stats.get("persistent_changes"), rss=rss(),
                      context=(stats.get("persistent_counts") or {}).get("context_seconds")))
-# what the engine keeps after the last frame: Persistent Data keeps the scene until the next render without it
+# what the engine keeps: frame 10 once more without Persistent Data (which drops what was kept), the freed
+# heap handed back to the system (malloc_trim) so that RSS shows it
+import ctypes, gc
+def trimmed_rss():
+    gc.collect()
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
+    return rss()
+kept = trimmed_rss()
 scene.render.use_persistent_data = False
-scene.render.resolution_x, scene.render.resolution_y = 8, 8
-bpy.data.objects.remove(bpy.data.objects["Glass Sphere"])
-bpy.ops.render.render()
-import gc; gc.collect()
-json.dump(dict(rows=rows, rss_before=before, rss_after_release=rss()), open(record, "w"))
+assert bpy.ops.render.render() == {"FINISHED"}
+json.dump(dict(rows=rows, rss_before=before, rss_after_frames=kept, rss_after_release=trimmed_rss()),
+          open(record, "w"))
 """
 
 VIEWPORT = r"""
@@ -118,10 +123,24 @@ for step in range(1, 9):
     wait(lambda: any(kind == "coarse" for kind, _ in renderer.timings[count:]))
     coarse.append(time.perf_counter() - changed)
     cancels += [seconds for kind, seconds in renderer.timings[count:] if kind == "cancel"]
+# edits: the mirror sphere moves (a move for the session, then a context rebuild)
+from bl_ext.user_default.whitted.addon.sync import Change
+key = ("object", "Mirror Sphere")
+matrix = np.array(bpy.data.objects["Mirror Sphere"].matrix_world)
+edits = []
+for step in range(1, 5):
+    time.sleep(0.3)
+    count = len(renderer.timings)
+    matrix[0, 3] += 0.05
+    changed = time.perf_counter()
+    renderer.push([Change("move", key, matrix.copy())])
+    wait(lambda: any(kind == "coarse" for kind, _ in renderer.timings[count:]))
+    edits.append(time.perf_counter() - changed)
+    cancels += [seconds for kind, seconds in renderer.timings[count:] if kind == "cancel"]
 wait(lambda: not renderer.busy)
 idle_cpu = time.process_time(); time.sleep(1.0); idle_cpu = time.process_time() - idle_cpu
 renderer.stop()
-json.dump(dict(first_image=first, coarse=coarse, cancels=cancels, idle_cpu_seconds_per_second=idle_cpu,
+json.dump(dict(first_image=first, coarse=coarse, edits=edits, cancels=cancels, idle_cpu_seconds_per_second=idle_cpu,
                timings=renderer.timings[-12:]), open(record, "w"))
 """
 
@@ -161,14 +180,15 @@ def main():
         for row in rows:
             print(f"  frame {row['frame']:2d}: export {row['export']:.4f} s, BVH {row['bvh']:.4f} s, render call "
                   f"{row['total']:.3f} s, RSS {row['rss']:.0f} MB, changes {row['changes']}, context {row['context']}")
-        print(f"  RSS before frame 1 {results[name]['rss_before']:.0f} MB, after a render without Persistent "
-              f"Data and the sphere removed {results[name]['rss_after_release']:.0f} MB")
+        print(f"  RSS before frame 1 {results[name]['rss_before']:.0f} MB, after frame 10 "
+              f"{results[name]['rss_after_frames']:.0f} MB, after frame 10 again without Persistent Data "
+              f"{results[name]['rss_after_release']:.0f} MB (malloc_trim before each)")
     view = results["viewport"]
-    print(f"viewport: first full-resolution pass {view['first_image']:.2f} s after the first export; view change "
-          f"to coarse image {', '.join(f'{s * 1000:.0f}' for s in view['coarse'])} ms; cancel latency "
-          f"{', '.join(f'{s * 1000:.0f}' for s in view['cancels'])} ms; CPU when done "
-          f"{view['idle_cpu_seconds_per_second']:.3f} s/s")
-
+    print(f"viewport: first full-resolution pass {view['first_image']:.2f} s after the first export")
+    print("  view change to coarse image (ms): " + ", ".join(f"{s * 1000:.0f}" for s in view["coarse"]))
+    print("  edit (a move) to coarse image (ms): " + ", ".join(f"{s * 1000:.0f}" for s in view["edits"]))
+    print("  cancel latency (ms): " + ", ".join(f"{s * 1000:.0f}" for s in view["cancels"]))
+    print(f"  CPU when done: {view['idle_cpu_seconds_per_second']:.3f} s per s")
 
 if __name__ == "__main__":
     main()
