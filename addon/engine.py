@@ -78,6 +78,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         self._viewport_sync = None  # sync.SceneSync of the view
         self._persistent = None     # (sync.SceneSync, tracer Session) kept between frames: Persistent Data
         self._drawn_version = -1
+        self._textures = None       # viewport.TextureCache of the image on screen
 
     def __del__(self):
         viewport = _viewports.pop(id(self), None)
@@ -150,7 +151,9 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         version, image = renderer.image()
         region = context.region
         if image is not None and image.shape[:2] == (region.height, region.width):
-            viewport.draw_image(self, scene, image)
+            if self._textures is None:
+                self._textures = viewport.TextureCache()
+            viewport.draw_image(self, scene, image, cache=self._textures, version=version)
         self._drawn_version = version
         renderer.drawn_version = version
         if renderer.error is not None:

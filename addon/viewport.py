@@ -159,13 +159,19 @@ class ViewportRenderer:
             self._restart_locked()
 
     def set_view(self, view):
-        """The view's camera, rect and settings; an unchanged view changes nothing."""
+        """The view's camera, rect and settings; an unchanged view changes nothing, and a new Viewport Samples
+        alone goes on from the passes done (or stops at it) instead of starting again."""
         key = view.key()
         with self._condition:
             if key == self._view_key:
                 return False
+            same_but_samples = self._view_key is not None and key[:3] == self._view_key[:3]
             self._view, self._view_key = view, key
-            self._restart_locked()
+            if same_but_samples and self.error is None:
+                self._finished = self.passes_done >= view.samples * view.samples
+                self._condition.notify_all()
+            else:
+                self._restart_locked()
             return True
 
     def set_paused(self, paused):
@@ -276,7 +282,7 @@ class ViewportRenderer:
         region = (region[0], region[1], min(region[2], width), min(region[3], height))
         started = time.perf_counter()
         result = session.render(pass_settings(view.settings, coarse=True), camera=small, region=region,
-                                cancel=self._cancel.is_set)
+                                cancel=self._cancel.is_set, exact=False)
         seconds = time.perf_counter() - started
         if result.cancelled:
             self._cancelled()
@@ -326,7 +332,7 @@ class ViewportRenderer:
 
         started = time.perf_counter()
         result = session.render(pass_settings(view.settings), camera=camera, region=rect, salt=salt,
-                                cancel=self._cancel.is_set, on_tile=on_tile, keep_image=False)
+                                cancel=self._cancel.is_set, on_tile=on_tile, keep_image=False, exact=False)
         if result.cancelled:
             self._cancelled()
             return False
@@ -381,17 +387,34 @@ def texture_pixels(image):
     return np.nan_to_num(np.clip(image, -HALF_MAX, HALF_MAX), nan=0.0).astype(np.float32).reshape(-1)
 
 
-def draw_image(engine, scene, image, position=(0, 0)):
+class TextureCache:
+    """The GPUTexture of the image last drawn, uploaded again only when the worker has a newer one."""
+
+    def __init__(self):
+        self.version, self.texture = None, None
+
+    def get(self, version, image):
+        import gpu
+        if version != self.version or self.texture is None:
+            height, width = image.shape[:2]
+            self.texture = gpu.types.GPUTexture(
+                (width, height), format="RGBA16F",
+                data=gpu.types.Buffer("FLOAT", width * height * 4, texture_pixels(image)))
+            # drawn pixel for pixel: no filtering, which would bleed a bright pixel into its neighbours
+            self.texture.filter_mode(False)
+            self.version = version
+        return self.texture
+
+
+def draw_image(engine, scene, image, position=(0, 0), cache=None, version=None):
     """Draw image (H, W, 4) scene-linear, premultiplied alpha, at position (view pixels) with Blender's
     display-space shader: the view's transform and look are applied by the viewport, as in Cycles.
-    Film Transparent's alpha 0 lets the view's own background show through."""
+    Film Transparent's alpha 0 lets the view's own background show through. cache: a TextureCache that
+    keeps the texture while version stays the same."""
     import gpu
     from gpu_extras.presets import draw_texture_2d
     height, width = image.shape[:2]
-    texture = gpu.types.GPUTexture((width, height), format="RGBA16F",
-                                   data=gpu.types.Buffer("FLOAT", width * height * 4, texture_pixels(image)))
-    # drawn pixel for pixel: no filtering, which would bleed a bright pixel into its neighbours
-    texture.filter_mode(False)
+    texture = (cache or TextureCache()).get(version, image)
     gpu.state.blend_set("ALPHA_PREMULT")
     engine.bind_display_space_shader(scene)
     try:

@@ -307,11 +307,18 @@ def test_the_worker_refines_coarse_then_sample_by_sample_then_stops(whitted, def
         # finished: nothing more happens (the worker waits on its condition, no CPU)
         time.sleep(0.3)
         assert renderer.image()[0] == version and not renderer.busy
-        # an unchanged view changes nothing; a changed one starts again from the coarse pass
+        # an unchanged view changes nothing; more Viewport Samples go on from the passes done
         assert not renderer.set_view(a_view(whitted, scene, samples=2))
         assert renderer.set_view(a_view(whitted, scene, samples=3))
         wait_until(lambda: not renderer.busy)
-        assert renderer.passes_done == 9
+        kinds = [kind for kind, _ in renderer.timings]
+        assert renderer.passes_done == 9 and kinds.count("coarse") == 1 and kinds.count("pass") == 9
+        # a changed view starts again from the coarse pass
+        scene.whitted.max_depth = 2
+        assert renderer.set_view(a_view(whitted, scene, samples=1))
+        wait_until(lambda: not renderer.busy)
+        kinds = [kind for kind, _ in renderer.timings]
+        assert renderer.passes_done == 1 and kinds.count("coarse") == 2
         print("viewport timings:", [(kind, round(seconds, 4)) for kind, seconds in renderer.timings])
     finally:
         renderer.stop()
