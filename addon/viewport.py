@@ -90,6 +90,31 @@ def border_pixels(border, frame, width, height):
     return x0, y0, x1, y1
 
 
+def coarse_camera(camera, divisor):
+    """The camera of a coarse pass: each of its pixels covers divisor x divisor pixels of camera (a view camera
+    of view_camera), its frame grown to whole coarse pixels from the bottom-left corner."""
+    import dataclasses
+    from ..tracer.camera import frame_extent
+    width, height = -(-camera.width // divisor), -(-camera.height // divisor)
+    half_x, half_y, fitted = frame_extent(camera)
+    grow_x, grow_y = width * divisor / camera.width, height * divisor / camera.height
+    # the centre moves by half of what the frame grows, to keep its bottom-left corner
+    centre_x = camera.shift_x * fitted + half_x * (grow_x - 1.0)
+    centre_y = camera.shift_y * fitted + half_y * (grow_y - 1.0)
+    half_x, half_y = half_x * grow_x, half_y * grow_y
+    if camera.projection == ORTHOGRAPHIC_PROJECTION:
+        size = dict(ortho_scale=2.0 * half_x)
+    else:
+        size = dict(lens=camera.sensor_width / (2.0 * half_x))
+    return dataclasses.replace(camera, width=width, height=height, shift_x=centre_x / (2.0 * half_x),
+                               shift_y=centre_y / (2.0 * half_x), pixel_aspect_x=1.0,
+                               pixel_aspect_y=half_y * width / (half_x * height), **size)
+
+
+# tracer.scene.ORTHOGRAPHIC, without importing the tracer when this module loads
+ORTHOGRAPHIC_PROJECTION = 1
+
+
 def pass_settings(settings, coarse=False):
     """Settings of one viewport pass: one camera sample, no adaptive supersampling (the passes refine), no
     extra passes; a coarse pass also takes one light, glossy and a few world samples, to come within 0.1 s."""
@@ -268,15 +293,11 @@ class ViewportRenderer:
         if self._last_restart is not None:
             self.timings.append(("cancel", time.perf_counter() - self._last_restart))
 
-    def _camera_of_size(self, camera, width, height):
-        import dataclasses
-        return dataclasses.replace(camera, width=width, height=height)
-
     def _coarse_pass(self, session, view):
         camera, (x0, y0, x1, y1) = view.camera, view.rect
         divisor = self.coarse_divisor
-        width, height = max(1, -(-camera.width // divisor)), max(1, -(-camera.height // divisor))
-        small = self._camera_of_size(camera, width, height)
+        small = coarse_camera(camera, divisor)
+        width, height = small.width, small.height
         region = (x0 // divisor, y0 // divisor, max(-(-x1 // divisor), x0 // divisor + 1),
                   max(-(-y1 // divisor), y0 // divisor + 1))
         region = (region[0], region[1], min(region[2], width), min(region[3], height))

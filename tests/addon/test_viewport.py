@@ -156,6 +156,24 @@ def test_a_perspective_and_an_orthographic_view_look_where_the_view_matrix_says(
     np.testing.assert_allclose(origin, [[4, 2, 15], [-4, 0, 15]], atol=1e-9)
 
 
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_a_coarse_pixel_sees_what_the_view_pixels_under_it_see(whitted, orthographic):
+    viewport = whitted.addon.viewport
+    view = np.eye(4)
+    if orthographic:
+        projection = np.array([[0.25, 0, 0, 0.1], [0, 0.4, 0, -0.05], [0, 0, -0.04, -1.0], [0, 0, 0, 1]])
+    else:
+        projection = np.array([[1.4, 0, 0.2, 0], [0, 2.24, -0.1, 0], [0, 0, -1.0002, -0.2], [0, 0, -1, 0]])
+    camera = viewport.view_camera(projection, view, 203, 127)     # not multiples of the divisor
+    coarse = viewport.coarse_camera(camera, 8)
+    assert (coarse.width, coarse.height) == (26, 16)
+    i, j = np.meshgrid(np.arange(26) + 0.5, np.arange(16) + 0.5)
+    rays = whitted.tracer.camera.primary_rays(coarse, i.ravel(), j.ravel())
+    expected = whitted.tracer.camera.primary_rays(camera, 8 * i.ravel(), 8 * j.ravel())
+    np.testing.assert_allclose(rays[1], expected[1], atol=1e-9)
+    np.testing.assert_allclose(rays[0], expected[0], atol=1e-9)
+
+
 def test_the_border_of_the_camera_view_is_the_render_border_of_the_frame(whitted):
     viewport = whitted.addon.viewport
     assert viewport.border_pixels((0.25, 0.5, 0.75, 1.0), (10.0, 20.0, 110.0, 70.0), 200, 100) == (35, 45, 85, 70)
