@@ -303,7 +303,7 @@ class ViewportRenderer:
         region = (region[0], region[1], min(region[2], width), min(region[3], height))
         started = time.perf_counter()
         result = session.render(pass_settings(view.settings, coarse=True), camera=small, region=region,
-                                cancel=self._cancel.is_set, exact=False)
+                                cancel=self._cancel.is_set, exact=False, preview=True)
         seconds = time.perf_counter() - started
         if result.cancelled:
             self._cancelled()

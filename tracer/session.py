@@ -192,6 +192,7 @@ class Session:
         self._context = None
         self._context_key = None
         self._view_contexts = {}        # settings -> context, for context(..., exact=False)
+        self._moved_contexts = {}       # the same from before the last moves, for context(..., preview=True)
         self.counts = dict(bvh_builds=0, bvh_seconds=0.0, instance_builds=0, instance_seconds=0.0, moves=0,
                            contexts=0, context_seconds=0.0)
 
@@ -199,6 +200,7 @@ class Session:
     def _changed(self):
         self._context = self._context_key = None
         self._view_contexts.clear()
+        self._moved_contexts.clear()
 
     def set_mesh(self, mesh, objects=None):
         """A new merged mesh (shapes changed, objects added or removed): the BVH is rebuilt on next use."""
@@ -270,7 +272,12 @@ class Session:
         mesh.normals[triangle_rows] = normals
         entry.matrix = matrix.copy()
         self.counts["moves"] += 1
+        # The contexts from before the move share the moved rows (updated in place) and the accelerator;
+        # only what they copied of the mesh (emitting triangles, the glass probe) and their offsets are
+        # older: good for a coarse preview, not for the passes that refine.
+        moved = {**self._moved_contexts, **self._view_contexts}
         self._changed()
+        self._moved_contexts = moved
         return True
 
     # -- rendering -------------------------------------------------------------------------------
@@ -283,21 +290,25 @@ class Session:
             self.counts["bvh_seconds"] += time.perf_counter() - started
         return self._accel
 
-    def context(self, settings, camera=None, exact=True):
+    def context(self, settings, camera=None, exact=True, preview=False):
         """The render context for settings (and camera, else the scene's), rebuilt only after a change.
 
         exact=False (the interactive view): a camera that moved swaps the camera alone into the context kept
         for these settings, so a view change costs no rebuild; the ray offsets keep the scene size (which
-        counts the camera's position) of that context's build. exact=True renders what render() would."""
+        counts the camera's position) of that context's build. exact=True renders what render() would.
+        preview=True (a coarse pass) also takes a context kept from before objects moved, as it is."""
         if not exact:
             key = repr(settings)
-            kept = self._view_contexts.get(key)
+            contexts = self._view_contexts
+            if key not in contexts and preview and key in self._moved_contexts:
+                contexts = self._moved_contexts     # kept apart: never used by the passes that refine
+            kept = contexts.get(key)
             if kept is None:
-                kept = self._view_contexts[key] = self.context(settings, camera)
+                kept = contexts[key] = self.context(settings, camera)
                 return kept
             if camera is None or _camera_key(camera) == _camera_key(kept.scene.camera):
                 return kept
-            kept = self._view_contexts[key] = kept.with_camera(camera)
+            kept = contexts[key] = kept.with_camera(camera)
             return kept
         scene = self.scene if camera is None else dataclasses.replace(self.scene, camera=camera)
         key = (repr(settings), _camera_key(scene.camera))
@@ -310,11 +321,11 @@ class Session:
             self.counts["context_seconds"] += time.perf_counter() - started
         return self._context
 
-    def render(self, settings=None, camera=None, exact=True, **kwargs):
+    def render(self, settings=None, camera=None, exact=True, preview=False, **kwargs):
         """tracer.render of the session's scene (with camera, if given) through the kept context (see
-        context() for exact)."""
+        context() for exact and preview)."""
         settings = settings or self.scene.settings
-        context = self.context(settings, camera, exact)
+        context = self.context(settings, camera, exact, preview)
         if not isinstance(context.accel, LayeredAccelerator):
             raise SceneError("session context without its accelerator")
         return render(context.scene, settings, context=context, **kwargs)

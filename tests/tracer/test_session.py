@@ -155,3 +155,16 @@ def test_a_view_that_moves_swaps_the_camera_into_the_kept_context():
     # the same image as a fresh render but for the ray offsets, which keep the first camera's scene size
     fresh = render(Scene(scene.mesh, scene.materials, moved, scene.lights, scene.world), SETTINGS).combined
     assert np.mean(np.abs(swapped - fresh).max(axis=2) > 1e-3) < 0.01
+
+
+def test_a_coarse_preview_after_a_move_takes_the_context_from_before_it():
+    scene, objects = scene_with(np.eye(4))
+    session = Session(scene, objects)
+    session.render(SETTINGS, exact=False)
+    assert session.move("cube", translation(0.5, 0, 0))
+    preview = session.render(SETTINGS, exact=False, preview=True).combined
+    assert session.counts["contexts"] == 1
+    refined = session.render(SETTINGS, exact=False).combined
+    assert session.counts["contexts"] == 2
+    # the box is where it moved to in both: the shared rows and BVHs; only copies (none here) lag
+    np.testing.assert_array_equal(preview, refined)
