@@ -77,7 +77,8 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         self._viewport = None       # viewport.ViewportRenderer: the Rendered view's worker
         self._viewport_sync = None  # sync.SceneSync of the view
         self._persistent = None     # (sync.SceneSync, tracer Session) kept between frames: Persistent Data
-        self._drawn_version = -1
+        self.viewport_status = ""       # the view's stats text
+        self._viewport_problem = None   # what view_update could not do (an export error), until it can
         self._textures = None       # viewport.TextureCache of the image on screen
 
     def __del__(self):
@@ -109,11 +110,15 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
 
     def _show_viewport_error(self, message):
         global viewport_error
-        viewport_error = message
-        self.update_stats("", message)
+        self._viewport_problem = viewport_error = message
+        self._viewport_stats(message)
+
+    def _viewport_stats(self, text):
+        """The view's stats text (kept in viewport_status too: RNA functions cannot be watched from Python)."""
+        self.viewport_status = text
+        self.update_stats("", text)
 
     def _view_update(self, depsgraph):
-        global viewport_error
         if problem := dependencies.problem():
             self._show_viewport_error(problem)
             return
@@ -130,7 +135,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         except (export.ExportError, ValueError) as error:
             self._show_viewport_error(f"Whitted: {error}")
             return
-        viewport_error = None
+        self._viewport_problem = None
         self._viewport.set_paused(bool(depsgraph.scene.whitted.preview_pause))
         _poll_viewport(self._viewport)
 
@@ -154,17 +159,15 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             if self._textures is None:
                 self._textures = viewport.TextureCache()
             viewport.draw_image(self, scene, image, cache=self._textures, version=version)
-        self._drawn_version = version
         renderer.drawn_version = version
-        if renderer.error is not None:
-            viewport_error = f"Whitted: {renderer.error}"
-            self.update_stats("", viewport_error)
+        # the header and the status bar show it (ui.py), the view's stats text too
+        viewport_error = self._viewport_problem or (f"Whitted: {renderer.error}" if renderer.error else None)
+        if viewport_error:
+            self._viewport_stats(viewport_error)
             return
-        if viewport_error and viewport_error.startswith("Whitted: ") and renderer.error is None:
-            viewport_error = None
         samples = renderer._view.samples ** 2 if renderer._view is not None else 0
         state = "Paused" if scene.whitted.preview_pause else ("Done" if not renderer.busy else "Rendering")
-        self.update_stats("", f"{state} | Sample {renderer.passes_done}/{samples}")
+        self._viewport_stats(f"{state} | Sample {renderer.passes_done}/{samples}")
         _poll_viewport(renderer)
 
     def update_render_passes(self, scene=None, renderlayer=None):

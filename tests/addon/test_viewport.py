@@ -526,3 +526,61 @@ def test_the_material_preview_sphere_renders_with_whitted(whitted, default_file)
         engine._render = real
     assert calls and calls[0][0], "the preview render ran with is_preview"
     assert calls[1].get("rays", 0) > 0 and not calls[1]["cancelled"]
+
+
+class StandInView:
+    """What view_draw reads of a 3D view looking through the scene camera: region, space_data, region_data."""
+
+    def __init__(self, window, view, width, height):
+        import mathutils
+        self.region = type("Region", (), dict(width=width, height=height))()
+        self.space_data = type("Space", (), dict(use_render_border=False, type="VIEW_3D"))()
+        window_matrix, view_matrix = mathutils.Matrix(window.tolist()), mathutils.Matrix(view.tolist())
+        self.region_data = type("RegionData", (), dict(
+            window_matrix=window_matrix, view_matrix=view_matrix, perspective_matrix=window_matrix @ view_matrix,
+            view_perspective="CAMERA"))()
+
+
+@blender_versions.needs_headless_gpu
+def test_view_update_and_view_draw_of_the_engine_show_what_f12_renders(whitted, default_file, monkeypatch):
+    import gpu
+    import mathutils
+    blender_versions.init_headless_gpu()
+    scene = viewport_settings(default_file)
+    scene.whitted.viewport_samples = 1
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    camera_object = bpy.data.objects["Camera"].evaluated_get(depsgraph)
+    window, view = camera_view(camera_object, depsgraph, WIDTH, HEIGHT)
+    f12 = whitted.tracer.render(exported(whitted, depsgraph), whitted.addon.viewport.pass_settings(
+        whitted.addon.properties.settings_from_scene(scene, bpy.context.view_layer))).combined
+    seen, stats = {}, []
+    engine_class = whitted.addon.engine.WhittedRenderEngine
+
+    def as_a_viewport(engine, depsgraph):
+        # the engine's own view_update and view_draw, called where Blender lets an engine instance exist
+        engine.view_update(None, depsgraph)
+        offscreen = gpu.types.GPUOffScreen(WIDTH, HEIGHT, format="RGBA16F")
+        context = StandInView(window, view, WIDTH, HEIGHT)
+        deadline = time.perf_counter() + 120
+        with offscreen.bind():
+            framebuffer = gpu.state.active_framebuffer_get()
+            with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+                gpu.matrix.load_identity()
+                gpu.matrix.load_projection_matrix(mathutils.Matrix(
+                    ((2 / WIDTH, 0, 0, -1), (0, 2 / HEIGHT, 0, -1), (0, 0, 1, 0), (0, 0, 0, 1))))
+                while not stats or not stats[-1].startswith("Done"):
+                    assert time.perf_counter() < deadline, stats[-3:]
+                    framebuffer.clear(color=(0, 0, 0, 0))
+                    engine.view_draw(context, depsgraph)
+                    stats.append(engine.viewport_status)
+                    time.sleep(0.01)
+            seen["pixels"] = np.array(framebuffer.read_color(0, 0, WIDTH, HEIGHT, 4, 0, "FLOAT").to_list(),
+                                      np.float32).reshape(HEIGHT, WIDTH, 4)
+        offscreen.free()
+
+    monkeypatch.setattr(engine_class, "_render", as_a_viewport)
+    bpy.ops.render.render()
+    assert stats[-1] == "Done | Sample 1/1", stats[-1]
+    # Viewport Samples 1: the one full pass, salt 0, is F12's image at Samples 1 (in half floats)
+    np.testing.assert_allclose(seen["pixels"], f12.astype(np.float16).astype(np.float32), rtol=2e-3, atol=2e-3)
+    assert whitted.addon.engine.viewport_error is None
