@@ -71,9 +71,13 @@ def _instance_key(instance):
 
 
 def _mesh_key(instance):
-    """Instances of one object share its mesh; a plain object has its own (its modifiers make it)."""
+    """(kind, owning object, mesh): a plain object has its own mesh (its modifiers make it); instances of one
+    object share its mesh, and the meshes geometry nodes instance (whose object is the modifier's owner) are
+    told apart by their data."""
     obj = instance.object
-    return ("mesh", obj.original.name_full)
+    if not instance.is_instance:
+        return ("mesh", obj.original.name_full, None)
+    return ("instance", obj.original.name_full, obj.data.name_full)
 
 
 class SceneSync:
@@ -242,8 +246,8 @@ class SceneSync:
                 if obj.type == "MESH" and data is not None and data.name_full in reshaped:
                     geometry.add(obj.original.name_full)
         changes = []
-        for name in geometry:
-            self.meshes.pop(("mesh", name), None)
+        for key in [key for key in self.meshes if key[1] in geometry]:
+            del self.meshes[key]
         current = self._walk(depsgraph, read=True) if (geometry or structure or moved) else self.placed
         if current is None:
             return None

@@ -584,3 +584,29 @@ def test_view_update_and_view_draw_of_the_engine_show_what_f12_renders(whitted, 
     # Viewport Samples 1: the one full pass, salt 0, is F12's image at Samples 1 (in half floats)
     np.testing.assert_allclose(seen["pixels"], f12.astype(np.float16).astype(np.float32), rtol=2e-3, atol=2e-3)
     assert whitted.addon.engine.viewport_error is None
+
+
+def test_instances_follow_their_object_and_their_parent(whitted, default_file):
+    # the Cube's collection instanced by an empty: moving the empty moves the instance, reshaping the cube
+    # re-reads it for the cube and for its instance
+    collection = bpy.data.collections["Collection"]
+    instancer = bpy.data.objects.new("Instancer", None)
+    instancer.instance_type, instancer.instance_collection = "COLLECTION", collection
+    instancer.location = (3, 0, 0)
+    bpy.context.scene.collection.objects.link(instancer)
+    bpy.context.view_layer.update()
+    watcher = Updates(whitted, default_file)
+    try:
+        keys = [placed.key for placed in watcher.sync.placed]
+        assert ("object", "Cube") in keys and any(key[0] == "instance" and key[1] == "Instancer" for key in keys)
+        kinds, counts = watcher.edit(lambda: setattr(instancer, "location", (3, 1, 0)))
+        assert kinds == ["move"] and counts == {"moves": 1}
+
+        def reshape():
+            bpy.data.objects["Cube"].data.vertices[0].co.z += 0.5
+            bpy.data.objects["Cube"].data.update()
+
+        kinds, counts = watcher.edit(reshape)
+        assert "mesh" in kinds and counts["mesh_reads"] == 2
+    finally:
+        watcher.close()
