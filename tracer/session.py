@@ -26,6 +26,9 @@ from .scene import SceneError
 # A ray that hits a stale triangle goes on from just past it; at most this many times per query (then it
 # counts as a miss there: an object folded on itself so often is not worth a stuck ray).
 STALE_STEPS = 16
+# Every moved object's BVH is one more query per batch of rays: past this many, the next render rebuilds the
+# base BVH from the current rows instead (once), and the instances start again from none.
+MOST_INSTANCES = 8
 
 
 @dataclass
@@ -245,6 +248,10 @@ class Session:
         vertex_rows = slice(entry.first_vertex, entry.first_vertex + entry.vertex_count)
         triangle_rows = slice(entry.first_triangle, entry.first_triangle + entry.triangle_count)
         instance = accel.instances.get(key)
+        if instance is None and len(accel.instances) >= MOST_INSTANCES:
+            # rows already hold every moved object where it is: a new base BVH over them has no stale rows
+            self._accel = None
+            accel = self.accel()
         if instance is None:
             determinant = np.linalg.det(entry.matrix[:3, :3])
             if not np.isfinite(determinant) or abs(determinant) < 1e-30:

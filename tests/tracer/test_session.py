@@ -168,3 +168,20 @@ def test_a_coarse_preview_after_a_move_takes_the_context_from_before_it():
     assert session.counts["contexts"] == 2
     # the box is where it moved to in both: the shared rows and BVHs; only copies (none here) lag
     np.testing.assert_array_equal(preview, refined)
+
+
+def test_many_moved_objects_fold_back_into_one_base_bvh(monkeypatch):
+    from tracer import session as session_module
+    monkeypatch.setattr(session_module, "MOST_INSTANCES", 1)
+    scene, objects = scene_with(np.eye(4))
+    session = Session(scene, objects)
+    session.render(SETTINGS)
+    assert session.move("cube", translation(0.3, 0, 0))
+    assert session.move("ball", translation(0, 0.2, 0))     # a second instance: the base is rebuilt first
+    assert session.counts["bvh_builds"] == 2 and list(session.accel().instances) == ["ball"]
+    moved = session.render(SETTINGS).combined
+    fresh_scene, _ = scene_with(translation(0.3, 0, 0))
+    ball = slice(objects["ball"].first_vertex, objects["ball"].first_vertex + objects["ball"].vertex_count)
+    fresh_scene.mesh.vertices[ball] += np.float32([0, 0.2, 0])
+    fresh = render(fresh_scene, SETTINGS).combined
+    assert np.mean(np.abs(moved - fresh).max(axis=2) > 1e-3) < 0.01
