@@ -15,84 +15,57 @@ import numpy as np
 
 from . import optics, surface as columns, vector
 from .jit import device, kernel
-from .scene import TEX_DIFFUSE, TEX_EMISSION, TEX_METAL, TEX_MIRROR, TEX_TRANSMISSION
-from .textures import texture_lookup
 
 # Cycles treats a lobe as a perfect mirror / refractor below this alpha^2 (alpha = roughness^2).
 SHARP_ALPHA2 = 5e-7
 # Columns of MaterialTable.lobe_tables.
-LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE = range(3)
+LOBE_LAYER, LOBE_ENERGY, LOBE_EDGE, LOBE_GLASS_FRONT, LOBE_GLASS_BACK = range(5)
+LOBE_COLUMNS = 5
+# Roughnesses 0..1 tabulated for materials whose program computes the roughness (per hit, interpolated).
+ROUGHNESS_LEVELS = 17
 
-MaterialTable = namedtuple("MaterialTable", "surface texture texture_mask lobe_grid lobe_tables energy_average "
-                                            "coat_average_fresnel area_pdf radiance emission_texture")
+MaterialTable = namedtuple("MaterialTable", "surface lobe_grid lobe_tables lobe_levels energy_average "
+                                            "coat_average_fresnel area_pdf radiance programmed")
 MaterialTable.__doc__ = """Per material (M rows), what the kernels read: surface (M, SURFACE_WIDTH) float32 its
-constant surface row (tracer.surface); texture, texture_mask (M,) its texture and the TEX_* colours it
-multiplies; on the cos_o grid lobe_grid (K,) float64, lobe_tables (M, K, 3) float32 (its rough layer's
-directional albedo with its Fresnel, E(cos_o) of its GGX lobe with F = 1, Schlick's edge term E5), with
-energy_average (M,) E_avg and coat_average_fresnel (M, 3) the layer's F_avg x Specular Tint; as an emitter,
-area_pdf (M,) the area density points are drawn on it with (0 where it does not emit), radiance (M, 3)
-what it emits (x alpha), emission_texture (M,) the texture on its emission or -1."""
+constant surface row (tracer.surface); on the cos_o grid lobe_grid (K,) float64, lobe_tables (M + ..., K, 3)
+float32 (its rough layer's directional albedo with its Fresnel, E(cos_o) of its GGX lobe with F = 1, Schlick's
+edge term E5), with energy_average E_avg and coat_average_fresnel the layer's F_avg x Specular Tint, a row
+per material and, for a material whose program computes its roughness, ROUGHNESS_LEVELS rows from
+lobe_levels[m] on (-1: its own row), at roughnesses 0..1; as an emitter, area_pdf (M,) the area density
+points are drawn on it with (0 where it does not emit), radiance (M, 3) what it emits (x alpha; for a
+programmed emission the export's estimate of its mean); programmed (M,) int32: the tracer.programs
+CHANNEL_BIT bits its program computes (0 without one)."""
 
 Closure = namedtuple("Closure", "diffuse reflectance rough alpha coat coat_boost metal_boost metal_albedo "
-                                "glass_fresnel eta glass_tint")
+                                "glass_fresnel eta glass_tint glass_reflectance glass_energy")
 Closure.__doc__ = """A hit's lobes towards its viewer: diffuse albedo (x alpha, less what the layer reflects) and
 the specular reflectance of all lobes together (x alpha) as 3-tuples; rough: GGX, not a mirror; alpha =
 roughness^2; coat the layer's reflectance (its albedo when rough); coat_boost, metal_boost the multiple
 scattering factors; metal_albedo a rough metal's single-scattering albedo; for glass its Fresnel per channel,
-relative IOR per channel (inverted on the way out) and tint (transmission weight x colour)."""
-
-
-@device
-def texture_at(textures, geometry, texture, tri, w0, w1, w2):
-    """RGBA of texture `texture` at the point of triangle tri with barycentric weights w0, w1, w2: its UVs
-    and Generated coordinates interpolated (zeros where the mesh has none)."""
-    uv = (0.0, 0.0)
-    if len(geometry.uvs):
-        uvs = geometry.uvs
-        uv = (w0 * uvs[tri, 0, 0] + w1 * uvs[tri, 1, 0] + w2 * uvs[tri, 2, 0],
-              w0 * uvs[tri, 0, 1] + w1 * uvs[tri, 1, 1] + w2 * uvs[tri, 2, 1])
-    generated = (0.0, 0.0, 0.0)
-    if len(geometry.generated):
-        g = geometry.generated
-        generated = (w0 * g[tri, 0, 0] + w1 * g[tri, 1, 0] + w2 * g[tri, 2, 0],
-                     w0 * g[tri, 0, 1] + w1 * g[tri, 1, 1] + w2 * g[tri, 2, 1],
-                     w0 * g[tri, 0, 2] + w1 * g[tri, 1, 2] + w2 * g[tri, 2, 2])
-    return texture_lookup(textures, texture, uv, generated)
+relative IOR per channel (inverted on the way out), tint (transmission weight x colour), its share of the
+reflectance (x alpha) and, rough, its energy scale 1 / E (Cycles' multiscatter glass; 1 when sharp)."""
 
 
 @kernel
-def surface_rows(materials, textures, geometry, hits, count, out):
-    """Each hit's surface row (out[j], tracer.surface's columns): its material's constants, with the
-    colours its texture multiplies looked up at the hit."""
+def surface_rows(materials, hits, count, out):
+    """Each hit's surface row (out[j], tracer.surface's columns): its material's constants (material programs
+    then compute the channels they have, tracer.programs.evaluate)."""
     width = out.shape[1]
     for j in range(count):
         m = hits.material[j]
         for c in range(width):
             out[j, c] = materials.surface[m, c]
-        texture = materials.texture[m]
-        if texture < 0:
-            continue
-        w = hits.weights
-        rgba = texture_at(textures, geometry, texture, hits.triangle[j], float(w[j, 0]), float(w[j, 1]),
-                          float(w[j, 2]))
-        mask = materials.texture_mask[m]
-        for bit, column in ((TEX_DIFFUSE, columns.DIFFUSE), (TEX_METAL, columns.METAL),
-                            (TEX_MIRROR, columns.MIRROR), (TEX_TRANSMISSION, columns.TRANSMISSION_COLOR),
-                            (TEX_EMISSION, columns.EMISSION)):
-            if mask & bit:
-                for c in range(3):
-                    out[j, column + c] *= rgba[c]
 
 
 @device
 def color(row, column):
     """Three columns of a surface row from `column` on, as a 3-tuple."""
-    return float(row[column]), float(row[column + 1]), float(row[column + 2])
+    return np.float64(row[column]), np.float64(row[column + 1]), np.float64(row[column + 2])
 
 
 @device
 def _table_at(materials, m, cos):
-    """Material m's lobe table row at cos (linear between the grid's points): (layer, energy, edge)."""
+    """Lobe table row m at cos (linear between the grid's points): (layer, energy, edge)."""
     grid = materials.lobe_grid
     last = len(grid) - 1
     cos = min(max(cos, grid[0]), 1.0)
@@ -108,24 +81,55 @@ def _table_at(materials, m, cos):
 
 
 @device
+def _glass_albedo_at(materials, m, cos, front):
+    """Lobe table row m's rough glass albedo at cos, seen from the front or the back."""
+    grid = materials.lobe_grid
+    last = len(grid) - 1
+    cos = min(max(cos, grid[0]), 1.0)
+    cell = min(max(np.int64(cos * last), 0), last - 1)
+    while cell > 0 and grid[cell] > cos:
+        cell -= 1
+    fraction = (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+    column = LOBE_GLASS_FRONT if front else LOBE_GLASS_BACK
+    table = materials.lobe_tables
+    return table[m, cell, column] * (1.0 - fraction) + table[m, cell + 1, column] * fraction
+
+
+@device
 def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
     """The Closure of a hit on material m with surface row `row`, seen at cos_o from the front or back."""
     alpha_coverage = row[columns.ALPHA]
     reflectance = color(row, columns.MIRROR)
-    alpha = float(row[columns.ROUGHNESS]) ** 2
+    alpha = np.float64(row[columns.ROUGHNESS]) ** 2
     rough = alpha * alpha > SHARP_ALPHA2
-    coat_weight, metal_weight = float(row[columns.COAT_WEIGHT]), float(row[columns.METAL_WEIGHT])
+    coat_weight, metal_weight = np.float64(row[columns.COAT_WEIGHT]), np.float64(row[columns.METAL_WEIGHT])
     one = (1.0, 1.0, 1.0)
     coat_boost, metal_boost, metal_albedo = one, one, (0.0, 0.0, 0.0)
     layer_albedo = 0.0
     lobed = rough and rough_lobes and (coat_weight > 0.0 or metal_weight > 0.0)
     if lobed:
-        layer_albedo, energy, edge = _table_at(materials, m, cos_o)
-        average = float(materials.energy_average[m])
-        fresnel_average = materials.coat_average_fresnel[m]
-        coat_boost = (optics.multiscatter(energy, average, fresnel_average[0]),
-                      optics.multiscatter(energy, average, fresnel_average[1]),
-                      optics.multiscatter(energy, average, fresnel_average[2]))
+        row_m = m
+        levels = materials.lobe_levels[m]
+        if levels >= 0:
+            # a roughness its program computes: between the two tabulated roughnesses around it
+            position = min(max(np.float64(row[columns.ROUGHNESS]), 0.0), 1.0) * (ROUGHNESS_LEVELS - 1)
+            low = min(np.int64(position), ROUGHNESS_LEVELS - 2)
+            fraction = position - low
+            row_m = levels + low
+            layer_low, energy_low, edge_low = _table_at(materials, row_m, cos_o)
+            layer_high, energy_high, edge_high = _table_at(materials, row_m + 1, cos_o)
+            layer_albedo = layer_low * (1.0 - fraction) + layer_high * fraction
+            energy = energy_low * (1.0 - fraction) + energy_high * fraction
+            edge = edge_low * (1.0 - fraction) + edge_high * fraction
+            average = (np.float64(materials.energy_average[row_m]) * (1.0 - fraction)
+                       + np.float64(materials.energy_average[row_m + 1]) * fraction)
+        else:
+            layer_albedo, energy, edge = _table_at(materials, m, cos_o)
+            average = np.float64(materials.energy_average[m])
+        fresnel_average = materials.coat_average_fresnel[row_m]
+        coat_boost = (optics.multiscatter(energy, average, np.float64(fresnel_average[0])),
+                      optics.multiscatter(energy, average, np.float64(fresnel_average[1])),
+                      optics.multiscatter(energy, average, np.float64(fresnel_average[2])))
         # Schlick's F averaged over the hemisphere: F0 + (1 - F0) / 21
         f0 = color(row, columns.METAL)
         f0 = (min(max(f0[0], 0.0), 1.0), min(max(f0[1], 0.0), 1.0), min(max(f0[2], 0.0), 1.0))
@@ -134,11 +138,24 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
                        optics.multiscatter(energy, average, f0[2] + (1.0 - f0[2]) / 21.0))
         metal_albedo = (f0[0] * energy + (1.0 - f0[0]) * edge, f0[1] * energy + (1.0 - f0[1]) * edge,
                         f0[2] * energy + (1.0 - f0[2]) * edge)
+    glass_energy = 1.0
+    transmission = np.float64(row[columns.TRANSMISSION])
+    if rough and rough_lobes and transmission > 0.0:
+        levels = materials.lobe_levels[m]
+        if levels >= 0:
+            position = min(max(np.float64(row[columns.ROUGHNESS]), 0.0), 1.0) * (ROUGHNESS_LEVELS - 1)
+            low = min(np.int64(position), ROUGHNESS_LEVELS - 2)
+            fraction = position - low
+            albedo = (_glass_albedo_at(materials, levels + low, cos_o, front) * (1.0 - fraction)
+                      + _glass_albedo_at(materials, levels + low + 1, cos_o, front) * fraction)
+        else:
+            albedo = _glass_albedo_at(materials, m, cos_o, front)
+        glass_energy = 1.0 / max(albedo, 0.05)
     coat = 0.0
     if coat_weight > 0.0:
         # a rough layer reflects its lobe's albedo, less than F(cos_o) at grazing angles; the diffuse base
         # below gets the rest (Cycles' Principled layering)
-        coat = coat_weight * (layer_albedo if lobed else optics.fresnel(cos_o, row[columns.COAT_IOR], schlick))
+        coat = coat_weight * (layer_albedo if lobed else optics.fresnel(cos_o, np.float64(row[columns.COAT_IOR]), schlick))
         reflectance = vector.add(reflectance, vector.mul(vector.scale(color(row, columns.SPECULAR), coat),
                                                          coat_boost))
     # what the dielectric layer takes from the base: its albedo, multiple scattering included
@@ -151,25 +168,26 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
             metal_fresnel = optics.fresnel_schlick3(cos_o, color(row, columns.METAL))
         reflectance = vector.madd(reflectance, metal_fresnel, metal_weight)
     glass_fresnel, eta, glass_tint = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
-    transmission = float(row[columns.TRANSMISSION])
+    glass_reflectance = (0.0, 0.0, 0.0)
     if transmission > 0.0:
         # entering or leaving is the side of the face the ray arrives on; eta inverts on the way out
         ior = color(row, columns.IOR)
         eta = ior if front else (1.0 / ior[0], 1.0 / ior[1], 1.0 / ior[2])
         # the Refraction BSDF has no reflection lobe and refracts everything (glass_reflection 0)
-        share = float(row[columns.GLASS_REFLECTION])
+        share = np.float64(row[columns.GLASS_REFLECTION])
         f = optics.fresnel(cos_o, eta[0], schlick) * share
         glass_fresnel = (f, f, f)
         if eta[1] != eta[0] or eta[2] != eta[0]:
             glass_fresnel = (f, optics.fresnel(cos_o, eta[1], schlick) * share,
                              optics.fresnel(cos_o, eta[2], schlick) * share)
         glass_tint = vector.scale(color(row, columns.TRANSMISSION_COLOR), transmission)
+        glass_reflectance = vector.scale(vector.mul(glass_tint, glass_fresnel), alpha_coverage)
         reflectance = vector.add(reflectance, vector.mul(glass_tint, glass_fresnel))
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light
     reflectance = vector.scale(reflectance, alpha_coverage)
     diffuse = vector.scale(color(row, columns.DIFFUSE), alpha_coverage * max(1.0 - layer, 0.0))
     return Closure(diffuse, reflectance, rough, alpha, coat, coat_boost, metal_boost, metal_albedo, glass_fresnel,
-                   eta, glass_tint)
+                   eta, glass_tint, glass_reflectance, glass_energy)
 
 
 @device
@@ -206,18 +224,18 @@ def highlight(row, lobes, direction, wo, shading, cos_o, cos_s, front, schlick):
     cos_lh = min(max(vector.dot(direction, half), 0.0), 1.0)
     # each lobe's Fresnel at the half vector, multiple scattering put back (boost 1 on lobes without it)
     fresnel = color(row, columns.MIRROR)
-    coat_weight = float(row[columns.COAT_WEIGHT])
+    coat_weight = np.float64(row[columns.COAT_WEIGHT])
     if coat_weight > 0.0:
-        coat = coat_weight * optics.fresnel(cos_lh, row[columns.COAT_IOR], schlick)
+        coat = coat_weight * optics.fresnel(cos_lh, np.float64(row[columns.COAT_IOR]), schlick)
         fresnel = vector.add(fresnel, vector.mul(vector.scale(color(row, columns.SPECULAR), coat), lobes.coat_boost))
-    metal_weight = float(row[columns.METAL_WEIGHT])
+    metal_weight = np.float64(row[columns.METAL_WEIGHT])
     if metal_weight > 0.0:
         metal = vector.scale(optics.fresnel_schlick3(cos_lh, color(row, columns.METAL)), metal_weight)
         fresnel = vector.add(fresnel, vector.mul(metal, lobes.metal_boost))
-    glass = float(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
+    glass = np.float64(row[columns.TRANSMISSION] * row[columns.GLASS_REFLECTION])
     if glass > 0.0:
-        ior = float(row[columns.IOR])
-        glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick)
+        ior = np.float64(row[columns.IOR])
+        glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick) * lobes.glass_energy
         fresnel = vector.madd(fresnel, color(row, columns.TRANSMISSION_COLOR), glass)
     lobe = ggx(cos_h, max(cos_s, 1e-6), max(cos_o, 1e-6), max(lobes.alpha, 1e-4))
     return vector.scale(fresnel, row[columns.ALPHA] * lobe)
@@ -249,3 +267,28 @@ def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2
     factor = p_g * pdf_g / max(p_g * pdf_g + (1.0 - p_g) * pdf_d, 1e-30)
     bleed = vector.scale(vector.mul(diffuse, throughput), pdf_d * factor / max(drawn, 1e-30) * share)
     return True, factor, bleed
+
+
+@device
+def valid_reflection_normal(geometric, wo, normal):
+    """A mapped shading normal (Normal Map, Bump) raised towards the geometric normal just enough that the
+    mirror direction of wo stays above the surface, at least min(0.9 cos_g, 0.01) above it (Cycles'
+    ensure_valid_specular_reflection). All unit 3-tuples, geometric and wo on the same side."""
+    cos_i = vector.dot(wo, normal)
+    reflected = vector.sub(vector.scale(normal, 2.0 * cos_i), wo)
+    cos_g = vector.dot(wo, geometric)
+    threshold = min(0.9 * cos_g, 0.01)
+    if vector.dot(geometric, reflected) >= threshold:
+        return normal
+    # the normal's part along the surface, and how far to tilt it up: a quadratic in the new normal's height
+    x = vector.sub(normal, vector.scale(geometric, vector.dot(normal, geometric)))
+    size = vector.length(x)
+    x = vector.scale(x, 1.0 / size) if size > 0.0 else normal
+    ix = vector.dot(wo, x)
+    a = ix * ix + cos_g * cos_g
+    b = 2.0 * (a + cos_g * threshold)
+    c = (threshold + cos_g) ** 2
+    root = math.sqrt(max(b * b - 4.0 * a * c, 0.0))
+    height2 = (0.25 * (b + root) if ix < 0.0 else 0.25 * (b - root)) / max(a, 1e-30)
+    return vector.add(vector.scale(x, math.sqrt(max(1.0 - height2, 0.0))),
+                      vector.scale(geometric, math.sqrt(max(height2, 0.0))))

@@ -21,15 +21,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import bsdf, optics, queues, sampling, shading
+from . import bsdf, optics, programs, queues, sampling, shading
 from .accel import Accelerator
 from .camera import camera_rays, camera_table
 from .coincident import opaque_near_glass, prefer_opaque
 from .hits import Geometry, curved_triangles, hit_batch, hit_points
 from .lights import EmitterTable, light_table
-from .scene import TEX_EMISSION, SceneError, Settings
-from .surface import SURFACE_WIDTH, surface_table
-from .textures import EnvironmentSampler, linear_world_image, texture_table, world_average, world_table
+from .scene import PERSPECTIVE, SceneError, Settings
+from .surface import COLUMN, SURFACE_WIDTH, surface_table
+from .textures import EnvironmentSampler, linear_world_image, world_average, world_table
 
 # Alpha pass-through does not count towards max_depth (as Cycles counts transparent bounces apart);
 # this many extra layers are followed at most.
@@ -69,13 +69,16 @@ def _luminance(rgb):
     return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
 
 
-def _emitters(scene):
+def _emitters(scene, channels):
     """The scene's emitting triangles (EmitterTable) and per material their radiance (M, 3) and area pdf
     (M,) (luminance / total power; 0 where nothing emits), or None for the table when nothing emits (or
-    every emitting triangle has zero area)."""
+    every emitting triangle has zero area). channels (M,): the program channels of each material; for a
+    programmed emission the constant radiance is the export's estimate of its mean (its power)."""
     materials, mesh = scene.materials, scene.mesh
     radiance = (materials.emission * materials.alpha[:, None]).astype(np.float32)
     luminance = np.maximum(_luminance(radiance), 0.0)
+    # a program may compute an emission its constants do not have: it emits, with the power of its estimate
+    luminance = np.where((channels & shading.EMISSION_BITS) != 0, np.maximum(luminance, 1e-6), luminance)
     area_pdf = np.zeros(materials.count, np.float32)
     triangles = np.flatnonzero(np.isin(mesh.material_index, np.flatnonzero(luminance > 0)))
     corners = mesh.vertices[mesh.triangles[triangles]].astype(np.float32)
@@ -103,31 +106,63 @@ def _no_emitters():
                         np.zeros(0, np.float64))
 
 
-def _lobe_tables(materials, schlick):
+def _lobe_tables(materials, schlick, channels):
     """Per material with a rough dielectric layer or metal lobe, on one cos_o grid (K,): (grid, tables
-    (M, K, 3): the layer's directional albedo with its Fresnel (what it takes from the diffuse base,
+    (M + ..., K, 3): the layer's directional albedo with its Fresnel (what it takes from the diffuse base,
     Cycles' Principled layering), E(cos_o) of the GGX lobe with F = 1, and Schlick's edge term E5 (a
-    metal's albedo is F0 E + (1 - F0) E5); E_avg (M,); the layer's F_avg x Specular Tint (M, 3); whether any
-    material has such a lobe), what optics.multiscatter needs to put back the light single scattering loses
-    (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused."""
+    metal's albedo is F0 E + (1 - F0) E5); levels (M,); E_avg; the layer's F_avg x Specular Tint; whether
+    any material has such a lobe), what optics.multiscatter needs to put back the light single scattering
+    loses (Cycles' Principled uses multiscatter GGX). Rows of other materials are unused. A material whose
+    program (channels (M,), its program's channel bits) computes its roughness gets ROUGHNESS_LEVELS rows
+    after the first M at roughnesses 0..1 (levels[m]: the first of them, -1 for the others), interpolated per
+    hit (bsdf.closure); its layer IOR and tint are the row's (the export's estimates where they vary)."""
+    bits = programs.CHANNEL_BIT
+    varying = (channels & bits["roughness"]) != 0
+    coated = (materials.coat_weight > 0) | ((channels & bits["coat_weight"]) != 0)
+    glass = (materials.transmission_weight > 0) | ((channels & bits["transmission_weight"]) != 0)
+    lobed = coated | glass | (materials.metal_weight > 0) | ((channels & bits["metal_weight"]) != 0)
     alpha = materials.roughness.astype(np.float32) ** 2
-    lobed = (materials.coat_weight > 0) | (materials.metal_weight > 0)
-    rows = np.flatnonzero(lobed & (alpha * alpha > bsdf.SHARP_ALPHA2))
+    rows = np.flatnonzero(lobed & ~varying & (alpha * alpha > bsdf.SHARP_ALPHA2))
+    with_levels = np.flatnonzero(lobed & varying)
+    count = materials.count + bsdf.ROUGHNESS_LEVELS * len(with_levels)
+    levels = np.full(materials.count, -1, np.int32)
+    levels[with_levels] = materials.count + bsdf.ROUGHNESS_LEVELS * np.arange(len(with_levels))
     grid = optics.ggx_dielectric_albedo_grid()
-    tables = np.zeros((materials.count, len(grid), 3), np.float32)
+    tables = np.zeros((count, len(grid), bsdf.LOBE_COLUMNS), np.float32)
     tables[:, :, bsdf.LOBE_ENERGY] = 1.0
-    average = np.ones(materials.count, np.float32)
-    coat_average_fresnel = np.zeros((materials.count, 3), np.float32)
-    for row in rows:    # one per material, not per ray; the tables are cached by alpha and IOR
-        tables[row, :, bsdf.LOBE_ENERGY] = optics.ggx_albedo(grid, alpha[row])
-        tables[row, :, bsdf.LOBE_EDGE] = optics.ggx_schlick_edge_albedo(grid, alpha[row])
-        average[row] = optics.ggx_average_albedo(float(alpha[row]))
-        if materials.coat_weight[row] > 0:
-            tables[row, :, bsdf.LOBE_LAYER] = optics.ggx_dielectric_albedo(grid, alpha[row], materials.coat_ior[row],
+    tables[:, :, bsdf.LOBE_GLASS_FRONT] = tables[:, :, bsdf.LOBE_GLASS_BACK] = 1.0
+    average = np.ones(count, np.float32)
+    coat_average_fresnel = np.zeros((count, 3), np.float32)
+    # one per material (and level), not per ray; the tables are cached by alpha and IOR
+    jobs = [(row, row, alpha[row]) for row in rows]
+    jobs += [(material, levels[material] + level, np.float32(roughness) ** 2)
+             for material in with_levels for level, roughness in enumerate(np.linspace(0, 1, bsdf.ROUGHNESS_LEVELS))]
+    for material, row, a in jobs:
+        a = max(float(a), 1e-4)
+        tables[row, :, bsdf.LOBE_ENERGY] = optics.ggx_albedo(grid, a)
+        tables[row, :, bsdf.LOBE_EDGE] = optics.ggx_schlick_edge_albedo(grid, a)
+        average[row] = optics.ggx_average_albedo(a)
+        if coated[material]:
+            tables[row, :, bsdf.LOBE_LAYER] = optics.ggx_dielectric_albedo(grid, a, materials.coat_ior[material],
                                                                           schlick)
-            fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[row]), schlick)
-            coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[row], 0.0, 1.0)
-    return grid.astype(np.float64), tables, average, coat_average_fresnel, bool(len(rows))
+            fresnel = optics.fresnel_dielectric_average(float(materials.coat_ior[material]), schlick)
+            coat_average_fresnel[row] = np.clip(fresnel * materials.specular_color[material], 0.0, 1.0)
+        if glass[material]:
+            # rough glass: its albedo from either side (Cycles scales its lobes by 1 / E)
+            ior = float(materials.ior[material, 0])
+            tables[row, :, bsdf.LOBE_GLASS_FRONT] = optics.ggx_glass_albedo(grid, a, ior, schlick)
+            tables[row, :, bsdf.LOBE_GLASS_BACK] = optics.ggx_glass_albedo(grid, a, 1.0 / ior, schlick)
+    return grid.astype(np.float64), tables, levels, average, coat_average_fresnel, bool(len(rows) or len(with_levels))
+
+
+def _pixel_footprint(camera):
+    """(base, spread): a pixel's world-space size at a point is about base + spread x its distance from the
+    camera (the fitted sensor over the larger image side; orthographic cameras: base alone). Material
+    programs take it as the step of Bump's finite differences, where Cycles takes the ray differentials."""
+    pixels = float(max(camera.width, camera.height))
+    if camera.projection == PERSPECTIVE:
+        return 0.0, camera.sensor_width / camera.lens / pixels
+    return camera.ortho_scale / pixels, 0.0
 
 
 class _Context:
@@ -156,34 +191,43 @@ class _Context:
         env_sampling = settings.env_samples > 0 and bool(np.any(ambient > 0))
         sampler = EnvironmentSampler(scene.world, world_image) if env_sampling and scene.world.has_image else None
         self.image_world = sampler is not None
-        emitters, radiance, area_pdf = _emitters(scene) if np.any(materials.emission > 0) else (None, None, None)
+        # the material programs, and per material the channels its program computes (what its constants do not
+        # show: the flags below must count them)
+        self.programs = programs.tables(scene)
+        self.has_programs = programs.has_programs(self.programs)
+        channels = programs.program_channels(scene)
+        self.program_channels = channels
+        bits = programs.CHANNEL_BIT
+        has_emission = bool(np.any(materials.emission > 0) or np.any(channels & shading.EMISSION_BITS))
+        emitters, radiance, area_pdf = _emitters(scene, channels) if has_emission else (None, None, None)
         if radiance is None:
             radiance, area_pdf = np.zeros((materials.count, 3), np.float32), np.zeros(materials.count, np.float32)
-        textured = (materials.texture >= 0) & ((materials.texture_mask & TEX_EMISSION) != 0)
-        grid, tables, average, coat_average_fresnel, rough_lobes = _lobe_tables(materials, schlick)
-        material_table = bsdf.MaterialTable(
-            surface_table(materials), np.ascontiguousarray(materials.texture, np.int32),
-            np.ascontiguousarray(materials.texture_mask, np.int32), grid, tables, average, coat_average_fresnel,
-            area_pdf, radiance, np.where(textured, materials.texture, -1).astype(np.int32))
-        geometry = Geometry(mesh.vertices, mesh.triangles, mesh.normals, mesh.material_index, mesh.uvs,
-                            mesh.generated, curved_triangles(mesh, 0.05 * self.offset_scene))
-        self.tables = shading.SceneTables(geometry, material_table, texture_table(scene.textures),
-                                          light_table(scene.lights), emitters or _no_emitters(),
-                                          world_table(scene.world, sampler))
-        has_alpha = bool(np.any(materials.transparent_color > 0))
+        grid, tables, levels, average, coat_average_fresnel, rough_lobes = _lobe_tables(materials, schlick, channels)
+        self.surface_table = surface_table(materials)
+        material_table = bsdf.MaterialTable(self.surface_table, grid, tables, levels, average, coat_average_fresnel,
+                                            area_pdf, radiance, np.ascontiguousarray(channels, np.int32))
+        geometry = Geometry(mesh.vertices, mesh.triangles, mesh.normals, mesh.material_index,
+                            curved_triangles(mesh, 0.05 * self.offset_scene))
+        self.tables = shading.SceneTables(geometry, material_table, light_table(scene.lights),
+                                          emitters or _no_emitters(), world_table(scene.world, sampler))
+        has_alpha = bool(np.any(materials.transparent_color > 0) or np.any(channels & bits["transparent_color"]))
         self.has_alpha = has_alpha
+        self.footprint = _pixel_footprint(scene.camera)
         self.params = shading.Params(
             self.offset_scene, self.offset_relative, schlick, settings.shadows, env_sampling,
-            tuple(float(c) for c in ambient), bool(np.any(materials.emission > 0)), emitters is not None, has_alpha,
+            tuple(float(c) for c in ambient), has_emission, emitters is not None, has_alpha,
             rough_lobes, not has_alpha and settings.shadows, settings.min_contribution, settings.max_depth,
             settings.light_samples, settings.glossy_samples, settings.env_samples,
             _deep_world_samples(settings.env_samples, self.image_world), self.image_world, settings.samples ** 2,
             **TECHNIQUES)
+        lights = self.tables.lights
+        # some ray can see a light with a size (Cycles' lights are seen by glossy and transmission rays)
+        self.lamps_visible = bool(np.any(lights.soft & (lights.visibility != 0)))
         self.camera = camera_table(scene.camera, settings.filter_width)
         self.camera_position = tuple(float(c) for c in scene.camera.matrix[:3, 3])
         self.forward = tuple(float(c) for c in -scene.camera.matrix[:3, 2])
-        transmissive = materials.transmission_weight > 0
-        self.spawn_bound = _spawn_bound(materials, settings.glossy_samples)
+        transmissive = (materials.transmission_weight > 0) | ((channels & bits["transmission_weight"]) != 0)
+        self.spawn_bound = _spawn_bound(materials, settings.glossy_samples, channels)
         self.probe_ids, self.probe = opaque_near_glass(mesh, transmissive, self.offset_scene, self.offset_relative)
         self.transmissive_triangle = transmissive[mesh.material_index] if self.probe is not None else None
         self._workspaces = threading.local()
@@ -240,14 +284,19 @@ class _Context:
             raise RenderCancelled()
 
 
-def _spawn_bound(materials, glossy_samples):
+def _spawn_bound(materials, glossy_samples, channels):
     """(M,) int64: the most rays a hit on each material sends on: its reflection (Glossy Samples of them
-    where rough), a refraction per colour channel where dispersive, one through alpha."""
+    where rough), a refraction per colour channel where dispersive, one through alpha. A material with a
+    program gets the most any hit can (its channels vary from hit to hit)."""
+    rays = max(glossy_samples, 1)
     reflects = ((materials.mirror_color.max(axis=1) > 0) | (materials.coat_weight > 0) | (materials.metal_weight > 0)
                 | (materials.transmission_weight * materials.glass_reflection > 0))
     dispersive = (materials.ior != materials.ior[:, :1]).any(axis=1)
-    refracts = np.where(materials.transmission_weight > 0, np.where(dispersive, 3, 1), 0)
-    return (reflects * max(glossy_samples, 1) + refracts + (materials.transparent_color.max(axis=1) > 0)).astype(np.int64)
+    # rough glass refracts about each of its reflection rays' microfacets
+    rough = (materials.roughness.astype(np.float32) ** 4 > bsdf.SHARP_ALPHA2) | (channels != 0)
+    refracts = np.where(materials.transmission_weight > 0, np.where(dispersive, 3, 1) * np.where(rough, rays, 1), 0)
+    bound = reflects * rays + refracts + (materials.transparent_color.max(axis=1) > 0)
+    return np.where(channels != 0, rays + 3 * rays + 1, bound).astype(np.int64)
 
 
 def _deep_world_samples(samples, image):
@@ -264,6 +313,46 @@ def _fewest_world_samples(samples, image):
     return min(samples, 2 if image else 1)
 
 
+def _program_surface(ctx, triangle, weights, wo, channels):
+    """Surface rows (m, SURFACE_WIDTH) at points of triangles (m,) with barycentric weights (m, 3), seen from
+    unit directions wo (m, 3) (an emitter's drawn points, a probe's or a shadow ray's hits): their materials'
+    constants, with the given channels of material programs computed there."""
+    mesh = ctx.scene.mesh
+    triangle = np.ascontiguousarray(triangle, np.int32)
+    material = np.take(mesh.material_index, triangle)
+    surface = np.take(ctx.surface_table, material, axis=0)
+    corners = np.take(mesh.vertices, np.take(mesh.triangles, triangle, axis=0), axis=0)
+    position = np.einsum("nc,ncd->nd", weights, corners).astype(np.float32)
+    geometric = optics.normalize(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    front = optics.dot(wo, geometric) > 0
+    side = np.where(front, np.float32(1), np.float32(-1))
+    geometric = optics.scale_rows(geometric, side)
+    normal = np.einsum("nc,ncd->nd", weights, np.take(mesh.normals, triangle, axis=0))
+    normal = optics.scale_rows(optics.normalize(np.nan_to_num(normal)), side)
+    programs.evaluate(ctx.programs, material, triangle, weights, position, normal, geometric, wo, front,
+                      np.zeros(len(triangle), np.float32), surface, channels)
+    return surface
+
+
+def _program_emission(ctx, triangle, weights, wo):
+    """(m, 3) float32 radiance emitted (emission x alpha) at such points of materials with programs."""
+    surface = _program_surface(ctx, triangle, weights, wo, shading.EMISSION_BITS)
+    emission = COLUMN["emission"]
+    return np.ascontiguousarray(surface[:, emission:emission + 3] * surface[:, COLUMN["alpha"], None], np.float32)
+
+
+def _run_programs(ctx, rays, rows, hits, count, surfaces):
+    """The material programs of hits [0, count) of rays rows (their surface rows, filled with constants, take
+    what the programs compute)."""
+    n = slice(0, count)
+    position = hits.position[n]
+    wo = -np.take(rays.direction, rows, axis=0)
+    distance = np.sqrt(optics.dot(position - np.float32(ctx.camera_position), position - np.float32(ctx.camera_position)))
+    footprint = (ctx.footprint[0] + ctx.footprint[1] * distance).astype(np.float32)
+    programs.evaluate(ctx.programs, hits.material[n], hits.triangle[n], hits.weights[n], position, hits.smooth[n],
+                      hits.geometric[n], wo, hits.front[n], footprint, surfaces[n])
+
+
 class _Workspace:
     """One thread's scratch arrays for a render: the hit batch, surface rows and queues, grown as needed and
     reused from chunk to chunk and tile to tile. Fresh arrays of a queue's size cost the kernel a page
@@ -273,7 +362,7 @@ class _Workspace:
     def __init__(self):
         self.hits = hit_batch(HIT_CHUNK)
         self.surfaces = np.empty((HIT_CHUNK, SURFACE_WIDTH), np.float32)
-        self.cursor = np.zeros(3, np.int64)
+        self.cursor = np.zeros(4, np.int64)
         self._pools = {}
 
     def queue(self, name, make, count):
@@ -282,6 +371,37 @@ class _Workspace:
         if pool is None or len(pool.sample) < count:
             pool = self._pools[name] = make(max(count, int(1.25 * len(pool.sample)) if pool is not None else count))
         return queues.head(pool, count)
+
+
+def _program_transparency(ctx, shadows, active, triangle, u, v):
+    """(n, 3) float32: the transparent colour material programs compute where shadow rays active (n,) cross
+    triangles (n,) (-1 none) at barycentrics u, v; zeros where no program computes it."""
+    transparency = np.zeros((len(active), 3), np.float32)
+    if not ctx.has_programs:
+        return transparency
+    bit = programs.CHANNEL_BIT["transparent_color"]
+    crossed = np.flatnonzero(triangle >= 0)
+    crossed = crossed[(ctx.program_channels[ctx.scene.mesh.material_index[triangle[crossed]]] & bit) != 0]
+    if len(crossed):
+        weights = np.stack([1.0 - u[crossed] - v[crossed], u[crossed], v[crossed]], axis=1).astype(np.float32)
+        column = COLUMN["transparent_color"]
+        transparency[crossed] = _program_surface(ctx, triangle[crossed], weights,
+                                                 -shadows.direction[active[crossed]], bit)[:, column:column + 3]
+    return transparency
+
+
+def _probe_emission(ctx, probes, triangle, u, v):
+    """(n, 3) float32: the emission material programs compute where probes found triangles (-1 none) at
+    barycentrics u, v; zeros where no program computes it."""
+    radiance = np.zeros((len(triangle), 3), np.float32)
+    if not ctx.has_programs:
+        return radiance
+    found = np.flatnonzero(triangle >= 0)
+    found = found[(ctx.program_channels[ctx.scene.mesh.material_index[triangle[found]]] & shading.EMISSION_BITS) != 0]
+    if len(found):
+        weights = np.stack([1.0 - u[found] - v[found], u[found], v[found]], axis=1).astype(np.float32)
+        radiance[found] = _program_emission(ctx, triangle[found], weights, -probes.direction[found])
+    return radiance
 
 
 def _test_shadows(ctx, shadows, count, film, counts):
@@ -305,11 +425,12 @@ def _test_shadows(ctx, shadows, count, film, counts):
     for _ in range(TRANSPARENT_LAYERS):
         if not len(active):
             break
-        triangle, t, _, _, _ = ctx.accel.intersect(shadows.origin[active], shadows.direction[active],
+        triangle, t, u, v, _ = ctx.accel.intersect(shadows.origin[active], shadows.direction[active],
                                                    shadows.tmax[active])
         still = np.empty(len(active), np.bool_)
+        transparency = _program_transparency(ctx, shadows, active, triangle, u, v)
         shading.pass_through(ctx.tables.geometry, ctx.tables.materials, shadows, active, triangle, t,
-                             2.0 * ctx.offset_scene, transmittance, still)
+                             2.0 * ctx.offset_scene, transparency, transmittance, still)
         active = active[still]
     transmittance[active] = 0.0
     shading.add_transmitted(shadows, count, transmittance, film)
@@ -336,6 +457,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
     rays.camera.fill(True)
     rays.cover.fill(1.0)
     rays.stratum[:] = rays.sample % per_pixel
+    rays.absorption.fill(0.0)
+    rays.kind.fill(queues.RAY_CAMERA)
     film = np.zeros((count, 3), np.float64)
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else np.zeros(1)
@@ -344,6 +467,9 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
     shadows = workspace.queue("shadows", queues.shadow_queue, HIT_CHUNK * max(ctx.shadow_bound(params), 1))
     probes = workspace.queue("probes", queues.probe_queue, HIT_CHUNK * (
         params.light_samples ** 2 if params.cosine_rays and params.has_emitters else 1))
+    # points drawn on emitters with programmed emission: as many as their shadow rays
+    emitted = workspace.queue("emitted", queues.emitted_queue, HIT_CHUNK * params.light_samples ** 2
+                              if params.has_emitters and ctx.has_programs else 1)
     hits, surfaces, cursor = workspace.hits, workspace.surfaces, workspace.cursor
     tables = ctx.tables
     for iteration in range(settings.max_depth + 1 + TRANSPARENT_LAYERS):
@@ -356,7 +482,10 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
         if ctx.probe is not None:
             prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, ctx.offset_scene, ctx.offset_relative,
                           rays.origin, rays.direction, triangle, t, u, v, raw_normal)
-        shading.escaped(tables.world, rays, np.flatnonzero(triangle < 0), film, coverage, settings.film_transparent)
+        if ctx.lamps_visible:
+            # rays that meet a light with a size end there (triangle -2)
+            shading.lamps_in_view(tables.lights, params, rays, triangle, t, film, coverage)
+        shading.escaped(tables.world, rays, np.flatnonzero(triangle == -1), film, coverage, settings.film_transparent)
         hit = np.flatnonzero(triangle >= 0)
         # the next bounce's queue (the other of the two), sized for the most the hits can send on
         spawned = workspace.queue("rays1" if iteration % 2 == 0 else "rays0", queues.ray_queue, int(np.take(
@@ -367,15 +496,23 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
             n = len(rows)
             hit_points(tables.geometry, rays.origin, rays.direction, rows, triangle, t, u, v, raw_normal,
                        ctx.offset_scene, ctx.offset_relative, hits)
-            bsdf.surface_rows(tables.materials, tables.textures, tables.geometry, hits, n, surfaces)
+            bsdf.surface_rows(tables.materials, hits, n, surfaces)
+            if ctx.has_programs:
+                _run_programs(ctx, rays, rows, hits, n, surfaces)
             cursor[:2] = 0
+            cursor[3] = 0
             shading.shade(tables, params, strata_tables, rays, rows, hits, surfaces, n, film, coverage,
                           passes and iteration == 0, depth, normal, ctx.camera_position, ctx.forward, shadows, probes,
-                          spawned, cursor)
-            shadow_count, probe_count = int(cursor[0]), int(cursor[1])
+                          spawned, emitted, cursor)
+            shadow_count, probe_count, emitted_count = int(cursor[0]), int(cursor[1]), int(cursor[3])
             queues.check_fill(shadows, shadow_count, "shadow rays")
             queues.check_fill(probes, probe_count, "emitter probes")
             queues.check_fill(spawned, int(cursor[2]), "rays")
+            queues.check_fill(emitted, emitted_count, "programmed emitter points")
+            if emitted_count:
+                drawn = queues.head(emitted, emitted_count)
+                shading.apply_emitted(drawn, emitted_count, _program_emission(ctx, drawn.triangle, drawn.weights,
+                                                                              -drawn.toward), shadows, film)
             _test_shadows(ctx, shadows, shadow_count, film, counts)
             if probe_count:
                 ctx.check_cancel()
@@ -384,7 +521,7 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
                 triangle_found, found_t, found_u, found_v, found_normal = ctx.accel.intersect(
                     found.origin, found.direction, np.full(probe_count, np.inf, np.float32))
                 shading.add_probes(tables, found, probe_count, triangle_found, found_t, found_u, found_v,
-                                   found_normal, film)
+                                   found_normal, _probe_emission(ctx, found, triangle_found, found_u, found_v), film)
         rays = queues.head(spawned, int(cursor[2]))
     return film, coverage, (depth if passes else None), (normal if passes else None)
 
