@@ -89,7 +89,7 @@ class SceneSync:
         self.placed = []            # [_Placed] in merge order
         self.material_order = []    # material originals in row order of the last table
         self.table = None
-        self.wanted = None          # (uvs, generated) coordinates the last merge exported
+        self.wanted = None          # what the materials read at the last merge (_reads)
         self.counts = dict(mesh_reads=0, merges=0, material_tables=0, light_exports=0, world_exports=0,
                            camera_exports=0, moves=0, full_exports=0)
         self.timings = {}
@@ -100,12 +100,14 @@ class SceneSync:
         started = time.perf_counter()
         self.counts["full_exports"] += 1
         self.meshes.clear()
+        self.table, self.material_order = MaterialTable(self.report), []
         self.placed = self._walk(depsgraph, read=True)
-        mesh, objects = self._merge()
+        mesh, objects = self._merge(fresh_table=False)
         camera = export.export_camera(depsgraph, self.report) if with_camera else tracer.Camera()
         scene = tracer.Scene(mesh=mesh, materials=self.table.materials(), camera=camera,
                              lights=export.export_lights(depsgraph, self.report),
-                             world=export.export_world(depsgraph, self.report), textures=self.table.textures())
+                             world=export.export_world(depsgraph, self.report), textures=self.table.textures(),
+                             programs=self.table.programs())
         self.timings["full_seconds"] = time.perf_counter() - started
         return scene, objects
 
@@ -126,16 +128,15 @@ class SceneSync:
                 if entry is None:
                     continue
                 self.meshes[mesh_key] = entry
-            data, materials = self.meshes[mesh_key]
-            if data is None:
-                continue
+            data, materials, _ = self.meshes[mesh_key]
             placed.append(_Placed(_instance_key(instance), mesh_key,
                                   np.array(instance.matrix_world, np.float64).reshape(4, 4), materials, obj.name))
         return placed
 
     def _read(self, obj, depsgraph):
-        """(MeshData in local space, material originals of its slots), or None when it has no mesh. Edit-mode
-        meshes go through to_mesh(), as in export."""
+        """(MeshData in local space, material originals of its slots, the attributes read), or None when it
+        has no mesh. Its materials are compiled first: the mesh reads what they read (UV maps, tangents,
+        attributes), as export does. Edit-mode meshes go through to_mesh(), as in export."""
         self.counts["mesh_reads"] += 1
         data = obj.data
         through_to_mesh = data.is_editmode
@@ -144,15 +145,18 @@ class SceneSync:
             try:
                 if mesh is None:
                     return None
-                mesh_data = export.read_mesh(mesh, export._texspace_owner(obj, mesh))
                 materials = [slot.material for slot in obj.material_slots] or list(mesh.materials) or [None]
+                materials = [None if material is None else material.original for material in materials]
+                self._material_rows(materials)
+                wanted = export._wanted(self.table)
+                mesh_data = export.read_mesh(mesh, export._texspace_owner(obj, mesh), wanted=wanted)
             finally:
                 if through_to_mesh:
                     obj.to_mesh_clear()
         except Exception as error:  # degenerate data in one object must not stop the render
             self.report("WARNING", f"Object '{obj.name}': cannot read its mesh ({error}); left out")
             return None
-        return mesh_data, [None if material is None else material.original for material in materials]
+        return mesh_data, materials, frozenset(wanted)
 
     def _material_rows(self, materials):
         """Rows of the current table for a slot list, recording materials met for the first time in order."""
@@ -164,38 +168,42 @@ class SceneSync:
                 self.material_order.append(material)
         return np.array(rows, np.int32)
 
-    def _merge(self):
-        """Merge the kept meshes as placed into one tracer.Mesh with a fresh material table: (mesh,
-        {key: ObjectRows})."""
+    def _merge(self, fresh_table=True):
+        """Merge the kept meshes as placed into one tracer.Mesh, with a fresh material table (or the one the
+        walk just filled): (mesh, {key: ObjectRows})."""
         started = time.perf_counter()
         self.counts["merges"] += 1
-        self.counts["material_tables"] += 1
-        self.table, self.material_order = MaterialTable(self.report), []
+        if fresh_table:
+            self.counts["material_tables"] += 1
+            self.table, self.material_order = MaterialTable(self.report), []
         batch = export._Batch(export.MeshCache())
         records = []
         for placed in self.placed:
-            data, _ = self.meshes[placed.mesh_key]
+            data = self.meshes[placed.mesh_key][0]
             records.append((placed, batch.add(data, placed.matrix, self._material_rows(placed.materials))))
-        uvs, generated = self._coordinates_wanted()
-        self.wanted = (bool(uvs.any()), bool(generated.any()))
-        batch.allocate(generated=self.wanted[1], uvs=self.wanted[0], uv_materials=uvs, generated_materials=generated)
+        self.wanted = self._reads()
+        batch.allocate(self.table)
         mesh = batch.mesh()
+        for note in dict.fromkeys(batch.notes):
+            self.report("WARNING", note)
         objects = {}
         for placed, placement in records:
             if placement is not None and not placement.failed:
                 objects[placed.key] = ObjectRows(
                     placement.first_vertex, placement.vertex_count, placement.first_triangle,
-                    placement.triangle_count, placed.matrix.copy())
+                    placement.triangle_count, placed.matrix.copy(),
+                    placement.index if len(mesh.object_matrix) else -1)
         self.timings["merge_seconds"] = time.perf_counter() - started
         return mesh, objects
 
-    def _coordinates_wanted(self):
-        """(M,) bool each: the material rows whose textures read UVs / Generated coordinates."""
-        entries = self.table.texture_table.entries
-        reads = [entries[row["texture"]].get("coordinates") if row.get("texture", -1) >= 0 else None
-                 for row in self.table.rows]
-        return (np.array([read == tracer.scene.COORDS_UV for read in reads] or [False], bool),
-                np.array([read == tracer.scene.COORDS_GENERATED for read in reads] or [False], bool))
+    def _reads(self):
+        """What the current table's programs read, per row and by name: the merged mesh's layout."""
+        table = self.table
+        return (tuple(frozenset(table.reads(row)) for row in range(len(table.rows))), tuple(table.uv_names),
+                tuple(table.tangent_names), tuple(table.attribute_names))
+
+    def _materials_change(self):
+        return Change("materials", self.table.materials(), self.table.textures(), self.table.programs())
 
     # -- updates ----------------------------------------------------------------------------------
     def update(self, depsgraph, with_camera=True):
@@ -267,20 +275,27 @@ class SceneSync:
             order, self.table, self.material_order = self.material_order, MaterialTable(self.report), []
             self._material_rows(order)
             self.counts["material_tables"] += 1
-            uvs, generated = self._coordinates_wanted()
-            merge = (bool(uvs.any()), bool(generated.any())) != self.wanted   # a texture reads new coordinates
+            if self._reads() != self.wanted:
+                # the programs read other attributes now: the merged layout changes, and meshes read without
+                # one of them are read again
+                merge = True
+                for placed in current:
+                    read_with = self.meshes[placed.mesh_key][2] if placed.mesh_key in self.meshes else frozenset()
+                    needs = set().union(*(self.table.reads(self.table.row_index(m)) for m in placed.materials))
+                    if {key for key in needs if key[0] in ("uv", "tangent", "attribute")} - read_with:
+                        self.meshes.pop(placed.mesh_key, None)
+                current = self._walk(depsgraph, read=True)
         if merge:
             self.placed = current
             mesh, objects = self._merge()
-            changes += [Change("mesh", mesh, objects), Change("materials", self.table.materials(),
-                                                              self.table.textures())]
+            changes += [Change("mesh", mesh, objects), self._materials_change()]
         else:
             for new in moves:
                 changes.append(Change("move", new.key, new.matrix.copy()))
             self.counts["moves"] += len(moves)
             self.placed = current
             if materials:
-                changes.append(Change("materials", self.table.materials(), self.table.textures()))
+                changes.append(self._materials_change())
         if lights:
             self.counts["light_exports"] += 1
             changes.append(Change("lights", export.export_lights(depsgraph, self.report)))

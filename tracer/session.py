@@ -39,14 +39,16 @@ class ObjectRows:
     first_triangle: int
     triangle_count: int
     matrix: np.ndarray              # (4, 4) float64 object-to-world
+    object_row: int = -1            # its row of Mesh.object_matrix, or -1 when the mesh has none
 
 
 class _Instance:
     """A moved object's own BVH, over its rows as they were when it first moved (the reference pose)."""
 
-    def __init__(self, vertices, triangles, normals, rows, reference):
+    def __init__(self, vertices, triangles, normals, tangents, rows, reference):
         self.reference_vertices = vertices          # (V, 3) float32, world space at the reference pose
         self.reference_normals = normals            # (T, 3, 3) float32
+        self.reference_tangents = tangents          # (J, T, 3, 4) float32 (Mesh.tangents' rows)
         self.rows = rows                            # (T,) int32 rows of the merged mesh
         self.reference = reference                  # (4, 4) the object's matrix at the reference pose
         self.accel = Accelerator(_Triangles(vertices, triangles))
@@ -212,11 +214,14 @@ class Session:
         self._accel = None
         self._changed()
 
-    def set_materials(self, materials, textures=None):
-        """New material rows (the same rows for the same materials: the mesh's material_index stays)."""
+    def set_materials(self, materials, textures=None, programs=None):
+        """New material rows (the same rows for the same materials: the mesh's material_index stays), with
+        their textures and programs."""
         changes = dict(materials=materials)
         if textures is not None:
             changes["textures"] = textures
+        if programs is not None:
+            changes["programs"] = programs
         self.scene = dataclasses.replace(self.scene, **changes)
         self._changed()
 
@@ -259,7 +264,7 @@ class Session:
             started = time.perf_counter()
             instance = _Instance(mesh.vertices[vertex_rows].copy(),
                                  np.ascontiguousarray(mesh.triangles[triangle_rows] - entry.first_vertex),
-                                 mesh.normals[triangle_rows].copy(),
+                                 mesh.normals[triangle_rows].copy(), mesh.tangents[:, triangle_rows].copy(),
                                  np.arange(entry.first_triangle, entry.first_triangle + entry.triangle_count,
                                            dtype=np.int32), entry.matrix.copy())
             accel.add_instance(key, instance)
@@ -277,6 +282,15 @@ class Session:
         normals = instance.reference_normals @ np.linalg.inv(linear).astype(np.float32)
         normals /= np.maximum(np.linalg.norm(normals, axis=2, keepdims=True), np.float32(1e-30))
         mesh.normals[triangle_rows] = normals
+        if mesh.tangents.shape[0]:
+            # tangents are directions: by the linear part, renormalised; the bitangent sign stays (no mirror)
+            tangents = instance.reference_tangents.copy()
+            direction = tangents[..., :3] @ linear.T.astype(np.float32)
+            direction /= np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), np.float32(1e-30))
+            tangents[..., :3] = direction
+            mesh.tangents[:, triangle_rows] = tangents
+        if 0 <= entry.object_row < len(mesh.object_matrix):
+            mesh.object_matrix[entry.object_row] = matrix[:3].astype(np.float32)
         entry.matrix = matrix.copy()
         self.counts["moves"] += 1
         # The contexts from before the move share the moved rows (updated in place) and the accelerator;

@@ -4,7 +4,7 @@ import time
 
 import numpy as np
 
-from tracer import Lights, Materials, Scene, Settings, World, light_row, material_row, render
+from tracer import Lights, Materials, Mesh, Scene, Settings, World, light_row, material_row, render
 from tracer.session import ObjectRows, Session
 from tracer.shapes import box, look_at, merge, quad, sphere
 
@@ -185,3 +185,29 @@ def test_many_moved_objects_fold_back_into_one_base_bvh(monkeypatch):
     fresh_scene.mesh.vertices[ball] += np.float32([0, 0.2, 0])
     fresh = render(fresh_scene, SETTINGS).combined
     assert np.mean(np.abs(moved - fresh).max(axis=2) > 1e-3) < 0.01
+
+
+def test_a_move_turns_the_tangents_and_the_object_matrix_of_the_object():
+    scene, objects = scene_with(np.eye(4))
+    mesh = scene.mesh
+    count = mesh.triangle_count
+    tangents = np.zeros((1, count, 3, 4), np.float32)
+    tangents[..., 0], tangents[..., 3] = 1.0, -1.0         # +X tangents, bitangent sign -1
+    cube = objects["cube"]
+    object_index = np.zeros(count, np.int32)
+    object_index[cube.first_triangle:cube.first_triangle + cube.triangle_count] = 1
+    mesh = Mesh(mesh.vertices, mesh.triangles, mesh.normals, mesh.material_index,
+                uvs=np.zeros((1, count, 3, 2), np.float32), tangents=tangents, tangent_uv=np.zeros(1, np.int32),
+                object_index=object_index, object_matrix=np.tile(np.eye(4, dtype=np.float32)[:3], (2, 1, 1)))
+    scene = Scene(mesh, scene.materials, scene.camera, scene.lights, scene.world)
+    objects["cube"].object_row = 1
+    session = Session(scene, objects)
+    turn = rotation_z(np.pi / 2, (0, 0, 0))
+    assert session.move("cube", turn)
+    rows = slice(cube.first_triangle, cube.first_triangle + cube.triangle_count)
+    np.testing.assert_allclose(session.scene.mesh.tangents[0, rows, :, :3], np.broadcast_to([0, 1, 0], (
+        cube.triangle_count, 3, 3)), atol=1e-6)
+    np.testing.assert_array_equal(session.scene.mesh.tangents[0, rows, :, 3], -1.0)
+    np.testing.assert_array_equal(session.scene.mesh.tangents[0, :cube.first_triangle, :, 0], 1.0)
+    np.testing.assert_allclose(session.scene.mesh.object_matrix[1], turn[:3], atol=1e-7)
+    np.testing.assert_array_equal(session.scene.mesh.object_matrix[0], np.eye(4)[:3])
