@@ -165,6 +165,11 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         if viewport_error:
             self._viewport_stats(viewport_error)
             return
+        if renderer.compiling:
+            self._viewport_stats("Whitted: compiling its ray tracing kernels, once after installing (about half a "
+                                 "minute)")
+            _poll_viewport(renderer)
+            return
         samples = renderer._view.samples ** 2 if renderer._view is not None else 0
         state = "Paused" if scene.whitted.preview_pause else ("Done" if not renderer.busy else "Rendering")
         self._viewport_stats(f"{state} | Sample {renderer.passes_done}/{samples}")

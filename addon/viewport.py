@@ -160,6 +160,7 @@ class ViewportRenderer:
         self.error = None
         self.on_error = on_error
         self.passes_done = 0        # full-resolution passes in the image now
+        self.compiling = False      # the worker compiles the tracer's kernels (once after installing)
         self.coarse_divisor = COARSE_START
         self.version = 0            # bumps whenever image() changes
         self.timings = []           # (what, seconds) of recent events, for benchmarks
@@ -238,9 +239,20 @@ class ViewportRenderer:
 
     # -- worker --------------------------------------------------------------------------------------
     def _run(self):
+        from .. import tracer
         from ..tracer.session import Session
         from .sync import apply_changes
         session, pass_index, view = None, 0, None
+        try:
+            # once after installing, before the first pass (F12 does the same in the engine)
+            if not tracer.kernels_ready():
+                self.compiling = True
+                tracer.warm_up()
+        except Exception as error:  # noqa: BLE001 - shown in the view
+            traceback.print_exc()
+            self.error = f"{type(error).__name__}: {error}"
+        finally:
+            self.compiling = False
         while True:
             with self._condition:
                 while not self._quit and (self._paused or self.error is not None or self._view is None
