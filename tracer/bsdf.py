@@ -271,9 +271,10 @@ def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2
 
 @device
 def valid_reflection_normal(geometric, wo, normal):
-    """A mapped shading normal (Normal Map, Bump) raised towards the geometric normal just enough that the
-    mirror direction of wo stays above the surface, at least min(0.9 cos_g, 0.01) above it (Cycles'
-    ensure_valid_specular_reflection). All unit 3-tuples, geometric and wo on the same side."""
+    """A shading normal (smooth, or from a Normal Map / Bump) raised towards the geometric normal just enough
+    that the mirror direction of wo stays above the surface, at least min(0.9 cos_g, 0.01) above it; returned
+    as it is where that holds already (Cycles' ensure_valid_specular_reflection, which its specular closures
+    apply to any shading normal that differs from Ng). All unit 3-tuples, geometric and wo on the same side."""
     cos_i = vector.dot(wo, normal)
     reflected = vector.sub(vector.scale(normal, 2.0 * cos_i), wo)
     cos_g = vector.dot(wo, geometric)

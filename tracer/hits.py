@@ -10,7 +10,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from . import vector
+from . import bsdf, vector
 from .jit import device, kernel
 
 Geometry = namedtuple("Geometry", "vertices triangles normals material_index curved")
@@ -20,7 +20,8 @@ triangles (T, 3), per-corner normals (T, 3, 3), material_index (T,)) and curved 
 
 HitBatch = namedtuple("HitBatch", "position geometric shading smooth cos_o front material triangle weights offset")
 HitBatch.__doc__ = """A batch of hits, structure of arrays: position, geometric (facing the ray), shading (the
-normal specular rays use, facing the viewer), smooth (the interpolated normal diffuse light uses) (n, 3)
+normal specular lobes use: the smooth one raised so that its mirror direction of the viewer is above the
+facet, bsdf.valid_reflection_normal), smooth (the interpolated normal diffuse light uses) (n, 3)
 float32; cos_o (n,) = wo.shading in [0, 1]; front (n,) bool: the ray arrived on the triangle's front;
 material, triangle (n,) int32; weights (n, 3) barycentric (1 - u - v, u, v); offset (n,) the distance rays
 leaving the hit start off the surface."""
@@ -58,14 +59,17 @@ def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal,
             smooth = (0.0, 0.0, 0.0)
         smooth = vector.scale(vector.normalize(smooth), side)
         wo = vector.neg(d)
-        cos_o = vector.dot(wo, smooth)
-        shading = smooth
         # Diffuse light, world light and shadow offsets take the interpolated normal as it is, as Cycles'
         # diffuse closures do, also where it turns away from the viewer (silhouettes of smooth low-poly
-        # meshes); only a missing one is replaced. Specular rays need a normal facing the viewer.
-        if cos_o <= 1e-6:
-            if vector.dot(smooth, smooth) == 0.0:
-                smooth = geometric
+        # meshes); only a missing one is replaced.
+        if vector.dot(smooth, smooth) == 0.0:
+            smooth = geometric
+        # Specular lobes take it raised towards the geometric normal until its mirror direction of wo is
+        # above the facet, as Cycles' specular closures do (Bump Map Correction, on by default), wherever
+        # it differs from the geometric normal: a smooth-shaded flat cap's tilted normals, silhouettes
+        shading = bsdf.valid_reflection_normal(geometric, wo, smooth)
+        cos_o = vector.dot(wo, shading)
+        if not cos_o > 1e-6:
             shading = geometric
             cos_o = vector.dot(wo, geometric)
         vector.store(hits.position, j, position)

@@ -56,16 +56,6 @@ def _add(film, sample, light):
 
 
 @device
-def _lift_above(direction, normal):
-    """A unit direction that lies below or on the plane of normal bent back above it."""
-    minimum = 0.01
-    below = vector.dot(direction, normal)
-    if below >= minimum:
-        return direction
-    return vector.normalize(vector.madd(direction, normal, minimum - below))
-
-
-@device
 def _shadow_share(params, shadow_pdf, glossy_pdf):
     """The balance heuristic's weight of a shadow ray's light that glossy rays can find too (pdfs times the
     rays drawn with them), or the switch of Params.emission_mis."""
@@ -382,8 +372,11 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 n_shadows += 1
 
         # -- the rays the hit sends on ----------------------------------------------------------------------
-        if reflecting and not glossy:
-            mirrored = _lift_above(optics.reflect(wo, shading), geometric)
+        # Sharp lobes, as Cycles samples them: a mirror direction below the facet or a refracted one on the
+        # viewer's side of it is not followed, and its light is lost (the shading normal was raised so that
+        # the mirror direction is above; a refracted one can still stay on the viewer's side when leaving)
+        mirrored = optics.reflect(wo, shading)
+        if reflecting and not glossy and vector.dot(mirrored, geometric) > 0.0:
             mirror_weight = _started(reflect_throughput, medium, mirrored, geometric, offset)
             queues.push_ray(spawned, n_spawned, lifted, mirrored, mirror_weight, mirror_weight, 0.0,
                             sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0)),
@@ -413,7 +406,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     total_internal, refracted, _ = optics.refract(wo, shading, eta[channel])
                     if total_internal or vector.max3(channel_weight) < minimum or vector.max3(channel_weight) <= 0.0:
                         continue
-                    refracted = _lift_above(refracted, vector.neg(geometric))
+                    if vector.dot(refracted, geometric) >= 0.0:
+                        continue
                     branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
                     channel_weight = _started(channel_weight, inside, refracted, geometric, offset)
                     queues.push_ray(spawned, n_spawned, below, refracted, channel_weight, channel_weight, 0.0,
