@@ -146,9 +146,8 @@ def test_sharp_glass_takes_the_raised_normal_and_drops_refraction_to_the_wrong_s
 def test_the_cases_are_what_they_say():
     # the expectations themselves: which normals get raised and which refracted rays are dropped
     details = {name: expected_pixel(unit(g), unit(n), leaving) for name, (g, n, leaving) in CASES.items()}
-    for name, ((red, blue), normal, followed) in details.items():
-        geometric, shading, _ = CASES[name]
-        was_raised = not np.allclose(normal, unit(shading))
+    for name, (_, normal, followed) in details.items():
+        was_raised = not np.allclose(normal, unit(CASES[name][1]))
         assert was_raised == (name in ("entering, tilted 50 degrees", "entering, viewer below the shading normal"))
         assert followed == (name != "leaving, refracted direction on the wrong side")
     # tilted 50 degrees: raised so that the mirror direction is 0.01 above the facet, cos_i = sqrt(0.505)
