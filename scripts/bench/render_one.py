@@ -56,13 +56,13 @@ def compare_reference(bpy, bench_scenes, engines, name):
 def bench_reference(bpy, engines, bench_scenes, folder, name, resolution, samples):
     """Where this bench scene's own high-sample Cycles reference is cached in folder (out/bench/cache), for
     the rows that are not make compare's scenes. The key hashes the code that builds the scene (its builders
-    in bench_scenes.py, bench_scenes.reference_source, and demo_scene.py) and sets Cycles up (engines.py), the
-    frame size, the samples and Blender's version, as make compare's does."""
+    in bench_scenes.py, bench_scenes.reference_source, and demo_scene.py) and sets Cycles up (engines.py and
+    addon/cycles_paths.py), the frame size, the samples and Blender's version, as make compare's does."""
     import hashlib
     digest = hashlib.sha256()
     scripts = pathlib.Path(__file__).resolve().parents[1]
     digest.update(bench_scenes.reference_source(name).encode())
-    for source in ("demo_scene.py", "compare/engines.py"):
+    for source in ("demo_scene.py", "compare/engines.py", "../addon/cycles_paths.py"):
         digest.update((scripts / source).read_bytes())
     digest.update(json.dumps([name, list(resolution), samples, 0, engines.WHITTED_PATHS,
                               bpy.app.version_string], sort_keys=True).encode())

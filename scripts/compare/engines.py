@@ -1,7 +1,7 @@
 """Render a bpy scene with Cycles (set to Whitted's light paths, or its defaults) or WHITTED into a float EXR.
 
-Both engines write scene-linear OpenEXR; the comparison sRGB-encodes both the same way (metrics.py), so
-Blender's view transform never takes part.
+Both engines write scene-linear OpenEXR; the comparison sRGB-encodes both the same way (metrics.py, the add-on's
+own), so Blender's view transform never takes part.
 """
 import pathlib
 import time
@@ -9,30 +9,14 @@ import time
 import numpy as np
 import OpenEXR
 
+import addon_source
 import blender_env
 
-# The Cycles settings that compute exactly Whitted's light paths (../../../shared/FACTS.md): no caustics,
-# no diffuse bounces, enough specular bounces for Whitted's default Max Depth 8, no clamping, no denoising,
-# no adaptive sampling (a fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
-WHITTED_PATHS = {
-    "device": "CPU",
-    "use_adaptive_sampling": False,
-    "use_denoising": False,
-    "caustics_reflective": False,
-    "caustics_refractive": False,
-    "max_bounces": 8,
-    "diffuse_bounces": 0,
-    "glossy_bounces": 8,
-    "transmission_bounces": 8,
-    "transparent_max_bounces": 16,
-    "volume_bounces": 0,
-    "sample_clamp_direct": 0.0,
-    "sample_clamp_indirect": 0.0,
-    "blur_glossy": 0.0,
-    "light_sampling_threshold": 0.0,
-    "pixel_filter_type": "BLACKMAN_HARRIS",
-    "filter_width": 1.5,
-}
+cycles_paths = addon_source.load("cycles_paths")
+
+# The Cycles settings that compute exactly Whitted's light paths, as the Compare with Cycles operator sets them
+# (addon/cycles_paths.py): here at Whitted's default Max Depth 8 and Filter Width 1.5, which the scenes use.
+WHITTED_PATHS = cycles_paths.whitted_paths()
 
 # Cycles as a user gets it (caustics, diffuse bounces, clamping), only with a fixed sample count and no
 # denoiser: the reference for what Whitted cannot do.
@@ -44,15 +28,8 @@ FULL_PATHS = {
 
 
 def use_cycles(scene, samples, seed=0, paths=WHITTED_PATHS):
-    """Switch scene to Cycles with samples per pixel and the given light-path settings."""
-    scene.render.engine = "CYCLES"
-    cycles = scene.cycles
-    for name, value in paths.items():
-        setattr(cycles, name, value)
-    cycles.samples = samples
-    cycles.seed = seed
-    cycles.use_animated_seed = False
-    return scene
+    """Switch scene to Cycles with samples per pixel and the given light-path settings (the operator's code)."""
+    return cycles_paths.use_cycles(scene, samples, seed=seed, paths=paths)
 
 
 def use_whitted(scene):

@@ -4,7 +4,7 @@ and write out/compare/ (a strip per scene, report.md, index.html, results.json).
     .venv/bin/python scripts/compare/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out/compare
 
 Cycles renders are cached under <out>/cache/, keyed by a hash of the scene-building and engine-setting code
-(scenes.py, engines.py) and the render settings, so a second run only renders Whitted.
+(scenes.py, engines.py, addon/cycles_paths.py) and the render settings, so a second run only renders Whitted.
 """
 import argparse
 import hashlib
@@ -17,6 +17,7 @@ import time
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import addon_source  # noqa: E402
 import blender_env  # noqa: E402  (sets Blender's user folder before bpy is imported)
 
 
@@ -70,8 +71,8 @@ def cache_key(name, settings, samples, seed, paths):
     """A hash of the code that builds the scene and sets Cycles up, and of everything the render depends on."""
     import bpy
     digest = hashlib.sha256()
-    for module in ("scenes.py", "engines.py"):
-        digest.update((HERE / module).read_bytes())
+    for module in (HERE / "scenes.py", HERE / "engines.py", addon_source.path("cycles_paths")):
+        digest.update(module.read_bytes())
     digest.update(json.dumps([name, settings["width"], settings["height"], samples, seed, paths,
                               bpy.app.version_string], sort_keys=True).encode())
     return digest.hexdigest()[:16]
