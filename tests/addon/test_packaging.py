@@ -12,11 +12,15 @@ import pytest
 
 from conftest import REPO, build_extension, zip_path
 
-# What the zips bundle for each Python: Blender 4.2-5.0 run 3.11, 5.1 and later 3.13.
+# What the zips bundle for each Python: Blender 4.2-5.0 run 3.11, 5.1 and later 3.13. flip_evaluator is FLIP for
+# Compare with Cycles, the version make compare uses (requirements-test.txt).
 BUNDLED = {
-    "cp311": {"embreex": "4.4.0.post1", "numba": "0.62.1", "llvmlite": "0.45.1"},
-    "cp313": {"embreex": "4.4.0.post1", "numba": "0.68.1", "llvmlite": "0.50.0"},
+    "cp311": {"embreex": "4.4.0.post1", "numba": "0.62.1", "llvmlite": "0.45.1", "flip_evaluator": "1.7"},
+    "cp313": {"embreex": "4.4.0.post1", "numba": "0.68.1", "llvmlite": "0.50.0", "flip_evaluator": "1.7"},
 }
+# Where a zip carries another version: the registry has no flip-evaluator 1.7 for macOS x86-64, but 1.6.0.1 (whose
+# FLIP numbers are the same).
+PLATFORM_VERSIONS = {("macos_x64", "cp311", "flip_evaluator"): "1.6.0.1"}
 # Each zip: the Pythons of the Blenders built for that platform, and the wheel platform tags it may carry.
 PLATFORMS = {
     "linux_x64": (("cp311", "cp313"), r"manylinux(2014|_2_\d+)_x86_64"),
@@ -54,7 +58,8 @@ def test_manifest(manifest):
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
     assert sorted(manifest["platforms"]) == sorted(platform.replace("_", "-") for platform in PLATFORMS)
     assert not any("numpy" in wheel for wheel in manifest["wheels"]), "Blender ships numpy"
-    assert len(manifest["wheels"]) == sum(len(pythons) * 3 for pythons, _tags in PLATFORMS.values())
+    assert len(manifest["wheels"]) == sum(len(BUNDLED[python]) for pythons, _tags in PLATFORMS.values()
+                                          for python in pythons)
 
 
 @pytest.mark.parametrize("platform", sorted(PLATFORMS))
@@ -70,7 +75,8 @@ def test_zip_carries_exactly_its_platforms_wheels(manifest, platform):
         assert all(re.fullmatch(platform_tag, tag) for tag in tags), f"{wheel} is not for {platform}"
         assert (name, python) not in carried, f"two {name} wheels for {python} in {path.name}"
         carried[name, python] = version
-    expected = {(name, python): version for python in pythons for name, version in BUNDLED[python].items()}
+    expected = {(name, python): PLATFORM_VERSIONS.get((platform, python, name), version)
+                for python in pythons for name, version in BUNDLED[python].items()}
     assert carried == expected, f"{path.name}: {sorted(carried.items())}"
     # The builder narrows each zip to its platform in a generated [build.generated] table.
     zipped = tomllib.loads(zipfile.ZipFile(path).read("blender_manifest.toml").decode())
@@ -103,5 +109,5 @@ def test_this_environment_pins_what_the_zip_bundles_for_its_python():
     """The tests import numba and embreex from the environment too: they must be the bundled versions."""
     python = "cp%d%d" % sys.version_info[:2]
     assert python in BUNDLED, f"no Blender runs Python {sys.version.split()[0]}"
-    installed = {name: importlib.metadata.version(name) for name in BUNDLED[python]}
+    installed = {name: importlib.metadata.version(name.replace("_", "-")) for name in BUNDLED[python]}
     assert installed == BUNDLED[python]
