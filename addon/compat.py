@@ -33,3 +33,12 @@ def active_output(node_tree, output_type):
         if getattr(node, "target", "ALL") in ("ALL", "CYCLES"):
             return node
     return None
+
+
+def exr_output(image_settings):
+    """Set a render's output to one-layer 32-bit float OpenEXR. Blender 5.0 moved the choice between one layer
+    and multilayer to media_type."""
+    if bpy.app.version >= (5, 0, 0):
+        image_settings.media_type = "IMAGE"
+    image_settings.file_format = "OPEN_EXR"
+    image_settings.color_depth = "32"

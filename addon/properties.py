@@ -1,6 +1,31 @@
-"""Whitted's settings: scene.whitted (render) and material.whitted (what Blender has no socket for)."""
+"""Whitted's settings: scene.whitted (render) and material.whitted (what Blender has no socket for), and the last
+Compare with Cycles result: scene.whitted.comparison."""
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+
+class WhittedComparison(bpy.types.PropertyGroup):
+    """The numbers of the scene's last finished Compare with Cycles (addon/compare.py), for scripts; a cancelled or
+    failed comparison leaves them as they were."""
+    done: BoolProperty(
+        name="Done", description="A comparison has finished on this scene (the other fields hold its numbers)")
+    flip: FloatProperty(
+        name="FLIP", description="Mean FLIP (LDR) of Whitted against Cycles, lower is closer; -1 when FLIP was not "
+                                 "available (see Message)")
+    flip_available: BoolProperty(
+        name="FLIP Available", description="The flip-evaluator package was there to compute FLIP")
+    psnr: FloatProperty(name="PSNR", description="PSNR in dB of Whitted against Cycles (peak 1), higher is closer")
+    brightness_ratio: FloatProperty(
+        name="Brightness Ratio", description="Whitted's mean linear luminance over Cycles' (1 = as bright)")
+    whitted_seconds: FloatProperty(name="Whitted Seconds", description="Wall-clock seconds of the Whitted render")
+    cycles_seconds: FloatProperty(name="Cycles Seconds", description="Wall-clock seconds of the Cycles render")
+    cycles_samples: IntProperty(name="Cycles Samples", description="Samples per pixel of the Cycles render")
+    message: StringProperty(name="Message", description="Why FLIP was not computed ('' when it was)")
+    image: StringProperty(
+        name="Image", description="Name of the image holding Whitted | Cycles | FLIP (or the difference) side by side")
+    folder: StringProperty(
+        name="Folder", description="The folder the images and comparison.json were written to ('' for none)")
+    json: StringProperty(name="JSON", description="Every number of the comparison, as written to comparison.json")
 
 
 class WhittedRenderSettings(bpy.types.PropertyGroup):
@@ -72,6 +97,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
                     "trace in larger batches; frames with fewer than 8 tiles per thread at this size use "
                     "smaller ones, down to 64",
         default=128, min=8, max=4096, subtype="PIXEL")
+    comparison: PointerProperty(
+        type=WhittedComparison, name="Last Comparison",
+        description="The numbers of the last Compare with Cycles on this scene")
 
     @classmethod
     def register(cls):
@@ -129,4 +157,4 @@ def settings_from_scene(scene, view_layer):
     )
 
 
-classes = (WhittedRenderSettings, WhittedMaterialSettings)
+classes = (WhittedComparison, WhittedRenderSettings, WhittedMaterialSettings)

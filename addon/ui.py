@@ -61,6 +61,12 @@ class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
         column.prop(settings, "min_contribution")
         column.prop(settings, "fresnel")
         column.prop(settings, "shadows")
+        # Whitted against Cycles on this scene (addon/compare.py); the last result's numbers under the button
+        layout.operator("whitted.compare_with_cycles", icon="IMAGE_REFERENCE")
+        if (comparison := settings.comparison).done:
+            flip = f"FLIP {comparison.flip:.4f}, " if comparison.flip_available else ""
+            layout.label(text=f"Last: {flip}PSNR {comparison.psnr:.1f} dB, "
+                              f"brightness {comparison.brightness_ratio:.3f}")
 
 
 class WHITTED_RENDER_PT_sampling(WhittedPanel, bpy.types.Panel):

@@ -1,0 +1,343 @@
+"""Compare with Cycles (addon/compare.py) through the installed zip, headless: bpy.ops.whitted.compare_with_cycles().
+
+Its numbers are make compare's for the same scene, samples and seed (one copy of the metrics and of Cycles'
+settings), and the scene is put back field by field after success, a failed or cancelled render, and an error
+before any render. Renders are tiny (64 x 48, Cycles 16-32 samples).
+"""
+import json
+import pathlib
+import sys
+import tempfile
+
+import bpy
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts" / "compare"))
+
+WIDTH, HEIGHT = 64, 48
+SAMPLES = 32
+
+
+# -- a snapshot of everything the comparison could touch -------------------------------------------------------------
+def _struct_values(struct, prefix, out, depth=0):
+    """Every property of struct (and of the structs it points to or holds, to a few levels) as {path: value}."""
+    for prop in struct.bl_rna.properties:
+        name = prop.identifier
+        if name == "rna_type":
+            continue
+        path = f"{prefix}.{name}"
+        value = getattr(struct, name)
+        if prop.type == "POINTER":
+            if value is None:
+                out[path] = None
+            elif isinstance(value, bpy.types.ID):
+                out[path] = value.name
+            elif depth < 4:
+                _struct_values(value, path, out, depth + 1)
+        elif prop.type == "COLLECTION":
+            items = list(value)
+            out[path + "[len]"] = len(items)
+            if depth < 4:
+                for index, item in enumerate(items):
+                    _struct_values(item, f"{path}[{index}]", out, depth + 1)
+        elif isinstance(value, (str, bool, int, float, set)) or value is None:
+            out[path] = value
+        else:
+            out[path] = tuple(value)
+    return out
+
+
+def snapshot(scene):
+    """{path: value} of the scene's render, Cycles, colour management, Whitted settings (not the last comparison's
+    numbers), frame, camera and view layers, and the name of every data-block in the file."""
+    values = {}
+    for name in ("render", "cycles", "view_settings", "display_settings", "sequencer_colorspace_settings"):
+        _struct_values(getattr(scene, name), name, values)
+    whitted = {}
+    _struct_values(scene.whitted, "whitted", whitted)
+    values.update({path: value for path, value in whitted.items() if not path.startswith("whitted.comparison")})
+    values.update(frame_current=scene.frame_current, frame_subframe=scene.frame_subframe,
+                  camera=scene.camera.name if scene.camera else None, engine=scene.render.engine,
+                  view_layers=[(layer.name, layer.use, layer.use_pass_z) for layer in scene.view_layers])
+    for collection in ("images", "scenes", "objects", "materials", "worlds", "node_groups", "texts", "meshes"):
+        values[f"bpy.data.{collection}"] = sorted(block.name for block in getattr(bpy.data, collection))
+    return values
+
+
+def differences(before, after):
+    return {key: (before.get(key), after.get(key)) for key in sorted(set(before) | set(after))
+            if before.get(key) != after.get(key)}
+
+
+def leftover_work_folders():
+    return sorted(pathlib.Path(tempfile.gettempdir()).glob("whitted-compare-*"))
+
+
+# -- scenes ---------------------------------------------------------------------------------------------------------
+def parity_scene(tmp_path):
+    import scenes
+    return scenes.build("glass_sphere_checker", WIDTH, HEIGHT, tmp_path / "assets")
+
+
+def user_scene(default_file, tmp_path):
+    """Blender's default scene as a user left it: another engine, a PNG output, Cycles and colour settings of their
+    own, frame 7, an earlier render in the Render Result, and an image of their own named as the result images."""
+    scene = default_file
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = WIDTH, HEIGHT, 100
+    scene.whitted.samples = 2
+    bpy.ops.render.render()                         # the user's own last render, in the Render Result
+    scene.render.engine = "BLENDER_WORKBENCH"
+    settings = scene.render.image_settings
+    settings.file_format = "PNG"
+    settings.color_mode = "RGB"
+    settings.color_depth = "16"
+    settings.compression = 90
+    scene.render.filepath = "//renders/frame_####"
+    scene.render.use_file_extension = True
+    scene.render.use_compositing = True
+    scene.render.use_sequencer = True
+    scene.cycles.samples = 12
+    scene.cycles.use_denoising = True
+    scene.cycles.use_adaptive_sampling = True
+    scene.cycles.caustics_reflective = True
+    scene.cycles.max_bounces = 5
+    scene.cycles.diffuse_bounces = 3
+    scene.cycles.seed = 42
+    scene.cycles.use_animated_seed = True
+    scene.cycles.pixel_filter_type = "GAUSSIAN"
+    scene.cycles.filter_width = 2.5
+    scene.frame_current = 7
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.exposure = 0.5
+    mine = bpy.data.images.new("Whitted vs Cycles", 4, 4)
+    mine.pixels.foreach_set(np.full(64, 0.25, np.float32))
+    mine.pack()
+    return scene
+
+
+def user_image_pixels():
+    image = bpy.data.images["Whitted vs Cycles"]
+    pixels = np.empty(len(image.pixels), np.float32)
+    image.pixels.foreach_get(pixels)
+    return pixels
+
+
+# -- tests ----------------------------------------------------------------------------------------------------------
+def test_the_scripts_measure_with_the_add_ons_metrics_and_cycles_settings(whitted):
+    """One copy: make compare's metrics and Cycles settings are the installed add-on's very files."""
+    import addon_source
+    import engines
+    import metrics
+
+    assert metrics.flip is addon_source.load("metrics").flip
+    assert engines.WHITTED_PATHS == whitted.addon.cycles_paths.whitted_paths()
+    for name in ("metrics", "cycles_paths"):
+        installed = pathlib.Path(getattr(whitted.addon, name).__file__).read_bytes()
+        assert installed == addon_source.path(name).read_bytes(), f"addon/{name}.py differs from the installed one"
+
+
+def test_numbers_are_make_compares(whitted, tmp_path):
+    """The operator on a make compare scene gives make compare's FLIP, PSNR and brightness, to float precision."""
+    import engines
+    import metrics
+
+    scene = parity_scene(tmp_path)
+    # make compare's path (scripts/compare/run.py): Cycles reference with seed 0, then Whitted, then the metrics
+    engines.use_cycles(scene, SAMPLES, seed=0)
+    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
+    engines.use_whitted(scene)
+    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
+    reference, test = engines.read_exr(tmp_path / "cycles.exr"), engines.read_exr(tmp_path / "whitted.exr")
+    expected_flip, _heatmap = metrics.flip(reference, test)
+    expected = {"flip": expected_flip, "psnr": metrics.psnr(reference, test),
+                "brightness_ratio": metrics.mean_ratio(reference, test)}
+
+    folder = tmp_path / "comparison"
+    assert bpy.ops.whitted.compare_with_cycles(samples=SAMPLES, seed=0, output_folder=str(folder)) == {"FINISHED"}
+    written = json.loads((folder / "comparison.json").read_text())
+    for name, value in expected.items():
+        assert written[name] == pytest.approx(value, rel=1e-12, abs=1e-12), name
+        assert getattr(scene.whitted.comparison, name) == pytest.approx(value, rel=1e-6), name  # float32 there
+    assert json.loads(scene.whitted.comparison.json) == written
+    # the very same images as make compare's
+    for name, image in (("cycles", reference), ("whitted", test)):
+        np.testing.assert_array_equal(engines.read_exr(folder / f"{name}.exr"), image, err_msg=name)
+    assert written["flip_available"] and written["cycles_samples"] == SAMPLES and written["cycles_seed"] == 0
+    assert written["cycles_settings"] == dict(engines.WHITTED_PATHS, samples=SAMPLES, seed=0)
+    assert written["whitted_seconds"] > 0 and written["cycles_seconds"] > 0
+    assert (written["width"], written["height"]) == (WIDTH, HEIGHT)
+    for name in ("strip.png", "whitted.png", "cycles.png", "flip.png"):
+        assert (folder / name).is_file(), name
+    strip = bpy.data.images[written["image"]]
+    assert tuple(strip.size) == (3 * WIDTH + 8, HEIGHT)
+    assert set(written["images"]) == {"Whitted", f"Cycles {SAMPLES}", "FLIP"}
+    print(f"FLIP {written['flip']:.4f} PSNR {written['psnr']:.2f} brightness {written['brightness_ratio']:.4f}")
+
+
+def test_success_leaves_the_scene_as_it_was(default_file, tmp_path):
+    scene = user_scene(default_file, tmp_path)
+    mine = user_image_pixels()
+    before, folders = snapshot(scene), leftover_work_folders()
+    assert bpy.ops.whitted.compare_with_cycles(samples=16) == {"FINISHED"}
+    after = snapshot(scene)
+    result = json.loads(scene.whitted.comparison.json)
+    added = {result["image"], *result["images"].values()}
+    assert len(added) == 4 and "Whitted vs Cycles" not in added    # Blender named them uniquely
+    assert sorted(set(after["bpy.data.images"]) - set(before["bpy.data.images"])) == sorted(added)
+    after["bpy.data.images"] = before["bpy.data.images"]
+    assert differences(before, after) == {}
+    np.testing.assert_array_equal(user_image_pixels(), mine)
+    assert leftover_work_folders() == folders
+    assert scene.whitted.comparison.done and scene.whitted.comparison.cycles_samples == 16
+    assert all(bpy.data.images[name].packed_file is not None for name in added)
+
+
+def _fail_cycles(whitted, monkeypatch, outcome):
+    """Stand in for bpy.ops.render.render when Cycles renders: it reports an error (bpy raises it), or it is
+    cancelled (Ctrl+C in blender -b)."""
+    compare = whitted.addon.compare
+    real_render = compare.render_blocking
+
+    def render():
+        if bpy.context.scene.render.engine == "CYCLES":
+            if outcome == "error":
+                raise RuntimeError("Error: simulated Cycles failure\n")
+            return {"CANCELLED"}
+        return real_render()
+    monkeypatch.setattr(compare, "render_blocking", render)
+
+
+# outcome: the error the operator reports (bpy raises it as RuntimeError), or None for a cancel (a warning)
+OUTCOMES = {
+    "cycles_error": "Compare with Cycles: Cycles: simulated Cycles failure; the scene is as it was",
+    "cycles_cancelled": None,
+    "whitted_cancelled": None,
+    "internal_error": "Compare with Cycles: internal error: ValueError: simulated bug; the scene is as it was",
+    "no_camera": "Compare with Cycles: the scene has no camera",
+}
+
+
+@pytest.mark.parametrize("outcome", sorted(OUTCOMES))
+def test_failure_and_cancel_leave_the_scene_as_it_was(whitted, default_file, tmp_path, monkeypatch, outcome):
+    scene = user_scene(default_file, tmp_path)
+    if outcome == "cycles_error":
+        _fail_cycles(whitted, monkeypatch, "error")
+    elif outcome == "cycles_cancelled":
+        _fail_cycles(whitted, monkeypatch, "cancel")
+    elif outcome == "whitted_cancelled":
+        # Esc in Whitted's render, as test_engine has it: the first check (after the export) says no, every later
+        # one yes. (Saying yes at once makes the engine return before its first tile, and Blender 4.2-5.3 then crash
+        # writing that empty result to EXR; a real Esc also sets Blender's break flag, which skips the writing.)
+        polls = []
+        monkeypatch.setattr(whitted.addon.engine.WhittedRenderEngine, "cancel_requested",
+                            lambda self: polls.append(1) or len(polls) > 1)
+    elif outcome == "internal_error":
+        def broken(*args):
+            raise ValueError("simulated bug")
+        monkeypatch.setattr(whitted.addon.metrics, "psnr", broken)
+    else:
+        scene.camera = None
+    mine = user_image_pixels()
+    before, folders = snapshot(scene), leftover_work_folders()
+    folder = tmp_path / "comparison"
+    if OUTCOMES[outcome] is None:
+        assert bpy.ops.whitted.compare_with_cycles(samples=16, output_folder=str(folder)) == {"CANCELLED"}
+    else:
+        with pytest.raises(RuntimeError) as raised:
+            bpy.ops.whitted.compare_with_cycles(samples=16, output_folder=str(folder))
+        assert str(raised.value).strip() == "Error: " + OUTCOMES[outcome]
+    assert differences(before, snapshot(scene)) == {}
+    np.testing.assert_array_equal(user_image_pixels(), mine)
+    assert leftover_work_folders() == folders
+    assert not scene.whitted.comparison.done and not folder.exists()
+
+
+def test_without_flip_it_reports_psnr_and_a_difference_image(whitted, default_file, tmp_path, monkeypatch):
+    scene = user_scene(default_file, tmp_path)
+    monkeypatch.setitem(sys.modules, "flip_evaluator", None)       # import flip_evaluator raises ImportError
+    folder = tmp_path / "comparison"
+    assert bpy.ops.whitted.compare_with_cycles(samples=16, output_folder=str(folder)) == {"FINISHED"}
+    comparison = scene.whitted.comparison
+    assert not comparison.flip_available and comparison.flip == -1.0
+    assert "flip-evaluator" in comparison.message and comparison.psnr > 10
+    written = json.loads((folder / "comparison.json").read_text())
+    assert set(written["images"]) == {"Whitted", "Cycles 16", "Difference"} and (folder / "difference.png").is_file()
+    assert written["error_map"].startswith("|sRGB difference|")
+    # the difference image is |sRGB(Cycles) - sRGB(Whitted)| x 4
+    import engines
+    import metrics
+    expected = metrics.difference(engines.read_exr(folder / "cycles.exr"), engines.read_exr(folder / "whitted.exr"))
+    image = bpy.data.images[written["images"]["Difference"]]
+    pixels = np.empty(len(image.pixels), np.float32)
+    image.pixels.foreach_get(pixels)
+    shown = pixels.reshape(HEIGHT, WIDTH, 4)[::-1, :, :3]
+    assert np.abs(shown - expected).max() <= 0.5 / 255 + 1e-6
+
+
+def test_summary_names_the_numbers(whitted):
+    numbers = {"flip": 0.01234, "flip_available": True, "message": "", "psnr": 38.456, "brightness_ratio": 0.9987,
+               "whitted_seconds": 1.25, "cycles_seconds": 20.5, "cycles_samples": 256, "image": "Whitted vs Cycles",
+               "error_map": "FLIP", "folder": ""}
+    summary = whitted.addon.compare.summary
+    assert summary(numbers) == (
+        "Whitted vs Cycles 256: FLIP 0.0123, PSNR 38.46 dB, brightness 0.999, Whitted 1.2 s, Cycles 20.5 s")
+    numbers.update(whitted_seconds=31.0, whitted_compile_seconds=29.6, folder="/tmp/out")
+    assert summary(numbers) == (
+        "Whitted vs Cycles 256: FLIP 0.0123, PSNR 38.46 dB, brightness 0.999, Whitted 31.0 s (30 s of it compiling "
+        "its kernels, once), Cycles 20.5 s; written to /tmp/out")
+    numbers.update(flip_available=False, flip=-1.0, message="FLIP needs the flip-evaluator package, which does not "
+                   "load here (No module named 'flip_evaluator')", error_map="|sRGB difference| x 4",
+                   whitted_compile_seconds=0.0, folder="")
+    assert summary(numbers) == (
+        "Whitted vs Cycles 256: PSNR 38.46 dB, brightness 0.999, Whitted 31.0 s, Cycles 20.5 s; no FLIP: FLIP needs "
+        "the flip-evaluator package, which does not load here (No module named 'flip_evaluator') (image "
+        "'Whitted vs Cycles' shows |sRGB difference| x 4)")
+
+
+def test_blender_b_python_expr(blender_subprocess, fresh_file, tmp_path):
+    """The documented headless call: open a .blend, compare, read the numbers from the scene and the JSON file."""
+    scene = parity_scene(tmp_path)
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    folder = tmp_path / "out"
+    finished = blender_subprocess(f"""
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+print("RESULT", bpy.ops.whitted.compare_with_cycles(samples=16, output_folder="//out"))
+print("FLIP", bpy.context.scene.whitted.comparison.flip)
+""")
+    assert "RESULT {'FINISHED'}" in finished.stdout, finished.stdout + finished.stderr
+    written = json.loads((folder / "comparison.json").read_text())
+    flip = [float(line.split()[1]) for line in finished.stdout.splitlines() if line.startswith("FLIP ")]
+    assert flip == [pytest.approx(written["flip"], rel=1e-6)]
+    assert written["scene"] == scene.name and written["folder"] == str(folder) and written["flip_available"]
+
+
+def test_the_bundled_flip_evaluator_loads_and_measures_as_make_compare(whitted, user_resources):
+    """The zip's own flip-evaluator wheel (installed in the extensions' site-packages), not this environment's copy:
+    it loads with this Blender's numpy and gives the FLIP the environment's gives."""
+    import subprocess
+
+    import metrics
+    site_packages = sorted(pathlib.Path(bpy.utils.user_resource("EXTENSIONS")).glob(
+        ".local/lib/python*/site-packages"))
+    assert len(site_packages) == 1 and (site_packages[0] / "flip_evaluator").is_dir(), site_packages
+    rng = np.random.default_rng(7)
+    reference = rng.random((24, 32, 3)).astype(np.float32)
+    test = np.clip(reference + rng.normal(0, 0.05, reference.shape), 0, 1).astype(np.float32)
+    code = f"""
+import sys
+sys.path.insert(0, {str(site_packages[0])!r})
+import numpy as np, flip_evaluator
+assert flip_evaluator.__file__.startswith({str(site_packages[0])!r}), flip_evaluator.__file__
+rng = np.random.default_rng(7)
+reference = rng.random((24, 32, 3)).astype(np.float32)
+test = np.clip(reference + rng.normal(0, 0.05, reference.shape), 0, 1).astype(np.float32)
+print(repr(flip_evaluator.evaluate(reference, test, "LDR")[1]))
+"""
+    finished = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert finished.returncode == 0, finished.stderr
+    import flip_evaluator
+    assert float(finished.stdout.strip()) == flip_evaluator.evaluate(reference, test, "LDR")[1]
+    assert metrics.flip_problem() == ""
