@@ -255,6 +255,21 @@ def render_blocking():
     return bpy.ops.render.render(write_still=True)
 
 
+def start_render_job():
+    """Start rendering the scene's frame to its output file as a render job (Blender's window); the operator's
+    result ({'RUNNING_MODAL'} once started)."""
+    return bpy.ops.render.render("INVOKE_DEFAULT", write_still=True)
+
+
+def render_job_running():
+    return bpy.app.is_job_running("RENDER")
+
+
+def has_window():
+    """Blender runs with its window (not blender -b, not the bpy module)."""
+    return not bpy.app.background
+
+
 def _file_name(label):
     return label.lower().split()[0] + ".png"          # "Cycles 256" -> cycles.png
 
@@ -294,7 +309,7 @@ def show(context, image):
         return sorted(spaces, key=lambda space: space.image is None or space.image.type != "RENDER_RESULT")
 
     spaces = editors()
-    if not spaces:
+    if not spaces and bpy.ops.render.view_show.poll():
         bpy.ops.render.view_show("INVOKE_DEFAULT")
         spaces = editors()
     if spaces:
@@ -393,14 +408,14 @@ settings are left as they were"""
     def poll(cls, context):
         if context.scene is None:
             return False
-        if bpy.app.is_job_running("RENDER"):
+        if render_job_running():
             cls.poll_message_set("A render is running")
             return False
         return True
 
     def invoke(self, context, event):
         """The button: ask for the options, then run over render jobs (execute with use_jobs)."""
-        if bpy.app.background:
+        if not has_window():
             return self.execute(context)
         self.use_jobs = True
         return context.window_manager.invoke_props_dialog(self)
@@ -409,7 +424,7 @@ settings are left as they were"""
         comparison = self._begin(context)
         if comparison is None:
             return {"CANCELLED"}
-        if self.use_jobs and context.window is not None and not bpy.app.background:
+        if self.use_jobs and context.window is not None and has_window():
             return self._start_jobs(context, comparison)
         return self._render_in_a_row(context, comparison)
 
@@ -497,13 +512,13 @@ settings are left as they were"""
         context.workspace.status_text_set(
             f"Compare with Cycles: rendering with {LABELS[engine_name]} ({self._step + 1} of {len(ENGINES)}), "
             "Esc to cancel")
-        if bpy.ops.render.render("INVOKE_DEFAULT", write_still=True) != {"RUNNING_MODAL"}:
+        if start_render_job() != {"RUNNING_MODAL"}:
             raise ComparisonError(f"{LABELS[engine_name]} could not start its render (see the Info editor)")
         self._rendering = True
 
     def _render_ended(self):
         """The render job has ended: its handlers said so and the job is gone, or it never showed up (10 s)."""
-        if bpy.app.is_job_running("RENDER"):
+        if render_job_running():
             return False
         self._waited += 1
         return self._signals.ended is not None or self._waited * TIMER_SECONDS > 10.0
@@ -543,7 +558,7 @@ settings are left as they were"""
         finally:
             comparison.remove_work()
         self.report({"INFO"} if numbers["flip_available"] else {"WARNING"}, summary(numbers))
-        if not bpy.app.background:
+        if has_window():
             show(context, image)
         return {"FINISHED"}
 

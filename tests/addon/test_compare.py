@@ -341,3 +341,117 @@ print(repr(flip_evaluator.evaluate(reference, test, "LDR")[1]))
     import flip_evaluator
     assert float(finished.stdout.strip()) == flip_evaluator.evaluate(reference, test, "LDR")[1]
     assert metrics.flip_problem() == ""
+
+
+# -- the button's path: a modal operator over render jobs, driven here by hand ----------------------------------------
+class _Timer:
+    pass
+
+
+class _Context:
+    """What the modal operator asks of its context: a window manager with timers and windows, a workspace."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.window = object()
+        self.window_manager = self
+        self.windows = []                   # no Image Editor: the result is not shown, the slot not removed
+        self.workspace = self
+        self.status = []
+
+    def event_timer_add(self, seconds, window=None):
+        return _Timer()
+
+    def event_timer_remove(self, timer):
+        pass
+
+    def modal_handler_add(self, operator):
+        pass
+
+    def status_text_set(self, text):
+        self.status.append(text)
+
+
+class _Event:
+    def __init__(self, kind):
+        self.type = kind
+
+
+def _modal_operator(compare, samples=16):
+    """An object with the operator's methods and options (a bpy Operator cannot be made from Python)."""
+    operator_class = compare.WHITTED_OT_compare_with_cycles
+    methods = {name: getattr(operator_class, name) for name in
+               ("execute", "modal", "cancel", "_start_jobs", "_start_render", "_render_ended", "_begin", "_end")}
+    fake = type("ModalCompare", (), dict(methods, report=lambda self, level, text: self.reports.append(
+        (next(iter(level)), text))))()
+    fake.samples, fake.seed, fake.output_folder, fake.use_jobs, fake.reports = samples, 0, "", True, []
+    return fake
+
+
+def _render_jobs(whitted, monkeypatch, cancel_cycles=False):
+    """Render jobs that run at once: a blocking render (its render_init / render_complete handlers fire as in a
+    job), or for Cycles, when cancel_cycles, a job that Esc stopped (the render_cancel handlers fire)."""
+    compare = whitted.addon.compare
+
+    def start():
+        if cancel_cycles and bpy.context.scene.render.engine == "CYCLES":
+            for handler in list(bpy.app.handlers.render_cancel):
+                handler(bpy.context.scene)
+            return {"RUNNING_MODAL"}
+        assert compare.render_blocking() == {"FINISHED"}
+        return {"RUNNING_MODAL"}
+    monkeypatch.setattr(compare, "start_render_job", start)
+    monkeypatch.setattr(compare, "render_job_running", lambda: False)
+    monkeypatch.setattr(compare, "has_window", lambda: True)
+
+
+def _user_render_pixels(tmp_path, name):
+    path = tmp_path / f"{name}.png"
+    bpy.data.images["Render Result"].save_render(str(path))
+    image = bpy.data.images.load(str(path))
+    pixels = np.empty(len(image.pixels), np.float32)
+    image.pixels.foreach_get(pixels)
+    bpy.data.images.remove(image)
+    return pixels
+
+
+@pytest.mark.parametrize("outcome", ["finished", "esc_before_rendering", "esc_in_cycles"])
+def test_the_modal_path_renders_as_jobs_and_leaves_the_scene_as_it_was(whitted, default_file, tmp_path,
+                                                                       monkeypatch, outcome):
+    compare = whitted.addon.compare
+    scene = user_scene(default_file, tmp_path)
+    _render_jobs(whitted, monkeypatch, cancel_cycles=outcome == "esc_in_cycles")
+    user_render = _user_render_pixels(tmp_path, "before")
+    slots = bpy.data.images["Render Result"].render_slots
+    active_slot = slots.active_index
+    before, folders = snapshot(scene), leftover_work_folders()
+    context, operator = _Context(scene), _modal_operator(compare)
+    assert operator.execute(context) == {"RUNNING_MODAL"}
+    assert slots.active_index == len(slots) - 1, "the comparison renders into a slot of its own"
+    # Blender sends events until the operator returns something other than PASS_THROUGH; a mouse move between
+    events = ["ESC"] if outcome == "esc_before_rendering" else ["TIMER", "MOUSEMOVE", "TIMER", "TIMER", "TIMER"]
+    results = []
+    for kind in events:
+        results.append(operator.modal(context, _Event(kind)))
+        if results[-1] != {"PASS_THROUGH"}:
+            break
+    ending = {"finished": {"FINISHED"}, "esc_before_rendering": {"CANCELLED"}, "esc_in_cycles": {"CANCELLED"}}
+    assert results[-1] == ending[outcome], (results, operator.reports)
+    # Whitted's job, then Cycles' (started as Whitted's is collected), then the measuring
+    assert len(results) == {"finished": 4, "esc_before_rendering": 1, "esc_in_cycles": 4}[outcome]
+    after = snapshot(scene)
+    if outcome == "finished":
+        result = json.loads(scene.whitted.comparison.json)
+        added = {result["image"], *result["images"].values()}
+        assert sorted(set(after["bpy.data.images"]) - set(before["bpy.data.images"])) == sorted(added)
+        after["bpy.data.images"] = before["bpy.data.images"]
+        assert operator.reports[-1][0] == "INFO" and operator.reports[-1][1] == compare.summary(result)
+        assert "rendering with Whitted (1 of 2)" in context.status[0] and context.status[-1] is None
+    else:
+        assert operator.reports[-1] == ("WARNING", "Compare with Cycles: cancelled; the scene is as it was")
+    assert differences(before, after) == {}
+    assert leftover_work_folders() == folders
+    # the user's last render is in their slot, active again (removing ours needs an Image Editor: none here)
+    assert slots.active_index == active_slot
+    np.testing.assert_array_equal(_user_render_pixels(tmp_path, "after"), user_render)
+    assert not any("_RenderSignals" in repr(handler) for handler in bpy.app.handlers.render_complete)
