@@ -425,7 +425,12 @@ settings are left as they were"""
         if comparison is None:
             return {"CANCELLED"}
         if self.use_jobs and context.window is not None and has_window():
-            return self._start_jobs(context, comparison)
+            try:
+                return self._start_jobs(context, comparison)
+            except Exception:
+                comparison.restore()
+                comparison.remove_work()
+                raise
         return self._render_in_a_row(context, comparison)
 
     # -- from scripts and blender -b: the two renders in a row ------------------------------------------------------
