@@ -1,7 +1,7 @@
 """Render a bpy scene with Cycles (set to Whitted's light paths, or its defaults) or WHITTED into a float EXR.
 
-Both engines write scene-linear OpenEXR; the comparison sRGB-encodes both the same way (metrics.py), so
-Blender's view transform never takes part.
+Both engines write scene-linear OpenEXR; the comparison sRGB-encodes both the same way (metrics.py, the add-on's
+own), so Blender's view transform never takes part.
 """
 import pathlib
 import time
@@ -9,35 +9,19 @@ import time
 import numpy as np
 import OpenEXR
 
+import addon_source
 import blender_env
+
+cycles_paths = addon_source.load("cycles_paths")
 
 # How many bounces the references follow: twice Whitted's default Max Depth (64), so that they are converged in
 # depth (on every glass tested, doubling Whitted's depth from 64 changes no pixel) and a Whitted render that
 # stopped short would show it; chains end by themselves long before, so the extra depth costs Cycles little.
 REFERENCE_DEPTH = 128
 
-# The Cycles settings that compute exactly Whitted's light paths (../../../shared/FACTS.md): no caustics,
-# no diffuse bounces, REFERENCE_DEPTH specular bounces, no clamping, no denoising, no adaptive sampling (a
-# fixed sample count is the reference), the default Blackman-Harris 1.5 px filter.
-WHITTED_PATHS = {
-    "device": "CPU",
-    "use_adaptive_sampling": False,
-    "use_denoising": False,
-    "caustics_reflective": False,
-    "caustics_refractive": False,
-    "max_bounces": REFERENCE_DEPTH,
-    "diffuse_bounces": 0,
-    "glossy_bounces": REFERENCE_DEPTH,
-    "transmission_bounces": REFERENCE_DEPTH,
-    "transparent_max_bounces": 16,
-    "volume_bounces": 0,
-    "sample_clamp_direct": 0.0,
-    "sample_clamp_indirect": 0.0,
-    "blur_glossy": 0.0,
-    "light_sampling_threshold": 0.0,
-    "pixel_filter_type": "BLACKMAN_HARRIS",
-    "filter_width": 1.5,
-}
+# The Cycles settings that compute exactly Whitted's light paths, as the Compare with Cycles operator sets them
+# (addon/cycles_paths.py), at REFERENCE_DEPTH bounces and Filter Width 1.5, which the scenes use.
+WHITTED_PATHS = cycles_paths.whitted_paths(max_depth=REFERENCE_DEPTH)
 
 # Cycles as a user gets it (caustics, diffuse bounces, clamping), only with a fixed sample count and no
 # denoiser: the reference for what Whitted cannot do.
@@ -49,15 +33,8 @@ FULL_PATHS = {
 
 
 def use_cycles(scene, samples, seed=0, paths=WHITTED_PATHS):
-    """Switch scene to Cycles with samples per pixel and the given light-path settings."""
-    scene.render.engine = "CYCLES"
-    cycles = scene.cycles
-    for name, value in paths.items():
-        setattr(cycles, name, value)
-    cycles.samples = samples
-    cycles.seed = seed
-    cycles.use_animated_seed = False
-    return scene
+    """Switch scene to Cycles with samples per pixel and the given light-path settings (the operator's code)."""
+    return cycles_paths.use_cycles(scene, samples, seed=seed, paths=paths)
 
 
 def use_whitted(scene):

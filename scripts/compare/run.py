@@ -4,7 +4,7 @@ and write out/compare/ (a strip per scene, report.md, index.html, results.json).
     .venv/bin/python scripts/compare/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out/compare
 
 Cycles renders are cached under <out>/cache/, keyed by a hash of the code that builds that scene (scenes.py's
-shared helpers and the scene's own builder), of engines.py and of the render settings, so a second run only
+shared helpers and the scene's own builder), of engines.py and addon/cycles_paths.py and of the render settings, so a second run only
 renders Whitted, and a new scene renders only its own references.
 """
 import argparse
@@ -19,6 +19,7 @@ import time
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import addon_source  # noqa: E402
 import blender_env  # noqa: E402  (sets Blender's user folder before bpy is imported)
 
 
@@ -87,7 +88,8 @@ def cache_key(name, settings, samples, seed, paths):
     import bpy
     digest = hashlib.sha256()
     digest.update(scene_code(name).encode())
-    digest.update((HERE / "engines.py").read_bytes())
+    for module in (HERE / "engines.py", addon_source.path("cycles_paths")):
+        digest.update(module.read_bytes())
     digest.update(json.dumps([name, settings["width"], settings["height"], samples, seed, paths,
                               bpy.app.version_string], sort_keys=True).encode())
     return digest.hexdigest()[:16]
