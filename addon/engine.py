@@ -273,6 +273,8 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             self._error(f"Whitted: {error}")
             return
 
+        if result.cancelled and not writer.written:
+            writer.blank()
         stats = result.stats
         seconds = time.perf_counter() - started
         last_render_stats.clear()
@@ -357,6 +359,14 @@ class _TileWriter:
         self.written = 0
         self.rays = 0
         self.started = time.perf_counter()
+        self.size = (x1 - x0, y1 - y0)
+
+    def blank(self):
+        """One empty (black) result over the whole region, so that Blender has a frame to write: a render
+        cancelled before its first tile otherwise leaves Blender 4.2-5.3 a result without buffers, which it
+        crashes writing to a file when its own break flag is not set (the engine's cancel is not only Esc)."""
+        result = self.engine.begin_result(0, 0, *self.size, layer=self.layer_name)
+        self.engine.end_result(result)
 
     def write(self, x, y, tile):
         height, width = tile.combined.shape[:2]

@@ -132,7 +132,7 @@ def test_the_scripts_measure_with_the_add_ons_metrics_and_cycles_settings(whitte
     import metrics
 
     assert metrics.flip is addon_source.load("metrics").flip
-    assert engines.WHITTED_PATHS == whitted.addon.cycles_paths.whitted_paths()
+    assert engines.WHITTED_PATHS == whitted.addon.cycles_paths.whitted_paths(max_depth=engines.REFERENCE_DEPTH)
     for name in ("metrics", "cycles_paths"):
         installed = pathlib.Path(getattr(whitted.addon, name).__file__).read_bytes()
         assert installed == addon_source.path(name).read_bytes(), f"addon/{name}.py differs from the installed one"
@@ -144,6 +144,8 @@ def test_numbers_are_make_compares(whitted, tmp_path):
     import metrics
 
     scene = parity_scene(tmp_path)
+    # make compare's references follow REFERENCE_DEPTH bounces; the operator's follow Max Depth: the same here
+    scene.whitted.max_depth = engines.REFERENCE_DEPTH
     # make compare's path (scripts/compare/run.py): Cycles reference with seed 0, then Whitted, then the metrics
     engines.use_cycles(scene, SAMPLES, seed=0)
     engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
@@ -228,8 +230,8 @@ def test_failure_and_cancel_leave_the_scene_as_it_was(whitted, default_file, tmp
         _fail_cycles(whitted, monkeypatch, "cancel")
     elif outcome == "whitted_cancelled":
         # Esc in Whitted's render, as test_engine has it: the first check (after the export) says no, every later
-        # one yes. (Saying yes at once makes the engine return before its first tile, and Blender 4.2-5.3 then crash
-        # writing that empty result to EXR; a real Esc also sets Blender's break flag, which skips the writing.)
+        # one yes, so the render stops before its first tile (the engine then writes an empty frame: Blender
+        # 4.2-5.3 crash writing a result that has no buffers, unless their own break flag is set as by Esc)
         polls = []
         monkeypatch.setattr(whitted.addon.engine.WhittedRenderEngine, "cancel_requested",
                             lambda self: polls.append(1) or len(polls) > 1)
