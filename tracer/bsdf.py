@@ -293,3 +293,29 @@ def valid_reflection_normal(geometric, wo, normal):
     height2 = (0.25 * (b + root) if ix < 0.0 else 0.25 * (b - root)) / max(a, 1e-30)
     return vector.add(vector.scale(x, math.sqrt(max(1.0 - height2, 0.0))),
                       vector.scale(geometric, math.sqrt(max(height2, 0.0))))
+
+
+@device
+def bump_shadowing(smooth, bumped, direction, diffuse):
+    """The factor Cycles puts on a closure whose normal a Normal Map or Bump moved (bumped) off the smooth,
+    interpolated one, for light arriving from (or a ray leaving to) direction; all unit 3-tuples.
+
+    Any closure: light on the other side of the smooth surface than the bumped normal expects gives 0 (a
+    bump may tilt the normal towards a light behind the geometry; none of it can arrive). Diffuse closures
+    are, besides, softened towards grazing light by GGX's Smith masking at a roughness that grows with how
+    far the normal was moved, alpha^2 = tan^2(theta_d) / 8 (Conty Estevez, Lecocq and Stein's microfacet
+    shadowing for the bump terminator), so that a bumped surface darkens smoothly where the smooth one
+    turns away from the light instead of ending at a hard line."""
+    cos_i = vector.dot(smooth, direction)
+    cos_d = vector.dot(smooth, bumped)
+    if cos_i * cos_d * vector.dot(bumped, direction) < 0.0:
+        return 0.0
+    if not diffuse:
+        return 1.0
+    cos_i, cos_d = abs(cos_i), abs(cos_d)
+    if cos_d >= 1.0 or cos_i >= 1.0:
+        return 1.0
+    if cos_i < 1e-6:
+        return 0.0
+    alpha2 = min(max(0.125 * (1.0 / (cos_d * cos_d) - 1.0), 0.0), 1.0)
+    return 1.0 / (1.0 + optics.ggx_lambda(cos_i, alpha2))

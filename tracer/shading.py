@@ -160,9 +160,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         key, group = rays.key[r], rays.group[r]
         alpha = np.float64(row[columns.ALPHA])
         mapped = bsdf.color(row, columns.NORMAL)
-        if mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0:
+        interpolated = smooth
+        bumped = mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0
+        if bumped:
             # a normal from the material's Normal Map or Bump: diffuse light takes it as it is (as Cycles'
-            # diffuse closures), specular rays bent so that the mirror direction stays above the surface
+            # diffuse closures, with its bump shadowing: bsdf.bump_shadowing against the interpolated
+            # normal), specular rays bent so that the mirror direction stays above the surface
             smooth = mapped
             shading = bsdf.valid_reflection_normal(geometric, wo, mapped)
             cos_o = min(max(vector.dot(wo, shading), 0.0), 1.0)
@@ -235,7 +238,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     if cos_s <= 0.0 or vector.max3(irradiance) <= 0.0:
                         continue
                     response = vector.scale(diffuse, 1.0 / math.pi)
-                    if rough:
+                    if bumped:
+                        response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, to_light, True))
+                    if rough and (not bumped or bsdf.bump_shadowing(interpolated, shading, to_light, False) > 0.0):
                         highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front, schlick)
                         if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
                             # the glossy rays see this light too: the balance heuristic against them
@@ -267,8 +272,11 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 for k in range(per_light):
                     u, v = _point(strata.light, at, sampling.EMITTER_COSINE, key, k)
                     toward = _cosine_direction(smooth, u, v)
+                    weight = probe_weight
+                    if bumped:
+                        weight = vector.scale(weight, bsdf.bump_shadowing(interpolated, smooth, toward, True))
                     queues.push_probe(probes, n_probes, hit_geometry.shadow_origin(
-                        lifted, curved, patch, geometric, smooth, toward), toward, probe_weight,
+                        lifted, curved, patch, geometric, smooth, toward), toward, weight,
                         vector.dot(smooth, toward), sample)
                     n_probes += 1
             at = _strata_rows(strata.light, group, stratum, sampling.EMITTER, params.strata)
@@ -288,10 +296,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / per_light
                 point_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
                 response = vector.scale(diffuse, 1.0 / math.pi)
+                if bumped:
+                    response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, toward, True))
                 if params.cosine_rays:
                     # balance heuristic against the probes (as many per hit): pdf_l / (pdf_l + cos_s / pi)
                     response = vector.scale(response, point_pdf / (point_pdf + cos_s / math.pi))
-                if glossy_emitters:
+                if glossy_emitters and (not bumped or bsdf.bump_shadowing(interpolated, shading, toward, False) > 0.0):
                     # the rough lobes' share, weighed against the glossy rays that could have found the point
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
@@ -345,8 +355,11 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     toward = vector.madd(vector.madd(vector.scale(smooth, math.sqrt(max(1.0 - u, 0.0))), tangent,
                                                      radius * cos_phi), bitangent, radius * sin_phi)
                     if not params.image_world:
+                        light_in = uniform_light
+                        if bumped:
+                            light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True))
                         queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                            lifted, curved, patch, geometric, smooth, toward), toward, 1e30, uniform_light, sample)
+                            lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
                         n_shadows += 1
                         continue
                     image_u, image_v = world_map_uv(scene.world, toward)
@@ -365,6 +378,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 else:
                     radiance = world_radiance1(scene.world, toward)
                 light_in = vector.scale(vector.mul(radiance, albedo), cos / math.pi / density)
+                if bumped:
+                    light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True))
                 if vector.max3(light_in) <= 0.0:
                     continue
                 queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(

@@ -1,0 +1,70 @@
+"""A normal-mapped surface under grazing light against Cycles, through the installed zip: Cycles softens
+the diffuse light of a normal that a Normal Map or Bump moved off the smooth one (its bump shadowing term,
+tests/tracer/test_bump_shadowing.py has the formula) and gives none from behind the smooth surface."""
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts" / "compare"))
+
+# (tilt of the mapped normal towards the sun, the sun's elevation above the floor), degrees; the last one is
+# a sun below the horizon that the tilted normal faces
+CASES = [(20, 60), (35, 15), (35, 5), (60, 10), (40, -10)]
+
+
+def _bumped_floor(tilt, elevation):
+    """A white diffuse floor whose Normal Map (world space, constant colour) tilts its normal by `tilt`
+    towards +X, under a sharp sun `elevation` above the horizon on the +X side, no world light, 4 x 4 px."""
+    import bpy
+    import scenes
+
+    scene = scenes._new_scene(4, 4)
+    material = bpy.data.materials.new("Bumped")
+    scenes.blender_env.use_nodes(material)
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    for node in list(nodes):
+        if node.type != "OUTPUT_MATERIAL":
+            nodes.remove(node)
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1, 1, 1, 1)
+    normal_map = nodes.new("ShaderNodeNormalMap")
+    normal_map.space = "WORLD"
+    rgb = nodes.new("ShaderNodeRGB")
+    t = math.radians(tilt)
+    rgb.outputs[0].default_value = (0.5 + 0.5 * math.sin(t), 0.5, 0.5 + 0.5 * math.cos(t), 1)
+    links.new(rgb.outputs[0], normal_map.inputs["Color"])
+    links.new(normal_map.outputs[0], diffuse.inputs["Normal"])
+    links.new(diffuse.outputs[0], nodes["Material Output"].inputs["Surface"])
+    scenes.floor(material, size=50.0)
+    sun = scenes.light(scene, "SUN", (0, 0, 5), 2.0)
+    sun.rotation_euler = (0, math.pi / 2 - math.radians(elevation), 0)
+    scenes.world_color(scene, (0, 0, 0))
+    camera = scenes.camera(scene, (0, 0, 5), (0, 0, 0))
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = 0.5
+    return scene
+
+
+@pytest.mark.parametrize("tilt, elevation", CASES)
+def test_normal_mapped_diffuse_under_grazing_sun_as_cycles(whitted, tmp_path, tilt, elevation):
+    # Measured: Cycles and Whitted agree to 1e-6 (e.g. 35 / 5 degrees: 0.204548, where the plain cosine of
+    # the mapped normal would give 0.409); a sun below the horizon gives 0 in both
+    import bpy
+    import engines
+
+    scene = _bumped_floor(tilt, elevation)
+    engines.use_cycles(scene, 16)
+    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
+    engines.use_whitted(scene)
+    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
+    reference, image = (engines.read_exr(tmp_path / f"{name}.exr")[..., :3].mean() for name in ("cycles", "whitted"))
+    t, e = math.radians(tilt), math.radians(elevation)
+    lambert = 2.0 / math.pi * max(math.sin(t) * math.cos(e) + math.cos(t) * math.sin(e), 0.0)
+    print(f"tilt {tilt}, sun {elevation}: Whitted {image:.6f}, Cycles {reference:.6f}, plain cosine {lambert:.6f}")
+    assert image == pytest.approx(reference, rel=1e-3, abs=1e-5)
+    if elevation > 0:
+        assert abs(reference - lambert) > 1e-3 * lambert
