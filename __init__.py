@@ -1,4 +1,4 @@
-"""Whitted: a Blender render engine backed by a numpy/Embree Whitted ray tracer (see README.md)."""
+"""Whitted: a Blender render engine backed by a Whitted ray tracer in Python (numpy, numba kernels, Embree) (see README.md)."""
 
 
 def register():

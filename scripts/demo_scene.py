@@ -56,9 +56,9 @@ def _sphere(name, location, material):
     return sphere
 
 
-def build(width=640, height=360, samples=None, max_depth=8):
-    """Replace the open file with the demo scene; returns the scene (engine WHITTED). samples None keeps
-    the add-on's default Samples."""
+def build(width=640, height=360, samples=None, max_depth=None):
+    """Replace the open file with the demo scene; returns the scene (engine WHITTED). samples and max_depth
+    None keep the add-on's defaults (the bench measures the defaults on it)."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = "WHITTED"
@@ -66,7 +66,8 @@ def build(width=640, height=360, samples=None, max_depth=8):
     scene.render.resolution_percentage = 100
     if samples is not None:
         scene.whitted.samples = samples
-    scene.whitted.max_depth = max_depth
+    if max_depth is not None:
+        scene.whitted.max_depth = max_depth
 
     bpy.ops.mesh.primitive_plane_add(size=12.0, location=(0, 1, 0))
     floor = bpy.context.active_object
