@@ -12,6 +12,13 @@ def light_exposure(light):
     return float(getattr(light, "exposure", 0.0))
 
 
+def bump_shadowing():
+    """The bump shadowing term of this Blender's Cycles (tracer.Settings.bump_shadowing): Blender 4.5 replaced
+    Chiang et al.'s cubic by Conty Estevez et al.'s microfacet term (measured: 4.2, 4.3 and 4.4 render the
+    cubic, 4.5 and 5.0 the microfacet one)."""
+    return "MICROFACET" if bpy.app.version >= (4, 5, 0) else "CUBIC"
+
+
 def uses_nodes(id_block):
     """Material.use_nodes / World.use_nodes: deprecated in 5.0 (always True), removed in 6.0."""
     if getattr(id_block, "node_tree", None) is None:

@@ -3,6 +3,8 @@ Compare with Cycles result: scene.whitted.comparison."""
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from . import compat
+
 
 class WhittedComparison(bpy.types.PropertyGroup):
     """The numbers of the scene's last finished Compare with Cycles (addon/compare.py), for scripts; a cancelled or
@@ -163,6 +165,7 @@ def settings_from_scene(scene, view_layer):
         normal_pass=bool(view_layer.use_pass_normal),
         film_transparent=bool(render.film_transparent),
         border=border,
+        bump_shadowing=compat.bump_shadowing(),
     )
 
 

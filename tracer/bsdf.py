@@ -296,19 +296,35 @@ def valid_reflection_normal(geometric, wo, normal):
 
 
 @device
-def bump_shadowing(smooth, bumped, direction, diffuse):
+def bump_shadowing(smooth, bumped, direction, diffuse, cubic):
     """The factor Cycles puts on a closure whose normal a Normal Map or Bump moved (bumped) off the smooth,
-    interpolated one, for light arriving from (or a ray leaving to) direction; all unit 3-tuples.
+    interpolated one, for light arriving from (or a ray leaving to) direction; all unit 3-tuples. cubic: the
+    term of Cycles before Blender 4.5 (below) instead.
 
     Any closure: light on the other side of the smooth surface than the bumped normal expects gives 0 (a
     bump may tilt the normal towards a light behind the geometry; none of it can arrive). Diffuse closures
     are, besides, softened towards grazing light by GGX's Smith masking at a roughness that grows with how
     far the normal was moved, alpha^2 = tan^2(theta_d) / 8 (Conty Estevez, Lecocq and Stein's microfacet
     shadowing for the bump terminator), so that a bumped surface darkens smoothly where the smooth one
-    turns away from the light instead of ending at a hard line."""
+    turns away from the light instead of ending at a hard line.
+
+    Blender 4.2-4.4's Cycles softens diffuse closures by Chiang, Li and Burley's cubic instead ("Taming the
+    Shadow Terminator"): g = cos(smooth, light) / (cos(bumped, light) cos(smooth, bumped)), clamped to [0, 1],
+    and the factor g + g^2 - g^3; it has no rejection for the other closures."""
     cos_i = vector.dot(smooth, direction)
     cos_d = vector.dot(smooth, bumped)
-    if cos_i * cos_d * vector.dot(bumped, direction) < 0.0:
+    cos_b = vector.dot(bumped, direction)
+    if cubic:
+        if not diffuse:
+            return 1.0
+        denominator = cos_b * cos_d
+        g = cos_i / denominator if denominator != 0.0 else 0.0
+        if g >= 1.0:
+            return 1.0
+        if g < 0.0:
+            return 0.0
+        return g + g * g - g * g * g
+    if cos_i * cos_d * cos_b < 0.0:
         return 0.0
     if not diffuse:
         return 1.0

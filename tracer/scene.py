@@ -680,6 +680,8 @@ class Settings:
     adaptive_threshold: float = 0.02  # refine pixels whose estimate is uncertain or that hold an edge (see
     #                                   integrator._needs_refining); 0 = off
     adaptive_samples: int = 8       # M: M x M extra samples in refined pixels
+    bump_shadowing: str = "MICROFACET"  # how a Normal Map / Bump normal's diffuse light fades at grazing light,
+    #                                     as the exporting Blender's Cycles: MICROFACET (4.5 on), CUBIC (4.2-4.4)
 
     def __post_init__(self):
         self.samples, self.max_depth, self.threads, self.tile_size = (
@@ -693,6 +695,9 @@ class Settings:
             raise SceneError("Settings.env_samples, glossy_samples, adaptive_samples and adaptive_threshold must be >= 0")
         self.min_contribution, self.filter_width = float(self.min_contribution), float(self.filter_width)
         self.fresnel = str(self.fresnel).upper()
+        self.bump_shadowing = str(self.bump_shadowing).upper()
+        if self.bump_shadowing not in ("MICROFACET", "CUBIC"):
+            raise SceneError(f"Settings.bump_shadowing must be MICROFACET or CUBIC, got {self.bump_shadowing!r}")
         self.shadows, self.depth_pass, self.normal_pass, self.film_transparent = (
             bool(self.shadows), bool(self.depth_pass), bool(self.normal_pass), bool(self.film_transparent))
         self.border = tuple(float(v) for v in self.border)

@@ -30,12 +30,13 @@ and by the image, at camera hits and below specular bounces), glossy (at camera 
 Params = namedtuple("Params", "offset_scene offset_relative schlick shadows env_sampling ambient has_emission "
                               "has_emitters has_alpha rough_lobes cosine_rays min_contribution max_depth "
                               "light_samples glossy_samples env_samples deep_env_samples image_world strata "
-                              "emission_mis closure_cut escape_uncut emitter_light")
+                              "bump_cubic emission_mis closure_cut escape_uncut emitter_light")
 Params.__doc__ = """A pass's scalars: ray offsets; Fresnel (schlick), shadows; env_sampling (world light by rays,
 else the classic ambient term of colour ambient); which kinds of work the scene has; the tree's limits; the
 pass's budget per camera sample (Light Samples per axis, glossy rays at camera hits, world rays at camera
 hits and below specular bounces, image_world: half of them drawn from the world image; strata: camera
-samples per pixel stratified jointly); and switches of the estimators that tests turn to compare one
+samples per pixel stratified jointly); bump_cubic: the bump shadowing of Cycles before Blender 4.5
+(bsdf.bump_shadowing); and switches of the estimators that tests turn to compare one
 technique against another: emission_mis (0 balance heuristic, 1 glossy rays alone, 2 emitter shadow rays
 alone), closure_cut, escape_uncut (the world and emitters seen by glossy rays keep the uncut weight),
 emitter_light (the emitters' shadow rays and probes)."""
@@ -130,6 +131,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
     """
     materials, lights, emitters, geometry = scene.materials, scene.lights, scene.emitters, scene.geometry
     per_light = params.light_samples * params.light_samples
+    cubic = params.bump_cubic         # the bump shadowing of Cycles before Blender 4.5 (bsdf.bump_shadowing)
     schlick = params.schlick
     # the queues' fill counts in locals: a store into a queue could alias cursor's memory as far as LLVM
     # knows, and would make it reload the count after every ray
@@ -239,8 +241,10 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         continue
                     response = vector.scale(diffuse, 1.0 / math.pi)
                     if bumped:
-                        response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, to_light, True))
-                    if rough and (not bumped or bsdf.bump_shadowing(interpolated, shading, to_light, False) > 0.0):
+                        response = vector.scale(response,
+                                                bsdf.bump_shadowing(interpolated, smooth, to_light, True, cubic))
+                    if rough and (not bumped
+                                  or bsdf.bump_shadowing(interpolated, shading, to_light, False, cubic) > 0.0):
                         highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front, schlick)
                         if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
                             # the glossy rays see this light too: the balance heuristic against them
@@ -274,7 +278,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     toward = _cosine_direction(smooth, u, v)
                     weight = probe_weight
                     if bumped:
-                        weight = vector.scale(weight, bsdf.bump_shadowing(interpolated, smooth, toward, True))
+                        weight = vector.scale(weight, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
                     queues.push_probe(probes, n_probes, hit_geometry.shadow_origin(
                         lifted, curved, patch, geometric, smooth, toward), toward, weight,
                         vector.dot(smooth, toward), sample)
@@ -297,11 +301,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 point_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
                 response = vector.scale(diffuse, 1.0 / math.pi)
                 if bumped:
-                    response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, toward, True))
+                    response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
                 if params.cosine_rays:
                     # balance heuristic against the probes (as many per hit): pdf_l / (pdf_l + cos_s / pi)
                     response = vector.scale(response, point_pdf / (point_pdf + cos_s / math.pi))
-                if glossy_emitters and (not bumped or bsdf.bump_shadowing(interpolated, shading, toward, False) > 0.0):
+                if glossy_emitters and (not bumped
+                                        or bsdf.bump_shadowing(interpolated, shading, toward, False, cubic) > 0.0):
                     # the rough lobes' share, weighed against the glossy rays that could have found the point
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
@@ -357,7 +362,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     if not params.image_world:
                         light_in = uniform_light
                         if bumped:
-                            light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True))
+                            light_in = vector.scale(
+                                light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
                         queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
                             lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
                         n_shadows += 1
@@ -379,7 +385,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     radiance = world_radiance1(scene.world, toward)
                 light_in = vector.scale(vector.mul(radiance, albedo), cos / math.pi / density)
                 if bumped:
-                    light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True))
+                    light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
                 if vector.max3(light_in) <= 0.0:
                     continue
                 queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(

@@ -1,6 +1,7 @@
 """A normal-mapped surface under grazing light against Cycles, through the installed zip: Cycles softens
 the diffuse light of a normal that a Normal Map or Bump moved off the smooth one (its bump shadowing term,
-tests/tracer/test_bump_shadowing.py has the formula) and gives none from behind the smooth surface."""
+which Blender 4.5 changed; tests/tracer/test_bump_shadowing.py has both formulas) and gives none from behind
+the smooth surface."""
 import math
 import pathlib
 import sys
@@ -51,8 +52,9 @@ def _bumped_floor(tilt, elevation):
 
 @pytest.mark.parametrize("tilt, elevation", CASES)
 def test_normal_mapped_diffuse_under_grazing_sun_as_cycles(whitted, tmp_path, tilt, elevation):
-    # Measured: Cycles and Whitted agree to 1e-6 (e.g. 35 / 5 degrees: 0.204548, where the plain cosine of
-    # the mapped normal would give 0.409); a sun below the horizon gives 0 in both
+    # Measured: Cycles and Whitted agree to 1e-6 (e.g. 35 / 5 degrees: 0.204548 on Blender 4.5 and later, the
+    # microfacet term; 0.077091 on 4.2-4.4, whose Cycles has Chiang et al.'s cubic; the plain cosine of the
+    # mapped normal would give 0.409); a sun below the horizon gives 0 in both
     import bpy
     import engines
 

@@ -239,6 +239,8 @@ def varying_inputs(tree):
     return a, b, affine(tree, difference.outputs[0], 1.0, 0.2), u, v
 
 
+# a mod b and snap(a, b): sawtooths in a whose period is b
+SAWTOOTH_MATH = {"MODULO", "FLOORED_MODULO", "SNAP"}
 DISCONTINUOUS_MATH = {"LESS_THAN", "GREATER_THAN", "COMPARE", "ROUND", "FLOOR", "CEIL", "TRUNC", "FRACT", "MODULO",
                       "FLOORED_MODULO", "WRAP", "SNAP", "SIGN"}
 
@@ -258,8 +260,15 @@ def test_math(bake, operation, clamp):
         tree.links.new(value, socket)
     cycles, whitted, hit, reports = bake.run(f"math-{operation}{'-clamp' if clamp else ''}", tree, node.outputs[0])
     assert reports == []
+    mask = np.all(np.abs(whitted[0]) < 0.9 * OFFSET, axis=2)
+    if operation in SAWTOOTH_MATH:
+        # Where the period b is below a's change across a pixel (4 / width), a mod b is a sawtooth finer than
+        # the pixels: its value at Cycles' sample (measured 0.001 px off the centre on Blender 5.0, further on
+        # 4.2) is not Whitted's at the centre. Those pixels (the rows where b = 3v - 1.5 crosses 0) are left out.
+        _, divisor, _, _ = bake.run("math-divisor", tree, b)
+        mask &= np.all(np.abs(divisor).min(axis=0) > 4.0 / hit.shape[1], axis=2)
     check(f"math-{operation}{'-clamp' if clamp else ''}", cycles, whitted, hit, absolute=3e-4, relative=3e-4,
-          outliers=0.05 if operation in DISCONTINUOUS_MATH else 0.0, mask=np.all(np.abs(whitted[0]) < 0.9 * OFFSET, axis=2))
+          outliers=0.05 if operation in DISCONTINUOUS_MATH else 0.0, mask=mask)
 
 
 VECTOR_OPERATIONS = ["ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MULTIPLY_ADD", "CROSS_PRODUCT", "PROJECT", "REFLECT",

@@ -7,7 +7,7 @@ import pytest
 
 from tracer import Lights, Materials, Scene, Settings, World, light_row, material_row, render
 from tracer.programs import ProgramBuilder
-from tracer.scene import ORTHOGRAPHIC
+from tracer.scene import ORTHOGRAPHIC, SceneError
 from tracer.shapes import look_at, merge, quad
 
 
@@ -62,3 +62,34 @@ def test_an_unmoved_normal_takes_lambert_exactly():
     to_light = unit((1.0, 0.0, 0.2))
     value = render(bumped_floor((0.0, 0.0, 1.0), -to_light), Settings(samples=1, min_contribution=0)).combined[0, 0, 0]
     assert value == pytest.approx(2.0 / np.pi * to_light[2], rel=1e-5)
+
+
+def expected_cubic(normal, to_light):
+    """strength / pi x cos(normal, light) x Chiang et al.'s cubic g + g^2 - g^3, g = cos_i / (cos_s cos_d)."""
+    cos_s, cos_i, cos_d = np.dot(normal, to_light), to_light[2], normal[2]
+    g = min(max(cos_i / (cos_s * cos_d), 0.0), 1.0)
+    return 2.0 / np.pi * max(cos_s, 0) * (g + g * g - g ** 3)
+
+
+@pytest.mark.parametrize("tilt, elevation", [(20, 60), (35, 15), (35, 5), (60, 10), (40, -10)])
+def test_the_cubic_term_of_blender_4_2_to_4_4(tilt, elevation, tmp_path):
+    # Settings.bump_shadowing CUBIC (what the add-on exports from Blender 4.2-4.4): at 35 / 5 degrees 0.0771 where
+    # the microfacet term gives 0.205 and the plain cosine 0.409; a sun below the horizon still gives 0. The
+    # setting survives the .npz.
+    t, e = np.radians(tilt), np.radians(elevation)
+    normal = (np.sin(t), 0.0, np.cos(t))
+    to_light = unit((np.cos(e), 0.0, np.sin(e)))
+    scene = bumped_floor(normal, -to_light)
+    scene.settings = Settings(samples=1, min_contribution=0, bump_shadowing="cubic")
+    scene.save(tmp_path / "cubic.npz")
+    loaded = Scene.load(tmp_path / "cubic.npz")
+    assert loaded.settings.bump_shadowing == "CUBIC"
+    value = render(loaded, loaded.settings).combined[0, 0, 0]
+    assert value == pytest.approx(expected_cubic(normal, to_light), rel=1e-4, abs=1e-7)
+    if elevation > 0:
+        assert abs(value - expected(normal, to_light)) > 1e-3 * value
+
+
+def test_an_unknown_bump_shadowing_is_an_error():
+    with pytest.raises(SceneError, match="bump_shadowing"):
+        Settings(bump_shadowing="SMOOTH")
