@@ -421,11 +421,12 @@ def _test_shadows(ctx, shadows, count, film, counts):
     shading.add_transmitted(shadows, count, transmittance, film)
 
 
-def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
+def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, recorder=None):
     """Trace the samples x samples camera samples of each pixel (x[i], y[i]) (m,) to completion.
 
     Returns per-sample color (n, 3) float64, coverage (n,), and, when passes, depth (n,) and the
-    primary shading normal (n, 3).
+    primary shading normal (n, 3). recorder (tracer.raytree, one pixel's ray tree): picks the camera ray and
+    gives every ray its own film row, between the stages below; None (every render) changes nothing.
     """
     settings = ctx.settings
     per_pixel = samples * samples
@@ -448,6 +449,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else np.zeros(1)
     normal = np.zeros((count, 3), np.float32) if passes else np.zeros((1, 3), np.float32)
+    if recorder is not None:
+        rays, film, coverage = recorder.start(rays)
     counts["primary_rays"] += count
     shadows = workspace.queue("shadows", queues.shadow_queue, HIT_CHUNK * max(ctx.shadow_bound(params), 1))
     probes = workspace.queue("probes", queues.probe_queue, HIT_CHUNK * (
@@ -470,6 +473,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
         if ctx.lamps_visible:
             # rays that meet a light with a size end there (triangle -2)
             shading.lamps_in_view(tables.lights, params, rays, triangle, t, film, coverage)
+        if recorder is not None:
+            recorder.intersected(rays, triangle, t)
         shading.escaped(tables.world, rays, np.flatnonzero(triangle == -1), film, coverage, settings.film_transparent)
         hit = np.flatnonzero(triangle >= 0)
         # the next bounce's queue (the other of the two), sized for the most the hits can send on
@@ -498,6 +503,9 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
                 drawn = queues.head(emitted, emitted_count)
                 shading.apply_emitted(drawn, emitted_count, _program_emission(ctx, drawn.triangle, drawn.weights,
                                                                               -drawn.toward), shadows, film)
+            if recorder is not None:
+                recorder.shaded(params, strata_tables, rays, rows, hits, surfaces, n, shadows, shadow_count, probes,
+                                probe_count)
             _test_shadows(ctx, shadows, shadow_count, film, counts)
             if probe_count:
                 ctx.check_cancel()
@@ -508,6 +516,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes):
                 shading.add_probes(tables, found, probe_count, triangle_found, found_t, found_u, found_v,
                                    found_normal, _probe_emission(ctx, found, triangle_found, found_u, found_v), film)
         rays = queues.head(spawned, int(cursor[2]))
+        if recorder is not None:
+            recorder.spawned(rays)
     return film, coverage, (depth if passes else None), (normal if passes else None)
 
 
