@@ -1,9 +1,9 @@
 """The Blender side of Whitted: the only package that imports bpy."""
 import bpy
 
-from . import engine, operators, properties, ui
+from . import engine, inspect, operators, properties, ui
 
-_modules = (properties, operators, ui, engine)
+_modules = (properties, operators, ui, engine, inspect)
 
 
 def register():
