@@ -12,7 +12,7 @@ import traceback
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, FloatProperty, IntProperty, PointerProperty
 
 from . import dependencies, properties
 
@@ -45,6 +45,9 @@ class WhittedInspectSettings(bpy.types.PropertyGroup):
                                   description="Draw the world-light rays and emitter probes of diffuse hits (many)")
     show_in_render: BoolProperty(name="Show in Renders", default=False,
                                  description="Let the ray curves appear in renders (they stay out of them otherwise)")
+    thickness: FloatProperty(name="Thickness", default=1.0, min=0.01, soft_max=10.0,
+                             description="Scale of the tubes' radius (1: a ray of throughput 1 is 0.3 % of the "
+                                         "scene's size across)")
 
 
 def _is_ours(datablock):
@@ -123,15 +126,16 @@ def _material(kind):
     return material
 
 
-def build_tree(tree, scene, drawn_kinds, show_in_render, size):
+def build_tree(tree, scene, drawn_kinds, show_in_render, size, thickness=1.0):
     """The collection of curves for tree's nodes of drawn_kinds and the text block; size: the scene's extent
-    (the tubes' base radius and the stub of escaping rays scale with it). Returns the collection."""
+    (the tubes' radius, times thickness, and the stub of escaping rays scale with it). Returns the collection
+    and the text."""
     collection = bpy.data.collections.new(COLLECTION)
     collection[TAG] = True
     collection.hide_render = not show_in_render
     scene.collection.children.link(collection)
     materials = {}
-    base = 0.0015 * size
+    base = 0.0015 * size * thickness
     for node in tree.nodes:
         kind = node["kind"]
         if kind not in drawn_kinds:
@@ -186,6 +190,7 @@ class WHITTED_OT_trace_pixel(bpy.types.Operator):
     show_shadow_rays: BoolProperty(name="Shadow Rays", default=True)
     show_world_rays: BoolProperty(name="World Rays", default=False)
     show_in_render: BoolProperty(name="Show in Renders", default=False)
+    thickness: FloatProperty(name="Thickness", default=1.0, min=0.01, soft_max=10.0)
 
     @classmethod
     def poll(cls, context):
@@ -230,7 +235,7 @@ class WHITTED_OT_trace_pixel(bpy.types.Operator):
         if self.show_world_rays:
             drawn |= set(SAMPLING_KINDS)
         collection, text = build_tree(tree, scene, drawn, self.show_in_render,
-                                      _scene_size(tracer_scene.mesh, tracer_scene.camera))
+                                      _scene_size(tracer_scene.mesh, tracer_scene.camera), self.thickness)
         value = " ".join(f"{c:.4g}" for c in tree.value)
         self.report({"INFO"}, f"Whitted: pixel ({self.x}, {self.y}): {len(tree.nodes)} rays, {len(collection.objects)} "
                               f"drawn in '{collection.name}'; value {value}; the tree is in the text '{text.name}'")
@@ -292,7 +297,7 @@ class WHITTED_OT_pick_pixel(bpy.types.Operator):
             bpy.ops.whitted.trace_pixel(x=settings.x, y=settings.y, sample=settings.sample,
                                         show_shadow_rays=settings.show_shadow_rays,
                                         show_world_rays=settings.show_world_rays,
-                                        show_in_render=settings.show_in_render)
+                                        show_in_render=settings.show_in_render, thickness=settings.thickness)
             return {"FINISHED"}
         return {"PASS_THROUGH"}
 
@@ -327,12 +332,13 @@ class WHITTED_IMAGE_PT_inspect_pixel(bpy.types.Panel):
         column.prop(settings, "show_shadow_rays")
         column.prop(settings, "show_world_rays")
         column.prop(settings, "show_in_render")
+        layout.prop(settings, "thickness")
         row = layout.row(align=True)
         row.operator(WHITTED_OT_pick_pixel.bl_idname, icon="EYEDROPPER")
         trace = row.operator(WHITTED_OT_trace_pixel.bl_idname, icon="LIGHT_HEMI")
         trace.x, trace.y, trace.sample = settings.x, settings.y, settings.sample
         trace.show_shadow_rays, trace.show_world_rays = settings.show_shadow_rays, settings.show_world_rays
-        trace.show_in_render = settings.show_in_render
+        trace.show_in_render, trace.thickness = settings.show_in_render, settings.thickness
         layout.operator(WHITTED_OT_clear_ray_tree.bl_idname, icon="X")
 
 

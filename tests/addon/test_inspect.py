@@ -119,6 +119,23 @@ def test_trace_pixel_draws_the_tree_as_curves_and_writes_it_as_text(whitted, ins
     assert table[0].split()[:3] == ["id", "parent", "kind"] and len(table) == 1 + len(expected.nodes)
 
 
+def test_thickness_scales_every_tube(whitted, inspect, demo):
+    # a picture of the tree from far off needs thicker tubes: Thickness scales them all, the proportions stay
+    x, y = pixel_of(demo, "Glass Sphere")
+
+    def radii():
+        return {obj[inspect.TAG]: obj.data.bevel_depth for obj in bpy.data.collections[inspect.COLLECTION].objects}
+
+    assert bpy.ops.whitted.trace_pixel(x=x, y=y) == {"FINISHED"}
+    default = radii()
+    assert bpy.ops.whitted.trace_pixel(x=x, y=y, thickness=2.5) == {"FINISHED"}
+    thick = radii()
+    assert sorted(thick) == sorted(default)
+    for node_id, radius in default.items():
+        assert thick[node_id] == pytest.approx(2.5 * radius, rel=1e-6)
+    assert bpy.context.window_manager.whitted_inspect.thickness == 1.0
+
+
 def test_world_rays_are_drawn_on_request_and_the_tree_can_be_rendered(whitted, inspect, demo):
     x, y = pixel_of(demo, "Glass Sphere", offset=(0, 0, -1.3))     # the checkerboard just below the glass
     expected = expected_tree(whitted, demo, x, y)
