@@ -20,6 +20,14 @@ def uses_nodes(id_block):
     return bpy.app.version >= (5, 0, 0) or bool(getattr(id_block, "use_nodes", True))
 
 
+def give_nodes(id_block):
+    """The node tree of a Material or World this add-on makes: before 5.0 it appears when use_nodes is set; from
+    5.0 it is always there (and setting the flag prints a deprecation)."""
+    if bpy.app.version < (5, 0, 0):
+        id_block.use_nodes = True
+    return id_block.node_tree
+
+
 def active_output(node_tree, output_type):
     """The output node of output_type ('OUTPUT_MATERIAL', 'OUTPUT_WORLD') that Cycles renders, or None.
 

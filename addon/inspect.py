@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, FloatProperty, IntProperty, PointerProperty
 
-from . import dependencies, properties
+from . import compat, dependencies, properties
 
 COLLECTION = "Whitted Ray Tree"
 TEXT = "Whitted Ray Tree"
@@ -117,9 +117,7 @@ def _material(kind):
     material = bpy.data.materials.new(f"{COLLECTION}: {kind}")
     material[TAG] = kind
     material.diffuse_color = (*color, 1.0)
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True      # from 5.0 always on (setting it is deprecated)
-    principled = next((node for node in material.node_tree.nodes if node.type == "BSDF_PRINCIPLED"), None)
+    principled = next((node for node in compat.give_nodes(material).nodes if node.type == "BSDF_PRINCIPLED"), None)
     if principled is not None:
         principled.inputs["Base Color"].default_value = (*color, 1.0)
         principled.inputs["Roughness"].default_value = 0.6
