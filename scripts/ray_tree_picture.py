@@ -34,6 +34,9 @@ def main():
     parser.add_argument("--out", default="docs/images/ray-tree.png")
     parser.add_argument("--data", default="out", help="folder for ray-tree.txt, ray-tree.json, ray-tree-demo.npz")
     parser.add_argument("--samples", type=int, default=3, help="N: N x N samples per pixel of the render")
+    parser.add_argument("--max-depth", type=int, default=8,
+                        help="the scene's Max Depth (default 8, below the add-on's 64: the picture shows where "
+                             "the tree is cut)")
     parser.add_argument("--pixel", type=int, nargs=2, metavar=("X", "Y"),
                         help="the pixel to trace, from the top left (default: found on the glass sphere)")
     arguments = parser.parse_args()
@@ -46,7 +49,7 @@ def main():
     with blender_env.installed(pathlib.Path(arguments.zip).resolve()) as bpy:
         import demo_scene
 
-        scene = demo_scene.build(WIDTH, HEIGHT, arguments.samples)
+        scene = demo_scene.build(WIDTH, HEIGHT, arguments.samples, arguments.max_depth)
         bpy.context.view_layer.update()
         # exported before any curve exists: the scene the tree was traced in, for the command line
         assert bpy.ops.whitted.export_scene(filepath=str((data / "ray-tree-demo.npz").resolve())) == {"FINISHED"}
