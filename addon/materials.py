@@ -570,6 +570,8 @@ def compile_material(material, report, textures):
         row[key] = max(float(np.nan_to_num(row[key])), 0.0)
     row["ior"] = np.maximum(row["ior"], 1e-3)
     row["coat_ior"] = max(float(np.nan_to_num(row["coat_ior"])), 1e-3)
+    # Material > Settings > Surface > Bump Map Correction (Cycles' own setting, on by default)
+    row["bump_correction"] = 1.0 if getattr(getattr(material, "cycles", None), "use_bump_map_correction", True) else 0.0
     reads = set()
     if varying:
         reads = _live_reads(varying.values())

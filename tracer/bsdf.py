@@ -295,26 +295,33 @@ def valid_reflection_normal(geometric, wo, normal):
                       vector.scale(geometric, math.sqrt(max(height2, 0.0))))
 
 
+# bump_shadowing's models: Cycles from Blender 4.5, Cycles of Blender 4.2-4.4, Bump Map Correction off
+BUMP_MICROFACET, BUMP_CUBIC, BUMP_UNCORRECTED = 0, 1, 2
+
+
 @device
-def bump_shadowing(smooth, bumped, direction, diffuse, cubic):
+def bump_shadowing(smooth, bumped, direction, diffuse, model):
     """The factor Cycles puts on a closure whose normal a Normal Map or Bump moved (bumped) off the smooth,
-    interpolated one, for light arriving from (or a ray leaving to) direction; all unit 3-tuples. cubic: the
-    term of Cycles before Blender 4.5 (below) instead.
+    interpolated one, for light arriving from (or a ray leaving to) direction; all unit 3-tuples. model:
+    BUMP_MICROFACET, BUMP_CUBIC or BUMP_UNCORRECTED (below).
 
-    Any closure: light on the other side of the smooth surface than the bumped normal expects gives 0 (a
-    bump may tilt the normal towards a light behind the geometry; none of it can arrive). Diffuse closures
-    are, besides, softened towards grazing light by GGX's Smith masking at a roughness that grows with how
-    far the normal was moved, alpha^2 = tan^2(theta_d) / 8 (Conty Estevez, Lecocq and Stein's microfacet
-    shadowing for the bump terminator), so that a bumped surface darkens smoothly where the smooth one
-    turns away from the light instead of ending at a hard line.
+    BUMP_MICROFACET (Blender 4.5 on). Any closure: light on the other side of the smooth surface than the
+    bumped normal expects gives 0 (a bump may tilt the normal towards a light behind the geometry; none of it
+    can arrive). Diffuse closures are, besides, softened towards grazing light by GGX's Smith masking at a
+    roughness that grows with how far the normal was moved, alpha^2 = tan^2(theta_d) / 8 (Conty Estevez,
+    Lecocq and Stein's microfacet shadowing for the bump terminator), so that a bumped surface darkens
+    smoothly where the smooth one turns away from the light instead of ending at a hard line.
 
-    Blender 4.2-4.4's Cycles softens diffuse closures by Chiang, Li and Burley's cubic instead ("Taming the
-    Shadow Terminator"): g = cos(smooth, light) / (cos(bumped, light) cos(smooth, bumped)), clamped to [0, 1],
-    and the factor g + g^2 - g^3; it has no rejection for the other closures."""
+    BUMP_CUBIC (Blender 4.2-4.4): diffuse closures are softened by Chiang, Li and Burley's cubic instead
+    ("Taming the Shadow Terminator"): g = cos(smooth, light) / (cos(bumped, light) cos(smooth, bumped)),
+    clamped to [0, 1], and the factor g + g^2 - g^3; no rejection for the other closures.
+
+    BUMP_UNCORRECTED (the material's Bump Map Correction off; smooth is then the facet's normal): no
+    softening; only light from below the facet is rejected, as Cycles does for every reflection closure."""
     cos_i = vector.dot(smooth, direction)
     cos_d = vector.dot(smooth, bumped)
     cos_b = vector.dot(bumped, direction)
-    if cubic:
+    if model == BUMP_CUBIC:
         if not diffuse:
             return 1.0
         denominator = cos_b * cos_d
@@ -326,7 +333,7 @@ def bump_shadowing(smooth, bumped, direction, diffuse, cubic):
         return g + g * g - g * g * g
     if cos_i * cos_d * cos_b < 0.0:
         return 0.0
-    if not diffuse:
+    if not diffuse or model == BUMP_UNCORRECTED:
         return 1.0
     cos_i, cos_d = abs(cos_i), abs(cos_d)
     if cos_d >= 1.0 or cos_i >= 1.0:

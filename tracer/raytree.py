@@ -50,13 +50,10 @@ def _hit_lobes(materials, surfaces, hits, directions, rows, count, schlick, roug
     cos_theta, glass Fresnel (3), relative eta (3), specular reflectance (3), transmission weight, rough."""
     for j in range(count):
         row = surfaces[j]
-        cos_o = np.float64(hits.cos_o[j])
-        mapped = bsdf.color(row, columns.NORMAL)
-        if mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0:
-            # a Normal Map or Bump normal, as shade bends it
-            wo = vector.neg(vector.load(directions, rows[j]))
-            normal = bsdf.valid_reflection_normal(vector.load(hits.geometric, j), wo, mapped)
-            cos_o = min(max(vector.dot(wo, normal), 0.0), 1.0)
+        # the normals as shade takes them (a Normal Map or Bump, Bump Map Correction)
+        wo = vector.neg(vector.load(directions, rows[j]))
+        cos_o = shading.lobe_normals(row, vector.load(hits.geometric, j), vector.load(hits.shading, j),
+                                     vector.load(hits.smooth, j), np.float64(hits.cos_o[j]), wo)[2]
         lobes = bsdf.closure(materials, row, np.int64(hits.material[j]), cos_o, hits.front[j], schlick, rough_lobes)
         out[j, _COS] = cos_o
         for c in range(3):

@@ -180,6 +180,9 @@ class Materials:
     glass_reflection: np.ndarray = None  # (M,) float32, 1 = Glass (Fresnel split), 0 = Refraction BSDF (no
     #                                       reflection: all light refracts); None = 1
     absorption: np.ndarray = None   # (M, 3) float32, Beer-Lambert coefficient per metre inside; None = 0
+    bump_correction: np.ndarray = None  # (M,) float32, 1 = Cycles' Bump Map Correction (Material > Settings >
+    #                                     Surface) on, as by default; 0 = off: a Normal Map / Bump normal is used
+    #                                     as it is (bsdf.bump_shadowing and valid_reflection_normal skipped); None = 1
 
     def __post_init__(self):
         count = len(np.atleast_1d(self.roughness))
@@ -191,6 +194,8 @@ class Materials:
             self.glass_reflection = np.ones(count, np.float32)
         if self.absorption is None:
             self.absorption = np.zeros((count, 3), np.float32)
+        if self.bump_correction is None:
+            self.bump_correction = np.ones(count, np.float32)
         _check_fields(self, {
             "diffuse_color": (np.float32, (None, 3)), "specular_color": (np.float32, (None, 3)),
             "roughness": (np.float32, (None,)), "metal_color": (np.float32, (None, 3)),
@@ -200,13 +205,14 @@ class Materials:
             "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
             "metal_weight": (np.float32, (None,)), "transparent_color": (np.float32, (None, 3)),
             "glass_reflection": (np.float32, (None,)), "absorption": (np.float32, (None, 3)),
+            "bump_correction": (np.float32, (None,)),
         })
         self.names = np.asarray(self.names, dtype=str).reshape(-1)
         count = len(self.diffuse_color)
         _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
         for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
                      "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight",
-                     "transparent_color", "glass_reflection", "absorption"):
+                     "transparent_color", "glass_reflection", "absorption", "bump_correction"):
             values = getattr(self, name)
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise SceneError(f"Materials.{name}: values must be finite and >= 0")
@@ -228,7 +234,8 @@ class Materials:
 def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=(0, 0, 0), roughness=0.5,
                  metal_color=(0, 0, 0), metal_weight=0.0, mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
                  transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
-                 alpha=1.0, transparent_color=None, glass_reflection=1.0, absorption=(0, 0, 0)):
+                 alpha=1.0, transparent_color=None, glass_reflection=1.0, absorption=(0, 0, 0),
+                 bump_correction=1.0):
     """One material row as a dict; the defaults are Blender's default grey diffuse.
 
     transparent_color defaults to (1 - alpha) grey: what Principled's Alpha lets through.
@@ -241,7 +248,7 @@ def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=
                 coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
                 emission=emission, alpha=alpha, transparent_color=transparent_color,
-                glass_reflection=glass_reflection, absorption=absorption)
+                glass_reflection=glass_reflection, absorption=absorption, bump_correction=bump_correction)
 
 
 # Materials fields with one value per colour channel, (M, 3); the others are (M,).

@@ -50,6 +50,35 @@ TRANSPARENT_BIT = 1 << _CHANNEL_NAMES.index("transparent_color")
 
 
 @device
+def lobe_normals(row, geometric, shading, smooth, cos_o, wo):
+    """The normals a hit's lobes take, from its surface row and the hit's normals (hits.HitBatch: shading,
+    smooth, cos_o; geometric facing the viewer wo): (smooth: diffuse light's, shading: the specular lobes',
+    cos_o = wo.shading, bumped: a Normal Map or Bump moved the normal, correction: the material's Bump Map
+    Correction is on)."""
+    mapped = bsdf.color(row, columns.NORMAL)
+    bumped = mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0
+    if not row[columns.BUMP_CORRECTION] > 0.0:
+        # Bump Map Correction off (Cycles' material setting): every lobe takes the normal as it is, the
+        # mapped one or the interpolated one, not raised for specular lobes and without bump shadowing (one
+        # turned away from the viewer still falls back to the facet's)
+        if bumped:
+            smooth = mapped
+        shading = smooth
+        cos_o = vector.dot(wo, shading)
+        if not cos_o > 1e-6:
+            shading = geometric
+            cos_o = vector.dot(wo, geometric)
+        return smooth, shading, min(max(cos_o, 0.0), 1.0), bumped, False
+    if bumped:
+        # a normal from the material's Normal Map or Bump: diffuse light takes it as it is (as Cycles'
+        # diffuse closures, with its bump shadowing: bsdf.bump_shadowing against the interpolated
+        # normal), specular rays bent so that the mirror direction stays above the surface
+        shading = bsdf.valid_reflection_normal(geometric, wo, mapped)
+        return mapped, shading, min(max(vector.dot(wo, shading), 0.0), 1.0), True, True
+    return smooth, shading, cos_o, False, True
+
+
+@device
 def _add(film, sample, light):
     film[sample, 0] += light[0]
     film[sample, 1] += light[1]
@@ -131,7 +160,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
     """
     materials, lights, emitters, geometry = scene.materials, scene.lights, scene.emitters, scene.geometry
     per_light = params.light_samples * params.light_samples
-    cubic = params.bump_cubic         # the bump shadowing of Cycles before Blender 4.5 (bsdf.bump_shadowing)
+    # the bump shadowing of the exporting Blender's Cycles (bsdf.bump_shadowing)
+    bump_model = bsdf.BUMP_CUBIC if params.bump_cubic else bsdf.BUMP_MICROFACET
     schlick = params.schlick
     # the queues' fill counts in locals: a store into a queue could alias cursor's memory as far as LLVM
     # knows, and would make it reload the count after every ray
@@ -161,16 +191,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         sample, depth, stratum = np.int64(rays.sample[r]), np.int64(rays.depth[r]), np.int64(rays.stratum[r])
         key, group = rays.key[r], rays.group[r]
         alpha = np.float64(row[columns.ALPHA])
-        mapped = bsdf.color(row, columns.NORMAL)
         interpolated = smooth
-        bumped = mapped[0] != 0.0 or mapped[1] != 0.0 or mapped[2] != 0.0
-        if bumped:
-            # a normal from the material's Normal Map or Bump: diffuse light takes it as it is (as Cycles'
-            # diffuse closures, with its bump shadowing: bsdf.bump_shadowing against the interpolated
-            # normal), specular rays bent so that the mirror direction stays above the surface
-            smooth = mapped
-            shading = bsdf.valid_reflection_normal(geometric, wo, mapped)
-            cos_o = min(max(vector.dot(wo, shading), 0.0), 1.0)
+        smooth, shading, cos_o, bumped, correction = lobe_normals(row, geometric, shading, smooth, cos_o, wo)
+        # what bump shadowing compares a mapped normal with: the interpolated normal, or with Bump Map
+        # Correction off the facet's (only the light below it is rejected)
+        model = bump_model if correction else bsdf.BUMP_UNCORRECTED
+        reference = interpolated if correction else geometric
         lobes = bsdf.closure(materials, row, m, cos_o, front, schlick, params.rough_lobes)
         diffuse, reflectance = lobes.diffuse, lobes.reflectance
 
@@ -242,9 +268,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     response = vector.scale(diffuse, 1.0 / math.pi)
                     if bumped:
                         response = vector.scale(response,
-                                                bsdf.bump_shadowing(interpolated, smooth, to_light, True, cubic))
+                                                bsdf.bump_shadowing(reference, smooth, to_light, True, model))
                     if rough and (not bumped
-                                  or bsdf.bump_shadowing(interpolated, shading, to_light, False, cubic) > 0.0):
+                                  or bsdf.bump_shadowing(reference, shading, to_light, False, model) > 0.0):
                         highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front, schlick)
                         if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
                             # the glossy rays see this light too: the balance heuristic against them
@@ -278,7 +304,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     toward = _cosine_direction(smooth, u, v)
                     weight = probe_weight
                     if bumped:
-                        weight = vector.scale(weight, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
+                        weight = vector.scale(weight, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                     queues.push_probe(probes, n_probes, hit_geometry.shadow_origin(
                         lifted, curved, patch, geometric, smooth, toward), toward, weight,
                         vector.dot(smooth, toward), sample)
@@ -301,12 +327,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 point_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
                 response = vector.scale(diffuse, 1.0 / math.pi)
                 if bumped:
-                    response = vector.scale(response, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
+                    response = vector.scale(response, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                 if params.cosine_rays:
                     # balance heuristic against the probes (as many per hit): pdf_l / (pdf_l + cos_s / pi)
                     response = vector.scale(response, point_pdf / (point_pdf + cos_s / math.pi))
                 if glossy_emitters and (not bumped
-                                        or bsdf.bump_shadowing(interpolated, shading, toward, False, cubic) > 0.0):
+                                        or bsdf.bump_shadowing(reference, shading, toward, False, model) > 0.0):
                     # the rough lobes' share, weighed against the glossy rays that could have found the point
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
@@ -363,7 +389,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         light_in = uniform_light
                         if bumped:
                             light_in = vector.scale(
-                                light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
+                                light_in, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                         queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
                             lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
                         n_shadows += 1
@@ -385,7 +411,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     radiance = world_radiance1(scene.world, toward)
                 light_in = vector.scale(vector.mul(radiance, albedo), cos / math.pi / density)
                 if bumped:
-                    light_in = vector.scale(light_in, bsdf.bump_shadowing(interpolated, smooth, toward, True, cubic))
+                    light_in = vector.scale(light_in, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                 if vector.max3(light_in) <= 0.0:
                     continue
                 queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(

@@ -16,6 +16,8 @@ CHANNELS = (
     ("normal", 3),
     # Volume Absorption inside the material: Beer-Lambert coefficient per metre, per channel
     ("absorption", 3),
+    # Cycles' Bump Map Correction: 1 on, 0 off (a per-material setting; no program writes it)
+    ("bump_correction", 1),
 )
 
 COLUMN = {}
@@ -28,7 +30,7 @@ del _start, _name, _width
 
 # Named column offsets, for kernels (numba reads module-level ints as constants).
 DIFFUSE, SPECULAR, ROUGHNESS, METAL, METAL_WEIGHT, MIRROR, COAT_WEIGHT, COAT_IOR, TRANSMISSION, \
-    TRANSMISSION_COLOR, IOR, EMISSION, ALPHA, TRANSPARENT, GLASS_REFLECTION, NORMAL, ABSORPTION = \
+    TRANSMISSION_COLOR, IOR, EMISSION, ALPHA, TRANSPARENT, GLASS_REFLECTION, NORMAL, ABSORPTION, BUMP_CORRECTION = \
     (COLUMN[name] for name, _ in CHANNELS)
 
 

@@ -17,7 +17,7 @@ sys.path.insert(0, str(REPO / "scripts" / "compare"))
 CASES = [(20, 60), (35, 15), (35, 5), (60, 10), (40, -10)]
 
 
-def _bumped_floor(tilt, elevation):
+def _bumped_floor(tilt, elevation, correction=True):
     """A white diffuse floor whose Normal Map (world space, constant colour) tilts its normal by `tilt`
     towards +X, under a sharp sun `elevation` above the horizon on the +X side, no world light, 4 x 4 px."""
     import bpy
@@ -26,6 +26,7 @@ def _bumped_floor(tilt, elevation):
     scene = scenes._new_scene(4, 4)
     material = bpy.data.materials.new("Bumped")
     scenes.blender_env.use_nodes(material)
+    material.cycles.use_bump_map_correction = correction
     nodes, links = material.node_tree.nodes, material.node_tree.links
     for node in list(nodes):
         if node.type != "OUTPUT_MATERIAL":
@@ -70,3 +71,23 @@ def test_normal_mapped_diffuse_under_grazing_sun_as_cycles(whitted, tmp_path, ti
     assert image == pytest.approx(reference, rel=1e-3, abs=1e-5)
     if elevation > 0:
         assert abs(reference - lambert) > 1e-3 * lambert
+
+
+@pytest.mark.parametrize("tilt, elevation", [(35, 5), (60, 10), (40, -10)])
+def test_bump_map_correction_off_as_cycles(whitted, tmp_path, tilt, elevation):
+    # Material > Settings > Surface > Bump Map Correction off: Cycles takes the mapped normal's plain cosine
+    # (measured in Blender 4.2 and 5.0), light from below the floor still none
+    import bpy
+    import engines
+
+    scene = _bumped_floor(tilt, elevation, correction=False)
+    engines.use_cycles(scene, 16)
+    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
+    engines.use_whitted(scene)
+    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
+    reference, image = (engines.read_exr(tmp_path / f"{name}.exr")[..., :3].mean() for name in ("cycles", "whitted"))
+    t, e = math.radians(tilt), math.radians(elevation)
+    lambert = 2.0 / math.pi * max(math.sin(t) * math.cos(e) + math.cos(t) * math.sin(e), 0.0)
+    print(f"correction off, tilt {tilt}, sun {elevation}: Whitted {image:.6f}, Cycles {reference:.6f}")
+    assert image == pytest.approx(reference, rel=1e-3, abs=1e-5)
+    assert image == pytest.approx(lambert if elevation > 0 else 0.0, rel=1e-3, abs=1e-5)

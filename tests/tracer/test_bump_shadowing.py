@@ -11,7 +11,7 @@ from tracer.scene import ORTHOGRAPHIC, SceneError
 from tracer.shapes import look_at, merge, quad
 
 
-def bumped_floor(normal, sun_direction):
+def bumped_floor(normal, sun_direction, bump_correction=1.0):
     """A white floor z = 0 whose shading normal a program sets to `normal`, under a sun shining along
     sun_direction, seen straight down through one pixel."""
     builder = ProgramBuilder(1)
@@ -19,7 +19,8 @@ def bumped_floor(normal, sun_direction):
     program.store(program.const(list(normal)), "normal")
     camera = look_at((0.1, 0.2, 0.5), (0.1, 0.2, 0), up=(0, 1, 0), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
                      width=1, height=1, clip_start=0.01, clip_end=100)
-    return Scene(merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0))), Materials.make([material_row(diffuse_color=(1, 1, 1))]),
+    return Scene(merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0))), Materials.make([material_row(diffuse_color=(1, 1, 1),
+                                                                       bump_correction=bump_correction)]),
                  camera, Lights.make([light_row(kind="SUN", direction=sun_direction, strength=2.0)]),
                  World(color=(0, 0, 0)), programs=builder.build())
 
@@ -93,3 +94,17 @@ def test_the_cubic_term_of_blender_4_2_to_4_4(tilt, elevation, tmp_path):
 def test_an_unknown_bump_shadowing_is_an_error():
     with pytest.raises(SceneError, match="bump_shadowing"):
         Settings(bump_shadowing="SMOOTH")
+
+
+@pytest.mark.parametrize("tilt, elevation", [(35, 5), (60, 10), (40, -10)])
+def test_without_bump_map_correction_the_mapped_normal_takes_the_plain_cosine(tilt, elevation):
+    # Material > Settings > Bump Map Correction off: Cycles renders the plain cosine of the mapped normal (measured
+    # in Blender 4.2 and 5.0 at 35 / 5 degrees: 1.000 of it with the correction off, 0.188 / 0.50 on); light from
+    # below the floor still gives nothing
+    t, e = np.radians(tilt), np.radians(elevation)
+    normal = (np.sin(t), 0.0, np.cos(t))
+    to_light = unit((np.cos(e), 0.0, np.sin(e)))
+    value = render(bumped_floor(normal, -to_light, bump_correction=0.0),
+                   Settings(samples=1, min_contribution=0)).combined[0, 0, 0]
+    plain = 2.0 / np.pi * np.dot(normal, to_light) if elevation > 0 else 0.0
+    assert value == pytest.approx(plain, rel=1e-5, abs=1e-7)
