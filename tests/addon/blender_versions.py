@@ -22,9 +22,6 @@ needs_light_exposure_and_temperature = pytest.mark.skipif(
     not LIGHT_EXPOSURE_AND_TEMPERATURE, reason="Light exposure and temperature are Blender 4.5+")
 needs_light_normalize = pytest.mark.skipif(not LIGHT_NORMALIZE, reason="Light.normalize is Blender 4.5+")
 
-# The 4.2 LTS line, where a difference's cause is not pinned to a feature (the tests say what they measured).
-LTS_4_2 = VERSION < (4, 3, 0)
-
 # Vector Math's Power and Sign operations: not in 4.2 (its enum lacks them), in 5.0.
 VECTOR_MATH_POWER_SIGN = VERSION >= (4, 3, 0)
 # The Bump node's Filter Width input came with 4.3; 4.2's Bump steps by the whole pixel differential.

@@ -14,7 +14,6 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "out" / "test-artifacts"
 sys.path.insert(0, str(REPO / "scripts" / "compare"))
-import blender_versions  # noqa: E402
 
 
 def save_png(bpy, name, rgba, folder, space):
@@ -218,15 +217,12 @@ def gltf_renders(whitted, tmp_path_factory):
     return GltfRenders(tmp_path_factory.mktemp("gltf"))
 
 
-# measured FLIP against Cycles 1024 with margin: the material as built 0.030 (Cycles 64: 0.016), without its
-# transmission 0.021 (0.015), without transmission and normal map 0.017 (0.014); the same scene with a
-# plain constant Principled: 0.0128 (Cycles 64: 0.0115), so at this size the floor's anti-aliasing alone
-# keeps Whitted above Cycles 64
-LIMITS = {"full": 0.036, "opaque": 0.026, "opaque_unmapped": 0.021}
-# Blender 4.2's Cycles renders the normal-mapped opaque variant measurably apart from 5.x's (measured: Whitted
-# 0.0281, and its own Cycles 64 0.0129 where 5.0's is 0.015); Whitted follows 5.x
-if blender_versions.LTS_4_2:
-    LIMITS["opaque"] = 0.031
+# measured FLIP against Cycles 1024 with margin (Blender 5.0; 4.2 within 0.0003 of it): the material as built
+# 0.0267 (Cycles 64: 0.0156), without its transmission 0.0148 (0.0148), without transmission and normal map
+# 0.0147 (0.0136). Before the bump shadowing term (each Blender's own) the opaque variant was 0.021, and 0.028
+# on Blender 4.2. The same scene with a plain constant Principled: 0.0128 (Cycles 64: 0.0115), so at this size
+# the floor's anti-aliasing alone keeps Whitted above Cycles 64
+LIMITS = {"full": 0.032, "opaque": 0.018, "opaque_unmapped": 0.018}
 
 
 @pytest.mark.parametrize("variant", sorted(LIMITS))
@@ -239,10 +235,10 @@ def test_gltf_imported_kind_of_material_is_close_to_cycles(gltf_renders, variant
                     f"{images['flip_low']:.4f}, brightness {images['brightness']:.3f}; images: {path}")
 
 
-@pytest.mark.xfail(strict=True, reason="measured FLIP Whitted 0.030 vs Cycles 64 0.016: glass seen into the "
-                   "closed objects shows their rough insides, which Whitted samples with one glossy ray below the "
-                   "first hit (grain); normal-mapped diffuse light lacks Cycles' bump shadowing term; and at 96 x 64 "
-                   "the floor's anti-aliasing alone keeps a plain material above Cycles 64 (0.0128 vs 0.0115)")
+@pytest.mark.xfail(strict=True, reason="measured FLIP Whitted 0.0267 vs Cycles 64 0.0156 (Blender 4.2: 0.0268 vs "
+                   "0.0134): glass seen into the closed objects shows their rough insides, which Whitted samples with "
+                   "one glossy ray below the first hit (grain); and at 96 x 64 the floor's anti-aliasing alone keeps a "
+                   "plain material above Cycles 64 (0.0128 vs 0.0115)")
 def test_gltf_imported_kind_of_material_is_closer_to_cycles_than_cycles_64(gltf_renders):
     images = gltf_renders.get("full")
     assert images["flip_whitted"] <= images["flip_low"]
