@@ -51,22 +51,28 @@ def _bumped_floor(tilt, elevation, correction=True):
     return scene
 
 
+def _cycles_and_whitted(folder, tilt, elevation, correction=True):
+    """The floor's mean value rendered by Cycles (16 samples) and by Whitted, and the plain cosine of its
+    mapped normal (what it would be without any bump shadowing)."""
+    import bpy
+    import engines
+
+    scene = _bumped_floor(tilt, elevation, correction)
+    engines.use_cycles(scene, 16)
+    engines.render_exr(bpy, scene, folder / "cycles.exr")
+    engines.use_whitted(scene)
+    engines.render_exr(bpy, scene, folder / "whitted.exr")
+    reference, image = (engines.read_exr(folder / f"{name}.exr")[..., :3].mean() for name in ("cycles", "whitted"))
+    t, e = math.radians(tilt), math.radians(elevation)
+    return reference, image, 2.0 / math.pi * max(math.sin(t) * math.cos(e) + math.cos(t) * math.sin(e), 0.0)
+
+
 @pytest.mark.parametrize("tilt, elevation", CASES)
 def test_normal_mapped_diffuse_under_grazing_sun_as_cycles(whitted, tmp_path, tilt, elevation):
     # Measured: Cycles and Whitted agree to 1e-6 (e.g. 35 / 5 degrees: 0.204548 on Blender 4.5 and later, the
     # microfacet term; 0.077091 on 4.2-4.4, whose Cycles has Chiang et al.'s cubic; the plain cosine of the
     # mapped normal would give 0.409); a sun below the horizon gives 0 in both
-    import bpy
-    import engines
-
-    scene = _bumped_floor(tilt, elevation)
-    engines.use_cycles(scene, 16)
-    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
-    engines.use_whitted(scene)
-    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
-    reference, image = (engines.read_exr(tmp_path / f"{name}.exr")[..., :3].mean() for name in ("cycles", "whitted"))
-    t, e = math.radians(tilt), math.radians(elevation)
-    lambert = 2.0 / math.pi * max(math.sin(t) * math.cos(e) + math.cos(t) * math.sin(e), 0.0)
+    reference, image, lambert = _cycles_and_whitted(tmp_path, tilt, elevation)
     print(f"tilt {tilt}, sun {elevation}: Whitted {image:.6f}, Cycles {reference:.6f}, plain cosine {lambert:.6f}")
     assert image == pytest.approx(reference, rel=1e-3, abs=1e-5)
     if elevation > 0:
@@ -77,17 +83,7 @@ def test_normal_mapped_diffuse_under_grazing_sun_as_cycles(whitted, tmp_path, ti
 def test_bump_map_correction_off_as_cycles(whitted, tmp_path, tilt, elevation):
     # Material > Settings > Surface > Bump Map Correction off: Cycles takes the mapped normal's plain cosine
     # (measured in Blender 4.2 and 5.0), light from below the floor still none
-    import bpy
-    import engines
-
-    scene = _bumped_floor(tilt, elevation, correction=False)
-    engines.use_cycles(scene, 16)
-    engines.render_exr(bpy, scene, tmp_path / "cycles.exr")
-    engines.use_whitted(scene)
-    engines.render_exr(bpy, scene, tmp_path / "whitted.exr")
-    reference, image = (engines.read_exr(tmp_path / f"{name}.exr")[..., :3].mean() for name in ("cycles", "whitted"))
-    t, e = math.radians(tilt), math.radians(elevation)
-    lambert = 2.0 / math.pi * max(math.sin(t) * math.cos(e) + math.cos(t) * math.sin(e), 0.0)
+    reference, image, lambert = _cycles_and_whitted(tmp_path, tilt, elevation, correction=False)
     print(f"correction off, tilt {tilt}, sun {elevation}: Whitted {image:.6f}, Cycles {reference:.6f}")
     assert image == pytest.approx(reference, rel=1e-3, abs=1e-5)
     assert image == pytest.approx(lambert if elevation > 0 else 0.0, rel=1e-3, abs=1e-5)
