@@ -6,7 +6,6 @@ import math
 import pathlib
 import sys
 
-import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
