@@ -64,16 +64,22 @@ def color(row, column):
 
 
 @device
-def _table_at(materials, m, cos):
-    """Lobe table row m at cos (linear between the grid's points): (layer, energy, edge)."""
-    grid = materials.lobe_grid
+def _grid_cell(grid, cos):
+    """(cell, fraction): where cos falls on the lobe tables' cos grid, for linear interpolation between
+    grid[cell] and grid[cell + 1]."""
     last = len(grid) - 1
     cos = min(max(cos, grid[0]), 1.0)
     cell = min(max(np.int64(cos * last), 0), last - 1)
     # the grid is uniform except its first point (1e-4): step back where cos lies below the cell
     while cell > 0 and grid[cell] > cos:
         cell -= 1
-    fraction = (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+    return cell, (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+
+
+@device
+def _table_at(materials, m, cos):
+    """Lobe table row m at cos (linear between the grid's points): (layer, energy, edge)."""
+    cell, fraction = _grid_cell(materials.lobe_grid, cos)
     table = materials.lobe_tables
     return (table[m, cell, 0] * (1.0 - fraction) + table[m, cell + 1, 0] * fraction,
             table[m, cell, 1] * (1.0 - fraction) + table[m, cell + 1, 1] * fraction,
@@ -83,13 +89,7 @@ def _table_at(materials, m, cos):
 @device
 def _glass_albedo_at(materials, m, cos, front):
     """Lobe table row m's rough glass albedo at cos, seen from the front or the back."""
-    grid = materials.lobe_grid
-    last = len(grid) - 1
-    cos = min(max(cos, grid[0]), 1.0)
-    cell = min(max(np.int64(cos * last), 0), last - 1)
-    while cell > 0 and grid[cell] > cos:
-        cell -= 1
-    fraction = (cos - grid[cell]) / (grid[cell + 1] - grid[cell])
+    cell, fraction = _grid_cell(materials.lobe_grid, cos)
     column = LOBE_GLASS_FRONT if front else LOBE_GLASS_BACK
     table = materials.lobe_tables
     return table[m, cell, column] * (1.0 - fraction) + table[m, cell + 1, column] * fraction

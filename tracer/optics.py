@@ -296,17 +296,24 @@ def ggx_dielectric_albedo_grid(count=ALBEDO_GRID_SIZE):
     return cos_o
 
 
-def _ggx_albedo_quadrature(alpha, count, strata):
-    """(cos_o grid (count,), cos(wo, h) (count, strata^2), weights (count, strata^2)): stratified
-    visible-normal quadrature of one GGX reflection lobe; the mean of F(wo.h) x weight over a row is the
-    lobe's directional albedo at that cos_o with Fresnel F (weight = G2 / G1(wo), 0 below the horizon)."""
+def _visible_normal_samples(alpha, count, strata):
+    """The albedo tables' quadrature points: for each cos_o of the grid (count,), strata x strata stratified
+    GGX visible normals. Returns cos_o (count,) and, one row per point (count x strata^2), mu = cos_o, wo
+    (in the x-z plane), the microfacet normal half and cos(wo, half) (0 at the least)."""
     cos_o = ggx_dielectric_albedo_grid(count)
     grid = (np.arange(strata) + 0.5) / strata
     u, v = (a.ravel() for a in np.meshgrid(grid, grid))
     mu = np.repeat(cos_o, len(u))
     half = ggx_visible_normals(mu, alpha, np.tile(u, count), np.tile(v, count))
     wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=-1)
-    cos_oh = np.maximum(dot(wo, half), 0.0)
+    return cos_o, mu, wo, half, np.maximum(dot(wo, half), 0.0)
+
+
+def _ggx_albedo_quadrature(alpha, count, strata):
+    """(cos_o grid (count,), cos(wo, h) (count, strata^2), weights (count, strata^2)): stratified
+    visible-normal quadrature of one GGX reflection lobe; the mean of F(wo.h) x weight over a row is the
+    lobe's directional albedo at that cos_o with Fresnel F (weight = G2 / G1(wo), 0 below the horizon)."""
+    cos_o, mu, _, half, cos_oh = _visible_normal_samples(alpha, count, strata)
     cos_i = 2.0 * cos_oh * half[:, 2] - mu
     alpha2 = alpha * alpha
     weight = np.where(cos_i > 0, ggx_masking_shadowing_rows(np.maximum(cos_i, 1e-6), mu, alpha2)
@@ -320,13 +327,7 @@ def _ggx_glass_albedo_table(alpha, eta, schlick, count=ALBEDO_GRID_SIZE, strata=
     refraction at each microfacet, split by its dielectric Fresnel of relative IOR eta, no radiance scaling by
     eta^2 as Cycles), what single scattering keeps of the light from wo; Cycles' glass scales both lobes by
     1 / E (its multiscatter energy preservation)."""
-    cos_o = ggx_dielectric_albedo_grid(count)
-    grid = (np.arange(strata) + 0.5) / strata
-    u, v = (a.ravel() for a in np.meshgrid(grid, grid))
-    mu = np.repeat(cos_o, len(u))
-    half = ggx_visible_normals(mu, alpha, np.tile(u, count), np.tile(v, count))
-    wo = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=-1)
-    cos_oh = np.maximum(dot(wo, half), 0.0)
+    cos_o, mu, wo, half, cos_oh = _visible_normal_samples(alpha, count, strata)
     alpha2 = alpha * alpha
     fresnel = (fresnel_dielectric_schlick_rows if schlick else fresnel_dielectric_rows)(cos_oh, np.float64(eta))
     g1 = 1.0 + ggx_lambda_rows(mu, alpha2)          # 1 / G1(wo)
