@@ -136,12 +136,7 @@ def mapping_matrix(node, report, where):
     rotation = np.zeros(3) if rotation is None else rotation
     scale = np.ones(3) if scale is None else scale
     location = np.zeros(3) if location is None else location
-    cx, cy, cz = np.cos(rotation)
-    sx, sy, sz = np.sin(rotation)
-    rot_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    rot_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rot_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    rotate = rot_z @ rot_y @ rot_x
+    rotate = nodes.euler_xyz(rotation)
     kind = node.vector_type
     affine = np.zeros((3, 4))
     if kind == "POINT":

@@ -826,14 +826,19 @@ class NodeCompiler:
     # -- reroute-like nodes follow_link does not see (none) -----------------------------------------
 
 
-def _mapping_affine(kind, location, rotation, scale):
-    """A constant Mapping node as a (3, 4) affine map (Blender's Euler XYZ rotation)."""
+def euler_xyz(rotation):
+    """The (3, 3) rotation of Blender's Euler XYZ angles (radians): X first, then Y, then Z."""
     cx, cy, cz = np.cos(rotation)
     sx, sy, sz = np.sin(rotation)
     rot_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
     rot_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rot_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    rotate = rot_z @ rot_y @ rot_x
+    return rot_z @ rot_y @ rot_x
+
+
+def _mapping_affine(kind, location, rotation, scale):
+    """A constant Mapping node as a (3, 4) affine map (Blender's Euler XYZ rotation)."""
+    rotate = euler_xyz(rotation)
     affine = np.zeros((3, 4))
     if kind == MAPPING_POINT:
         affine[:, :3], affine[:, 3] = rotate @ np.diag(scale), location
