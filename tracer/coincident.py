@@ -13,10 +13,11 @@ from .accel import Accelerator
 from .jit import kernel
 
 
-def opaque_near_glass(mesh, transmissive, offset_scene, offset_relative):
+def opaque_near_glass(mesh, transmissive, triangle_offset, offset_relative):
     """(triangle ids (k,) int32, their Accelerator) of the opaque triangles near glass ones, or (None, None).
 
-    transmissive (M,) bool: which materials are glass."""
+    transmissive (M,) bool: which materials are glass; triangle_offset (T,): the fixed part of each triangle's
+    ray offset (hits.triangle_offsets), offset_relative its share of the hit point's magnitude."""
     if not mesh.triangle_count:
         return None, None
     glass_triangles = transmissive[mesh.material_index]
@@ -24,7 +25,7 @@ def opaque_near_glass(mesh, transmissive, offset_scene, offset_relative):
         return None, None
     glass, opaque = np.flatnonzero(glass_triangles), np.flatnonzero(~glass_triangles)
     glass_union = _vertex_bounds(mesh, glass)
-    margin = np.float32(4 * (offset_scene + offset_relative * float(np.abs(glass_union).max())))
+    margin = np.float32(4 * (float(triangle_offset[glass].max()) + offset_relative * float(np.abs(glass_union).max())))
     # Only triangles near the other side's common bounds need their own bounds (per-vertex outcodes cut
     # the rest): a million-triangle glass on a small floor keeps the few glass triangles at the floor.
     opaque = opaque[_not_outside(mesh, opaque, glass_union[0] - margin, glass_union[1] + margin)]
@@ -145,7 +146,7 @@ class _TriangleSet:
 
 
 @kernel
-def _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t, raw_normal,
+def _probe_rays(transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle, t, raw_normal,
                 rows, start, toward, reach, first):
     """The probes of the rays that hit glass: from a few ray offsets before the hit (never behind the ray's
     origin) to as far beyond it. Fills rows, start, toward, reach, first [0, count) and returns count."""
@@ -157,7 +158,7 @@ def _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, di
         d = vector.load(direction, r)
         o = vector.load(origin, r)
         point = vector.madd(o, d, t[r])
-        offset = offset_scene + offset_relative * max(abs(point[0]), max(abs(point[1]), abs(point[2])))
+        offset = triangle_offset[tri] + offset_relative * max(abs(point[0]), max(abs(point[1]), abs(point[2])))
         cos = abs(vector.dot(d, vector.normalize(vector.load(raw_normal, r))))
         around = 2.0 * offset / max(cos, 0.05)
         first[count] = max(t[r] - around, 0.0)
@@ -182,15 +183,16 @@ def _take_probe_hits(rows, first, count, found, found_t, found_u, found_v, found
         raw_normal[r, 0], raw_normal[r, 1], raw_normal[r, 2] = found_normal[i, 0], found_normal[i, 1], found_normal[i, 2]
 
 
-def prefer_opaque(ids, probe, transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t,
-                  u, v, raw_normal):
+def prefer_opaque(ids, probe, transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle,
+                  t, u, v, raw_normal):
     """Where a ray (origin, direction (n, 3)) hit glass with an opaque surface coincident with it, the opaque
     surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe:
-    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials."""
+    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials; triangle_offset,
+    offset_relative: as for opaque_near_glass."""
     n = len(triangle)
     rows, first, reach = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32)
     start, toward = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    count = _probe_rays(transmissive_triangle, offset_scene, offset_relative, origin, direction, triangle, t,
+    count = _probe_rays(transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle, t,
                         raw_normal, rows, start, toward, reach, first)
     if not count:
         return

@@ -13,10 +13,11 @@ import numpy as np
 from . import bsdf, vector
 from .jit import device, kernel
 
-Geometry = namedtuple("Geometry", "vertices triangles normals material_index curved")
+Geometry = namedtuple("Geometry", "vertices triangles normals material_index curved offset")
 Geometry.__doc__ = """The scene's triangles as the kernels take them: tracer.Mesh's arrays (vertices (V, 3),
-triangles (T, 3), per-corner normals (T, 3, 3), material_index (T,)) and curved (T,) bool (curved_triangles).
-(The attributes material programs read are in their own tables, tracer.programs.)"""
+triangles (T, 3), per-corner normals (T, 3, 3), material_index (T,)), curved (T,) bool (curved_triangles) and
+offset (T,) float32, the fixed part of the distance rays leaving each triangle start off it
+(triangle_offsets). (The attributes material programs read are in their own tables, tracer.programs.)"""
 
 HitBatch = namedtuple("HitBatch", "position geometric shading smooth cos_o front material triangle weights offset")
 HitBatch.__doc__ = """A batch of hits, structure of arrays: position, geometric (facing the ray), shading (the
@@ -36,10 +37,10 @@ def hit_batch(count):
 
 
 @kernel
-def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal, offset_scene, offset_relative,
-               hits):
+def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal, offset_relative, hits):
     """Fill hits[j] for the ray r = rows[j] (of origin, direction (n, 3)) that hit triangle[r] at t[r] with
-    barycentrics u[r], v[r] and Embree's unnormalised geometric normal raw_normal[r]."""
+    barycentrics u[r], v[r] and Embree's unnormalised geometric normal raw_normal[r]. The rays leaving a hit
+    start geometry.offset[triangle] + offset_relative x its largest coordinate off the surface."""
     for j in range(len(rows)):
         r = rows[j]
         d = vector.load(direction, r)
@@ -81,8 +82,23 @@ def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal,
         hits.material[j] = geometry.material_index[tri]
         hits.triangle[j] = tri
         hits.weights[j, 0], hits.weights[j, 1], hits.weights[j, 2] = w0, w1, w2
-        hits.offset[j] = offset_scene + offset_relative * max(abs(position[0]), max(abs(position[1]),
+        hits.offset[j] = geometry.offset[tri] + offset_relative * max(abs(position[0]), max(abs(position[1]),
                                                                                    abs(position[2])))
+
+
+def triangle_offsets(mesh, share, relative):
+    """((T,) float32, (T,) float64): `share` x the size of each triangle (its bounding box's diagonal), the
+    fixed part of the offset of the rays that leave it, and the least offset they get there (that plus
+    `relative` x the triangle's largest coordinate). Per triangle, not per scene: a ground plane hundreds of
+    metres wide must not push the rays leaving a small sphere on it millimetres off (their reflections would
+    shift, light would leak in at the contact), and the error of a hit on a large triangle grows with its
+    size."""
+    corners = mesh.vertices[mesh.triangles]
+    size = np.linalg.norm(corners.max(axis=1) - corners.min(axis=1), axis=1)
+    fixed = np.ascontiguousarray(np.where(np.isfinite(size), size * share, 0.0), np.float32)
+    magnitude = np.abs(corners).max(axis=(1, 2))
+    least = fixed + relative * np.where(np.isfinite(magnitude), magnitude, 0.0).astype(np.float64)
+    return fixed, least
 
 
 @device
@@ -164,11 +180,12 @@ def _curved_rows(vertices, triangles, normals, tolerance, curved):
                     height = abs(vector.dot(vector.sub(vector.load(vertices, np.int64(triangles[tri, j])), c), n))
                     bound = max(bound, height) if math.isfinite(height) else np.inf
         # non-finite corners (dropped triangles) count as curved
-        curved[tri] = not (2.0 * bound <= tolerance)
+        curved[tri] = not (2.0 * bound <= tolerance[tri])
 
 
 def curved_triangles(mesh, tolerance):
-    """(T,) bool: triangles whose smooth surface may lie more than `tolerance` off the facet.
+    """(T,) bool: triangles whose smooth surface may lie more than `tolerance` (a length, or (T,) one per
+    triangle) off the facet.
 
     With b = max over corners i != j of |(V_j - V_i).N_i|, the patch of smooth_offset is at most 2 b off
     the facet (the tangent-plane envelope bounds it by 2 b, the quadratic term by b / 6), so where
@@ -176,7 +193,8 @@ def curved_triangles(mesh, tolerance):
     shadow rays then skip the patch entirely. Non-finite bounds count as curved.
     """
     curved = np.empty(mesh.triangle_count, np.bool_)
-    _curved_rows(mesh.vertices, mesh.triangles, mesh.normals, float(tolerance), curved)
+    tolerance = np.ascontiguousarray(np.broadcast_to(np.asarray(tolerance, np.float64), (mesh.triangle_count,)))
+    _curved_rows(mesh.vertices, mesh.triangles, mesh.normals, tolerance, curved)
     return curved
 
 

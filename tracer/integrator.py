@@ -25,7 +25,7 @@ from . import bsdf, optics, programs, queues, sampling, shading
 from .accel import Accelerator
 from .camera import camera_rays, camera_table
 from .coincident import opaque_near_glass, prefer_opaque
-from .hits import Geometry, curved_triangles, hit_batch, hit_points
+from .hits import Geometry, curved_triangles, hit_batch, hit_points, triangle_offsets
 from .lights import EmitterTable, light_table
 from .scene import PERSPECTIVE, SceneError, Settings
 from .surface import COLUMN, SURFACE_WIDTH, surface_table
@@ -178,10 +178,11 @@ class _Context:
         finite = mesh.vertices[np.all(np.isfinite(mesh.vertices), axis=1)]
         points = np.concatenate([finite.astype(np.float64), scene.camera.matrix[None, :3, 3]])
         diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) if len(points) > 1 else 1.0
-        # Secondary rays start this far off their surface: a fixed share of the scene's size, plus a
-        # share of the hit point's magnitude for float32 rounding far from the origin. Both scale with
-        # the scene, so the same scene at 1e-3 or 1e3 renders alike.
-        self.offset_scene = float(np.float32(max(diagonal, 1e-30) * 2e-5))
+        # Secondary rays start off their surface by a share of the triangle's size (OFFSET_SHARE:
+        # hits.triangle_offsets) plus a share of the hit point's magnitude for float32 rounding far from the
+        # origin. Both scale with the scene, so the same scene at 1e-3 or 1e3 renders alike. The same share of
+        # the scene's size is the tolerance of the tests for flat and coincident faces (offset_scene).
+        self.offset_scene = float(np.float32(max(diagonal, 1e-30) * OFFSET_SHARE))
         self.offset_relative = 4e-6
         self.cancel_event = threading.Event()
         schlick = settings.fresnel == "SCHLICK"
@@ -206,8 +207,11 @@ class _Context:
         self.surface_table = surface_table(materials)
         material_table = bsdf.MaterialTable(self.surface_table, grid, tables, levels, average, coat_average_fresnel,
                                             area_pdf, radiance, np.ascontiguousarray(channels, np.int32))
+        # a smooth triangle's shadow rays start on its smooth surface (the terminator patch) where that can
+        # lie more than a 20th of their offset off the facet
+        offsets, least_offsets = triangle_offsets(mesh, OFFSET_SHARE, self.offset_relative)
         geometry = Geometry(mesh.vertices, mesh.triangles, mesh.normals, mesh.material_index,
-                            curved_triangles(mesh, 0.05 * self.offset_scene))
+                            curved_triangles(mesh, 0.05 * least_offsets), offsets)
         self.tables = shading.SceneTables(geometry, material_table, light_table(scene.lights),
                                           emitters or _no_emitters(), world_table(scene.world, sampler))
         has_alpha = bool(np.any(materials.transparent_color > 0) or np.any(channels & bits["transparent_color"]))
@@ -228,7 +232,7 @@ class _Context:
         self.forward = tuple(float(c) for c in -scene.camera.matrix[:3, 2])
         transmissive = (materials.transmission_weight > 0) | ((channels & bits["transmission_weight"]) != 0)
         self.spawn_bound = _spawn_bound(materials, settings.glossy_samples, channels)
-        self.probe_ids, self.probe = opaque_near_glass(mesh, transmissive, self.offset_scene, self.offset_relative)
+        self.probe_ids, self.probe = opaque_near_glass(mesh, transmissive, offsets, self.offset_relative)
         self.transmissive_triangle = transmissive[mesh.material_index] if self.probe is not None else None
         self._workspaces = threading.local()
 
@@ -483,7 +487,7 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
             counts["secondary_rays"] += len(rays.sample)
         triangle, t, u, v, raw_normal = ctx.accel.intersect(rays.origin, rays.direction, rays.tmax)
         if ctx.probe is not None:
-            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, ctx.offset_scene, ctx.offset_relative,
+            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, tables.geometry.offset, ctx.offset_relative,
                           rays.origin, rays.direction, triangle, t, u, v, raw_normal)
         if ctx.lamps_visible:
             # rays that meet a light with a size end there (triangle -2)
@@ -500,7 +504,7 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
             rows = hit[start:start + HIT_CHUNK]
             n = len(rows)
             hit_points(tables.geometry, rays.origin, rays.direction, rows, triangle, t, u, v, raw_normal,
-                       ctx.offset_scene, ctx.offset_relative, hits)
+                       ctx.offset_relative, hits)
             bsdf.surface_rows(tables.materials, hits, n, surfaces)
             if ctx.has_programs:
                 _run_programs(ctx, rays, rows, hits, n, surfaces)
@@ -641,6 +645,9 @@ def _render_tile(ctx, x0, y0, width, height, region):
     return result
 
 
+# The share of a triangle's size (and, for the tests of flat and coincident faces, of the scene's) that rays
+# leaving it start off its surface.
+OFFSET_SHARE = 2e-5
 # Adaptive supersampling's camera rays per batch: a 64 x 64 tile's worst case at 8 x 8 extra samples.
 ADAPTIVE_BATCH = 64 * 64 * 64
 # A frame gets at least this many tiles per thread (smaller tiles, down to 64 px, where Tile Size would

@@ -12,8 +12,9 @@ from tracer.programs import texture_programs
 from tracer.shapes import look_at, merge, quad, sphere
 
 
-def classic_scene(scale=1.0, width=96, height=64):
-    """Glass and mirror spheres over a checkerboard, sun light and a blue world; lengths times scale."""
+def classic_scene(scale=1.0, width=96, height=64, extra=()):
+    """Glass and mirror spheres over a checkerboard, sun light and a blue world; lengths times scale; extra:
+    more (vertices, triangles, normals, material) parts."""
     rows = [material_row(name="floor", diffuse_color=(1, 1, 1)),
             material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.5, roughness=0),
             material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(0.9, 0.9, 0.9), roughness=0)]
@@ -21,7 +22,7 @@ def classic_scene(scale=1.0, width=96, height=64):
     textures = Textures.build([checker_texture((0.9, 0.9, 0.9), (0.1, 0.1, 0.1), scale=8, coordinates=0)])
     floor_program = texture_programs(rows, textures, {0: (0, ["diffuse_color"])})
     mesh = merge(quad((0, 0, 0), (4, 0, 0), (0, 4, 0), 0), sphere((-0.8, 0, 1), 1, 1, 48, 24),
-                 sphere((1.5, 1, 1), 1, 2, 48, 24))
+                 sphere((1.5, 1, 1), 1, 2, 48, 24), *extra)
     mesh.vertices *= scale
     camera = look_at(np.array((0, -8, 3)) * scale, np.array((0, 0, 0.8)) * scale, width=width, height=height,
                      clip_start=0.1 * scale, clip_end=100 * scale)
@@ -41,6 +42,22 @@ def test_scale_invariance(save_images):
         assert difference.mean() < 1e-4, scale
         assert np.percentile(difference, 99.9) < 0.02, scale
         assert not np.any(np.isnan(image))
+
+
+def test_far_away_geometry_moves_no_reflection_or_shadow(save_images):
+    # A speck 10 km away (a 1 cm triangle: it covers no pixel and no reflection) makes the scene 17,000 x
+    # larger. Rays leaving a hit start off it by a share of that triangle's size, not of the scene's: with
+    # the scene's, they started 0.35 m off the 1 m spheres, and reflections, refractions and shadows moved.
+    reference = render(classic_scene(), Settings(samples=2)).combined
+    far = np.array([[1e4, 1e4, 1e4], [1e4 + 0.01, 1e4, 1e4], [1e4, 1e4 + 0.01, 1e4]], np.float32)
+    speck = (far, np.array([[0, 1, 2]], np.int32), np.tile(np.float32([0, 0, 1]), (1, 3, 1)), 0)
+    image = render(classic_scene(extra=[speck]), Settings(samples=2)).combined
+    difference = np.abs(image - reference)
+    if difference.max() > 1e-3:
+        save_images(reference=reference, with_speck=image, difference=difference[..., :3] * 10)
+    # float32 rounding in another BVH moves a hit point by a hair, no more
+    assert difference.mean() < 1e-5
+    assert difference.max() < 1e-3
 
 
 def test_same_scene_renders_to_the_same_bits_whatever_the_threads():

@@ -24,7 +24,7 @@ def _hits_from_outside(ctx, count=4000, seed=1):
     triangle, t, u, v, normal = ctx.accel.intersect(origin, direction, np.full(count, np.inf, np.float32))
     assert np.all(triangle >= 0)
     hits = hit_batch(count)
-    hit_points(ctx.tables.geometry, origin, direction, np.arange(count), triangle, t, u, v, normal, ctx.offset_scene,
+    hit_points(ctx.tables.geometry, origin, direction, np.arange(count), triangle, t, u, v, normal,
                ctx.offset_relative, hits)
     return hits, smooth_offsets(ctx.tables.geometry, hits, count)
 
@@ -52,18 +52,17 @@ def test_the_offset_moves_facet_points_of_a_low_poly_sphere_onto_the_sphere():
     assert np.all(np.linalg.norm(offset, axis=1) <= 2 * bound * (1 + 1e-5) + 1e-7)
 
 
-def test_flat_faces_and_dense_meshes_need_no_offset():
+def test_flat_faces_need_no_offset_and_dense_ones_do_wherever_the_camera_is():
     flat = _Context(_sphere_scene(12, 6, smooth=False), Settings())
     assert not flat.tables.geometry.curved.any()
     _, offset = _hits_from_outside(flat, 500)
     assert np.all(offset == 0)
-    # A 1024 x 512 sphere: its corner normals tilt ~2e-5 radii out of a facet's plane (b), so the patch
-    # stays within 2 b = 4e-5; seen from 100 radii away the ordinary ray offset is 2e-3 and 5% of it
-    # (the tolerance) is 1e-4: nothing to offset. From 6 radii away the tolerance is 7e-6: every facet is.
-    far = _Context(_sphere_scene(1024, 512, distance=100), Settings())
-    assert not far.tables.geometry.curved.any()
-    near = _Context(_sphere_scene(1024, 512, distance=6), Settings())
-    assert near.tables.geometry.curved.all()
+    # A 1024 x 512 unit sphere: its corner normals tilt ~2e-5 radii out of a facet's plane (b), so the patch
+    # stays within 2 b = 4e-5. Its rays start a share of each facet's size and of the hit's coordinates off
+    # it, ~4e-6, and 5% of that (the tolerance) is 2e-7: every facet takes the patch, the camera 6 or 100
+    # radii away alike (with an offset from the scene's size, 100 radii away made it 2e-3 and none did).
+    for distance in (6, 100):
+        assert _Context(_sphere_scene(1024, 512, distance=distance), Settings()).tables.geometry.curved.all()
     # the flag is exactly the bound against the tolerance
     mesh = _sphere_scene(40, 20).mesh
     assert curved_triangles(mesh, 1e-3).all() and not curved_triangles(mesh, 1.0).any()
