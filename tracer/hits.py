@@ -92,13 +92,28 @@ def triangle_offsets(mesh, share, relative):
     `relative` x the triangle's largest coordinate). Per triangle, not per scene: a ground plane hundreds of
     metres wide must not push the rays leaving a small sphere on it millimetres off (their reflections would
     shift, light would leak in at the contact), and the error of a hit on a large triangle grows with its
-    size."""
-    corners = mesh.vertices[mesh.triangles]
-    size = np.linalg.norm(corners.max(axis=1) - corners.min(axis=1), axis=1)
-    fixed = np.ascontiguousarray(np.where(np.isfinite(size), size * share, 0.0), np.float32)
-    magnitude = np.abs(corners).max(axis=(1, 2))
-    least = fixed + relative * np.where(np.isfinite(magnitude), magnitude, 0.0).astype(np.float64)
+    size. Non-finite corners give 0."""
+    fixed = np.empty(mesh.triangle_count, np.float32)
+    least = np.empty(mesh.triangle_count, np.float64)
+    _offset_rows(mesh.vertices, mesh.triangles, float(share), float(relative), fixed, least)
     return fixed, least
+
+
+@kernel
+def _offset_rows(vertices, triangles, share, relative, fixed, least):
+    for tri in range(len(triangles)):
+        low, high = (np.inf, np.inf, np.inf), (-np.inf, -np.inf, -np.inf)
+        for k in range(3):
+            c = vector.load(vertices, np.int64(triangles[tri, k]))
+            low = (min(low[0], c[0]), min(low[1], c[1]), min(low[2], c[2]))
+            high = (max(high[0], c[0]), max(high[1], c[1]), max(high[2], c[2]))
+        size = vector.length(vector.sub(high, low))
+        magnitude = max(max(abs(low[0]), abs(high[0])), max(max(abs(low[1]), abs(high[1])),
+                                                            max(abs(low[2]), abs(high[2]))))
+        if not (math.isfinite(size) and math.isfinite(magnitude)):
+            size, magnitude = 0.0, 0.0
+        fixed[tri] = size * share
+        least[tri] = np.float64(fixed[tri]) + relative * magnitude
 
 
 @device
@@ -147,12 +162,13 @@ def smooth_offset(geometry, tri, front, weights, position, geometric):
 
 
 @device
-def shadow_origin(lifted, curved, patch, geometric, smooth, direction):
-    """Origin of a shadow or world ray leaving a hit towards a unit direction.
+def shadow_origin(geometry, tri, front, weights, position, lifted, curved, geometric, smooth, direction):
+    """Origin of a shadow or world ray leaving a hit (on triangle tri, its side, corner weights, position, the
+    lifted point rays leave from) towards a unit direction.
 
     Near the terminator (the facet or the shading normal barely facing the light) the origin moves onto
-    the smooth surface (patch: smooth_offset), fully once both cosines are below 0.1 (Cycles' shadow
-    terminator geometry offset); elsewhere, and on triangles that are not curved, the lifted point.
+    the smooth surface (smooth_offset, computed only there), fully once both cosines are below 0.1 (Cycles'
+    shadow terminator geometry offset); elsewhere, and on triangles that are not curved, the lifted point.
     """
     if not curved:
         return lifted
@@ -165,7 +181,7 @@ def shadow_origin(lifted, curved, patch, geometric, smooth, direction):
         amount = min(max(1.0 - cos_geometric / cutoff, 0.0), 1.0)
     if amount <= 0.0:
         return lifted
-    return vector.madd(lifted, patch, amount)
+    return vector.madd(lifted, smooth_offset(geometry, tri, front, weights, position, geometric), amount)
 
 
 @kernel

@@ -208,9 +208,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
 
         lifted = vector.madd(position, geometric, offset)
         curved = geometry.curved[tri]
-        patch = (0.0, 0.0, 0.0)
-        if curved:
-            patch = hit_geometry.smooth_offset(geometry, tri, front, hits.weights[j], position, geometric)
+        # the corners' weights, for the terminator patch of the shadow rays that need it (hits.shadow_origin)
+        corners = (np.float64(hits.weights[j, 0]), np.float64(hits.weights[j, 1]), np.float64(hits.weights[j, 2]))
         diffusing = vector.max3(diffuse) > 0.0
         rough = lobes.rough and vector.max3(reflectance) > 0.0
 
@@ -287,7 +286,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         continue
                     reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
                     queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                        lifted, curved, patch, geometric, smooth, to_light), to_light, reach, light_in, sample)
+                        geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
+                        to_light), to_light, reach, light_in, sample)
                     n_shadows += 1
 
         # -- emissive triangles: points drawn by power, and the diffuse lobe's probes ------------------------
@@ -306,7 +306,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     if bumped:
                         weight = vector.scale(weight, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                     queues.push_probe(probes, n_probes, hit_geometry.shadow_origin(
-                        lifted, curved, patch, geometric, smooth, toward), toward, weight,
+                        geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
+                        toward), toward, weight,
                         vector.dot(smooth, toward), sample)
                     n_probes += 1
             at = _strata_rows(strata.light, group, stratum, sampling.EMITTER, params.strata)
@@ -356,7 +357,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 # the shadow ray stops short of the emitter's own surface
                 reach = distance * (1.0 - 1e-4) - 2.0 * offset
                 queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                    lifted, curved, patch, geometric, smooth, toward), toward, reach, light_in, sample)
+                    geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
+                    toward), toward, reach, light_in, sample)
                 n_shadows += 1
 
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
@@ -391,7 +393,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                             light_in = vector.scale(
                                 light_in, bsdf.bump_shadowing(reference, smooth, toward, True, model))
                         queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                            lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
+                            geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
+                            toward), toward, 1e30, light_in, sample)
                         n_shadows += 1
                         continue
                     image_u, image_v = world_map_uv(scene.world, toward)
@@ -415,7 +418,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 if vector.max3(light_in) <= 0.0:
                     continue
                 queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                    lifted, curved, patch, geometric, smooth, toward), toward, 1e30, light_in, sample)
+                    geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
+                    toward), toward, 1e30, light_in, sample)
                 n_shadows += 1
 
         # -- the rays the hit sends on ----------------------------------------------------------------------
