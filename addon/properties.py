@@ -96,7 +96,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         default=0.02, min=0.0, max=1.0, precision=3, step=0.1)
     adaptive_samples: IntProperty(
         name="Adaptive Samples",
-        description="M: M x M extra camera rays in each pixel that adaptive supersampling refines",
+        description="M: M x M extra camera rays in each pixel that adaptive supersampling refines, and "
+                    "(3M/4 rounded up) squared in each pixel beside one that holds an edge",
         default=8, min=0, soft_max=8, max=32)
     threads: IntProperty(
         name="Threads",

@@ -3,8 +3,8 @@
 For each tile: generate camera rays -> intersect -> escaped rays take the world -> shade the hits (their
 emission and, as shadow rays, their light from every lamp, from emissive triangles and from the world)
 -> test the shadow rays -> spawn reflection / refraction / pass-through rays -> repeat until Max Depth or
-the throughput is below Min Contribution; then refine the pixels whose samples disagree (adaptive
-supersampling). pbrt-v4's wavefront loop is the model: every stage between Embree's queries is a
+the throughput is below Min Contribution; then refine the pixels whose samples disagree and those beside
+an edge (adaptive supersampling, once the tiles around have their first samples). pbrt-v4's wavefront loop is the model: every stage between Embree's queries is a
 compiled kernel over a queue (camera.py, hits.py, bsdf.py, shading.py), Embree (accel.py) the traversal.
 Tiles run on a thread pool (kernels and embreex release the GIL); random numbers are hashes of per-sample
 keys (sampling.py), so the image is the same bits whatever the thread count, tile size or render region.
@@ -541,8 +541,9 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
 
 
 def _needs_refining(sample_color, samples, threshold):
-    """(pixels,) bool: which pixels adaptive supersampling refines, from their samples' colours
-    (pixels, samples^2, 3) on the samples x samples film grid, in tone-mapped luminance L / (1 + L).
+    """((pixels,) bool, (pixels,) bool): which pixels hold an edge, and which adaptive supersampling refines
+    (those and the uncertain ones), from their samples' colours (pixels, samples^2, 3) on the samples x
+    samples film grid, in tone-mapped luminance L / (1 + L).
 
     A pixel is refined where its estimate is uncertain: the two halves of its samples (a checkerboard of the
     film grid, each half spread over the whole pixel and, by the joint strata, over every light and lobe)
@@ -559,18 +560,31 @@ def _needs_refining(sample_color, samples, threshold):
     if mapped.shape[1] < 16:
         # Halves of fewer than 8 samples estimate the error too poorly (at Samples 2 they refined more
         # than single samples did): below Samples 4, any two samples more than threshold apart.
-        return contrast > threshold
+        edge = contrast > threshold
+        return edge, edge
     edge = contrast > 5.0 * threshold
     cell = np.arange(mapped.shape[1])
     half = (cell % samples + cell // samples) % 2 == 0
     error = 0.5 * np.abs(mapped[:, half].mean(axis=1) - mapped[:, ~half].mean(axis=1))
-    return edge | (error > threshold / 8.0)
+    return edge, edge | (error > threshold / 8.0)
+
+
+def _next_to(edge):
+    """(h, w) bool: the pixels whose left, right, upper or lower neighbour is set in edge (h + 2, w + 2), the
+    pixels and a border of one around them."""
+    return edge[:-2, 1:-1] | edge[2:, 1:-1] | edge[1:-1, :-2] | edge[1:-1, 2:]
+
+
+def _ring_samples(adaptive_samples):
+    """M: the M x M extra samples of a pixel next to an edge that needs none itself, for Adaptive Samples
+    adaptive_samples: three quarters of them per axis (rounded up)."""
+    return -(-3 * adaptive_samples // 4)
 
 
 # What a render counts: rays by kind, and where the tiles' time went (thread-seconds: each tile runs on one
 # thread) between the camera samples' pass and adaptive supersampling's, each with its time in Embree.
-_COUNTS = ("primary_rays", "shadow_rays", "secondary_rays", "refined_pixels", "adaptive_rays",
-           "adaptive_primary_rays", "base_thread_seconds", "base_embree_thread_seconds",
+_COUNTS = ("primary_rays", "shadow_rays", "secondary_rays", "refined_pixels", "edge_neighbour_pixels",
+           "adaptive_rays", "adaptive_primary_rays", "base_thread_seconds", "base_embree_thread_seconds",
            "adaptive_thread_seconds", "adaptive_embree_thread_seconds")
 
 
@@ -586,62 +600,115 @@ def _ray_total(counts):
     return counts["primary_rays"] + counts["shadow_rays"] + counts["secondary_rays"]
 
 
-def _render_tile(ctx, x0, y0, width, height, region):
-    """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult."""
+class _Partial:
+    """A tile after its camera samples' pass, waiting for its adaptive supersampling (_adaptive_pass)."""
+
+    def __init__(self, x0, y0, width, height, total, total_coverage, weight, refined, depth, normal, counts):
+        self.x0, self.y0, self.width, self.height = x0, y0, width, height
+        self.total, self.total_coverage, self.weight, self.refined = total, total_coverage, weight, refined
+        self.depth, self.normal, self.counts = depth, normal, counts
+
+
+def _adaptive(settings):
+    return settings.adaptive_threshold > 0 and settings.adaptive_samples > 0
+
+
+def _render_tile(ctx, x0, y0, width, height, region, edges=None):
+    """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult, or with adaptive
+    supersampling a _Partial, its flags of which pixels hold an edge written into edges (the region's pixels
+    and a border of one around them), for _adaptive_pass once the tiles around it have theirs."""
     settings = ctx.settings
     passes = settings.depth_pass or settings.normal_pass
     spp = settings.samples * settings.samples
     pixels = width * height
     counts = _new_counts()
-    index = np.arange(pixels)
+    adaptive = _adaptive(settings)
+    # Whether a pixel next to the tile holds an edge decides whether the tile's pixel beside it is refined.
+    # Inside the region the neighbouring tile says so from its own samples; beyond the region's side (inside
+    # the frame) this tile traces a border of one pixel to know, so that no choice depends on where a tile
+    # or the region ends. The border's colours are not kept.
+    rx0, ry0, rx1, ry1 = region
+    camera = ctx.scene.camera
+    bx0 = x0 - 1 if adaptive and x0 == rx0 and x0 > 0 else x0
+    by0 = y0 - 1 if adaptive and y0 == ry0 and y0 > 0 else y0
+    bx1 = x0 + width + 1 if adaptive and x0 + width == rx1 and rx1 < camera.width else x0 + width
+    by1 = y0 + height + 1 if adaptive and y0 + height == ry1 and ry1 < camera.height else y0 + height
+    traced_width, traced_height = bx1 - bx0, by1 - by0
+    index = np.arange(traced_width * traced_height)
     params, strata_tables = ctx.pass_params(settings.light_samples, settings.env_samples, settings.glossy_samples, spp)
     started, embree = time.perf_counter(), _embree_thread_seconds(ctx)
-    color, coverage, depth, normal = _trace(ctx, x0 + index % width, y0 + index // width, settings.samples, ctx.salt,
-                                            params, strata_tables, counts, passes)
+    color, coverage, depth, normal = _trace(ctx, bx0 + index % traced_width, by0 + index // traced_width,
+                                            settings.samples, ctx.salt, params, strata_tables, counts, passes)
     counts["base_thread_seconds"] += time.perf_counter() - started
     counts["base_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
-    sample_color = color.reshape(pixels, spp, 3)
-    total = sample_color.sum(axis=1)
-    total_coverage = coverage.reshape(pixels, spp).sum(axis=1)
+    # the tile's own pixels among those traced
+    inside = (slice(y0 - by0, y0 - by0 + height), slice(x0 - bx0, x0 - bx0 + width))
+    traced_color = color.reshape(traced_height, traced_width, spp, 3)
+    total = traced_color[inside].sum(axis=2).reshape(pixels, 3)
+    total_coverage = coverage.reshape(traced_height, traced_width, spp)[inside].sum(axis=2).reshape(pixels)
     weight = np.full(pixels, spp, np.float64)
+    depth = depth.reshape(traced_height, traced_width, spp)[inside].min(axis=2).astype(np.float32) \
+        if settings.depth_pass else None
+    normal = optics.normalize(normal.reshape(traced_height, traced_width, spp, 3)[inside].sum(axis=2)
+                              .reshape(pixels, 3)).reshape(height, width, 3) if settings.normal_pass else None
+    if not adaptive:
+        return _tile_result(x0, y0, width, height, region, total, total_coverage, weight, depth, normal, counts)
+    # Whitted's adaptive supersampling: where a pixel's samples disagree (edges, refractions, shadow
+    # boundaries; the filter spreads them over 3 pixels, so they see the neighbours too), trace
+    # adaptive_samples^2 more. Judged on tone-mapped luminance within each pixel.
+    edge, refined = _needs_refining(traced_color.reshape(-1, spp, 3), settings.samples, settings.adaptive_threshold)
+    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = edge.reshape(traced_height, traced_width)
+    return _Partial(x0, y0, width, height, total, total_coverage, weight,
+                    refined.reshape(traced_height, traced_width)[inside], depth, normal, counts)
 
-    extra = settings.adaptive_samples * settings.adaptive_samples
-    if settings.adaptive_threshold > 0 and extra > 0:
-        # Whitted's adaptive supersampling: where a pixel's samples disagree (edges, refractions, shadow
-        # boundaries; the filter spreads them over 3 pixels, so they see the neighbours too), trace
-        # adaptive_samples^2 more. Judged on tone-mapped luminance, within the pixel only, so that the
-        # choice does not depend on where the tile ends.
-        refine = np.flatnonzero(_needs_refining(sample_color, settings.samples, settings.adaptive_threshold))
-        counts["refined_pixels"] += len(refine)
-        # The extra camera rays already spread light, world and glossy sampling over the pixel: each
-        # carries one sample of each, keeping the rays per pixel in proportion.
-        world = _fewest_world_samples(settings.env_samples, ctx.image_world)
-        refined_params, refined_strata = ctx.pass_params(1, world, min(settings.glossy_samples, 1), extra)
-        # In batches of at most ADAPTIVE_BATCH camera rays, so that a large tile's refined pixels do not
-        # hold all their ray trees at once (samples are keyed by pixel: batching changes nothing else).
-        per_batch = max(1, ADAPTIVE_BATCH // extra)
+
+def _adaptive_pass(ctx, partial, region, edges):
+    """Adaptive supersampling of a _Partial (the refined pixels, and those next to an edge: edges, as
+    _render_tile wrote it, around this tile complete). Returns its TileResult."""
+    settings = ctx.settings
+    x0, y0, width, height = partial.x0, partial.y0, partial.width, partial.height
+    counts, total, total_coverage, weight = partial.counts, partial.total, partial.total_coverage, partial.weight
+    # a pixel next to one that holds an edge (its filter's tail reaches across the edge, though its own
+    # samples may all have missed it) gets _ring_samples^2 more
+    around = edges[y0 - region[1]:y0 - region[1] + height + 2, x0 - region[0]:x0 - region[0] + width + 2]
+    near = _next_to(around) & ~partial.refined
+    # The extra camera rays already spread light, world and glossy sampling over the pixel: each carries one
+    # sample of each, keeping the rays per pixel in proportion.
+    world = _fewest_world_samples(settings.env_samples, ctx.image_world)
+    for chosen, per_axis, count in ((partial.refined, settings.adaptive_samples, "refined_pixels"),
+                                    (near, _ring_samples(settings.adaptive_samples), "edge_neighbour_pixels")):
+        refine = np.flatnonzero(chosen)
+        per_pixel = per_axis * per_axis
+        if not len(refine) or not per_pixel:
+            continue
+        counts[count] += len(refine)
+        refined_params, refined_strata = ctx.pass_params(1, world, min(settings.glossy_samples, 1), per_pixel)
+        # In batches of at most ADAPTIVE_BATCH camera rays, so that a large tile's refined pixels do not hold
+        # all their ray trees at once (samples are keyed by pixel: batching changes nothing else).
+        per_batch = max(1, ADAPTIVE_BATCH // per_pixel)
         for first in range(0, len(refine), per_batch):
             batch = refine[first:first + per_batch]
             ctx.check_cancel()
             started, embree, rays = time.perf_counter(), _embree_thread_seconds(ctx), _ray_total(counts)
-            color2, coverage2, _, _ = _trace(ctx, x0 + batch % width, y0 + batch // width, settings.adaptive_samples,
+            color2, coverage2, _, _ = _trace(ctx, x0 + batch % width, y0 + batch // width, per_axis,
                                              sampling.ADAPTIVE, refined_params, refined_strata, counts, False)
             counts["adaptive_thread_seconds"] += time.perf_counter() - started
             counts["adaptive_embree_thread_seconds"] += _embree_thread_seconds(ctx) - embree
             counts["adaptive_rays"] += _ray_total(counts) - rays
-            counts["adaptive_primary_rays"] += len(batch) * extra
-            total[batch] += color2.reshape(len(batch), extra, 3).sum(axis=1)
-            total_coverage[batch] += coverage2.reshape(len(batch), extra).sum(axis=1)
-            weight[batch] += extra
+            counts["adaptive_primary_rays"] += len(batch) * per_pixel
+            total[batch] += color2.reshape(len(batch), per_pixel, 3).sum(axis=1)
+            total_coverage[batch] += coverage2.reshape(len(batch), per_pixel).sum(axis=1)
+            weight[batch] += per_pixel
+    return _tile_result(x0, y0, width, height, region, total, total_coverage, weight, partial.depth, partial.normal,
+                        counts)
 
+
+def _tile_result(x0, y0, width, height, region, total, total_coverage, weight, depth, normal, counts):
     combined = np.empty((height, width, 4), np.float32)
     combined[:, :, :3] = (total / weight[:, None]).reshape(height, width, 3)
     combined[:, :, 3] = (total_coverage / weight).reshape(height, width)
     result = TileResult(x0 - region[0], y0 - region[1], combined, counts=counts)
-    if settings.depth_pass:
-        result.depth = depth.reshape(pixels, spp).min(axis=1).reshape(height, width).astype(np.float32)
-    if settings.normal_pass:
-        result.normal = optics.normalize(normal.reshape(pixels, spp, 3).sum(axis=1)).reshape(height, width, 3)
+    result.depth, result.normal = depth, normal
     return result
 
 
@@ -745,23 +812,46 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
         if progress is not None:
             progress(done / len(tiles))
 
-    pending = iter(tiles)
+    # With adaptive supersampling a tile is done in two steps: its camera samples, then (once the tiles beside
+    # it have their camera samples too: whether their pixels hold an edge) its refinement. Ready refinements
+    # go first, so that few tiles wait between the two.
+    adaptive = _adaptive(settings)
+    edges = np.zeros((height + 2, width + 2), np.bool_) if adaptive else None
+    columns = len(range(x0, x1, tiles[0][2])) if tiles else 0
+    sampled, waiting = set(), {}
+
+    def ready(i):
+        row, column = divmod(i, columns)
+        beside = [i - columns, i + columns] + ([i - 1] if column else []) + ([i + 1] if column + 1 < columns else [])
+        return all(j in sampled for j in beside if 0 <= j < len(tiles))
+
+    pending = iter(range(len(tiles)))
     with ThreadPoolExecutor(max_workers=threads) as pool:
-        running = set()
+        running = {}
         while True:
             while not cancelled and len(running) < 2 * threads:
-                tile = next(pending, None)
-                if tile is None:
+                i = next((i for i in waiting if ready(i)), None)
+                if i is not None:
+                    running[pool.submit(_adaptive_pass, ctx, waiting.pop(i), region, edges)] = None
+                    continue
+                i = next(pending, None)
+                if i is None:
                     break
-                running.add(pool.submit(_render_tile, ctx, *tile, region))
+                running[pool.submit(_render_tile, ctx, *tiles[i], region, edges)] = i
             if not running:
                 break
-            finished, running = wait(running, timeout=CANCEL_POLL, return_when=FIRST_COMPLETED)
+            finished, _ = wait(running, timeout=CANCEL_POLL, return_when=FIRST_COMPLETED)
             for future in finished:
+                i = running.pop(future)
                 try:
-                    finish(future.result())
+                    result = future.result()
                 except RenderCancelled:
-                    pass
+                    continue
+                if isinstance(result, _Partial):
+                    sampled.add(i)
+                    waiting[i] = result
+                else:
+                    finish(result)
             if not cancelled and cancel is not None and cancel():
                 cancelled = True
                 ctx.cancel_event.set()

@@ -686,7 +686,8 @@ class Settings:
     glossy_samples: int = 4         # rays over the GGX lobe of rough reflections / refractions; 0 = always sharp
     adaptive_threshold: float = 0.02  # refine pixels whose estimate is uncertain or that hold an edge (see
     #                                   integrator._needs_refining); 0 = off
-    adaptive_samples: int = 8       # M: M x M extra samples in refined pixels
+    adaptive_samples: int = 8       # M: M x M extra samples in refined pixels, ceil(3M / 4)^2 in the pixels
+    #                                 beside an edge (integrator._ring_samples)
     bump_shadowing: str = "MICROFACET"  # how a Normal Map / Bump normal's diffuse light fades at grazing light,
     #                                     as the exporting Blender's Cycles: MICROFACET (4.5 on), CUBIC (4.2-4.4)
 

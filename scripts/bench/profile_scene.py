@@ -61,21 +61,23 @@ def main():
 
     scene = tracer.Scene.load(str(npz))
     profiles, lock = [], threading.Lock()
-    render_tile = integrator._render_tile
-
-    def profiled_tile(*args, **kwargs):
-        profile = cProfile.Profile()
-        try:
-            return profile.runcall(render_tile, *args, **kwargs)
-        finally:
-            with lock:
-                profiles.append(profile)
+    def profiled(step):
+        def run(*args, **kwargs):
+            profile = cProfile.Profile()
+            try:
+                return profile.runcall(step, *args, **kwargs)
+            finally:
+                with lock:
+                    profiles.append(profile)
+        return run
 
     if arguments.lines:
         sampler = LineSampler(REPO / "tracer")
         sampler.start()
     else:
-        integrator._render_tile = profiled_tile
+        # a tile's two steps (its camera samples, its adaptive supersampling), each under its own profiler
+        integrator._render_tile = profiled(integrator._render_tile)
+        integrator._adaptive_pass = profiled(integrator._adaptive_pass)
     started = time.perf_counter()
     result = tracer.render(scene)
     wall = time.perf_counter() - started

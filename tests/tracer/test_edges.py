@@ -3,9 +3,12 @@ shape covers, as a converged render does, without noise or stair-steps."""
 import numpy as np
 import pytest
 
-from tracer import Materials, Scene, Settings, World, material_row, render
+from tracer import (Lights, Materials, Scene, Settings, Textures, World, checker_texture, integrator, light_row,
+                    material_row, render)
+from tracer.imageio import linear_to_srgb as srgb
+from tracer.programs import texture_programs
 from tracer.scene import ORTHOGRAPHIC
-from tracer.shapes import look_at, merge
+from tracer.shapes import look_at, merge, quad
 
 
 def half_plane_scene(angle_degrees, pixels=48):
@@ -39,3 +42,37 @@ def test_an_edge_is_sampled_at_n_squared_levels(angle, save_images):
     assert largest < 0.11
     if min(angle, 90 - angle) <= 5:
         assert error < 0.030
+
+
+def _receding_checker_scene():
+    """A checkerboard of 1 m squares 200 m wide seen low over it, to the horizon, under a sun and a blue world:
+    edges of every width, most of them thinner than a pixel's filter."""
+    rows = [material_row(name="floor", diffuse_color=(1, 1, 1))]
+    textures = Textures.build([checker_texture((0.85, 0.85, 0.85), (0.04, 0.04, 0.04), scale=200, coordinates=0)])
+    mesh = merge(quad((0, 0, 0), (100, 0, 0), (0, 100, 0), 0))
+    mesh.uvs[0] = (mesh.vertices[mesh.triangles][..., :2] + 100) / 200
+    camera = look_at((0.3, -60, 1.2), (0.7, 0, 0.4), width=96, height=48)
+    lights = Lights.make([light_row(kind="SUN", direction=(-0.3, 0.5, -0.8), strength=3.0)])
+    return Scene(mesh, Materials.make(rows), camera, lights, World(color=(0.45, 0.6, 0.9)), textures,
+                 programs=texture_programs(rows, textures, {0: (0, ["diffuse_color"])}))
+
+
+def test_pixels_next_to_an_edge_are_refined_as_the_filter_reaches_across_it(monkeypatch):
+    # A pixel's camera samples spread over its filter (1.5 pixels wide), whose tail reaches into the next
+    # pixels: a pixel beside an edge may have none of its 16 samples across it though its value depends on
+    # what lies there. Adaptive supersampling gives such pixels (next to one that holds an edge, not refined
+    # themselves) 6 x 6 more samples. Against 32 x 32 samples per pixel, in sRGB, on the pixels that rule
+    # adds, the default render's mean error halves (measured 0.0229 -> 0.0102), and the frame's falls.
+    scene = _receding_checker_scene()
+    reference = srgb(render(scene, Settings(samples=32, adaptive_threshold=0)).combined[..., :3])
+    default = render(scene, Settings())
+    monkeypatch.setattr(integrator, "_ring_samples", lambda adaptive_samples: 0)
+    without = render(scene, Settings())
+    assert default.stats["refined_pixels"] == without.stats["refined_pixels"]
+    assert default.stats["edge_neighbour_pixels"] > 200 and without.stats["edge_neighbour_pixels"] == 0
+    image, image_without = srgb(default.combined[..., :3]), srgb(without.combined[..., :3])
+    added = np.abs(image - image_without).max(axis=2) > 0
+    assert added.sum() > 50
+    error, error_without = np.abs(image - reference), np.abs(image_without - reference)
+    assert error[added].mean() < 0.6 * error_without[added].mean()
+    assert error.mean() < error_without.mean()

@@ -118,7 +118,10 @@ def test_stats_split_the_tiles_time_between_the_camera_samples_and_adaptive_supe
     scene = classic_scene(width=64, height=48)
     stats = render(scene, Settings(samples=2, tile_size=16, threads=2)).stats
     # every adaptive camera ray is also a primary ray, with the rays it spawns among all the rays
-    assert 0 < stats["adaptive_primary_rays"] == stats["refined_pixels"] * 8 * 8 < stats["primary_rays"]
+    # (refined pixels take 8 x 8, their neighbours across an edge 6 x 6)
+    assert stats["refined_pixels"] > 0 and stats["edge_neighbour_pixels"] > 0
+    assert stats["adaptive_primary_rays"] == stats["refined_pixels"] * 8 * 8 + stats["edge_neighbour_pixels"] * 6 * 6
+    assert stats["adaptive_primary_rays"] < stats["primary_rays"]
     assert stats["adaptive_primary_rays"] < stats["adaptive_rays"] < stats["rays"]
     # each pass's Embree thread-seconds lie inside its own, and together are all the queries'
     for name in ("base", "adaptive"):
