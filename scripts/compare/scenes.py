@@ -472,10 +472,31 @@ def rough_and_tinted_glass_hdri(width, height, assets):
     return scene
 
 
+def rotated_checker_chrome_shapes(width, height, assets):
+    """Edges again, built anew: a checkerboard of 0.5 m squares turned 30 degrees, 200 m wide, with a chrome
+    torus standing up, a flat-faced chrome cube and a small chrome ball 30 m away against the horizon, under
+    a point light of radius 0.15 (soft shadows) and a grey-blue world."""
+    scene = _new_scene(width, height)
+    ground = floor(checker("Turned Checker", scale=400.0, light=(0.8, 0.78, 0.7), dark=(0.06, 0.06, 0.08)),
+                   size=200.0)
+    ground.rotation_euler = (0.0, 0.0, math.radians(30))
+    bpy.ops.mesh.primitive_torus_add(major_radius=0.8, minor_radius=0.25, major_segments=64, minor_segments=24,
+                                     location=(-1.2, 5.0, 1.05), rotation=(math.radians(70), 0, math.radians(-15)))
+    _active("Chrome Torus", metal("Torus Chrome", (0.92, 0.92, 0.92)), smooth=True)
+    bpy.ops.mesh.primitive_cube_add(size=1.5, location=(1.7, 7.0, 0.75), rotation=(0, 0, math.radians(20)))
+    _active("Chrome Cube", metal("Cube Chrome", (0.9, 0.88, 0.85)))
+    uv_sphere("Far Ball", (-3.0, 30.0, 0.9), 0.9, metal("Ball Chrome", (0.9, 0.9, 0.9)))
+    light(scene, "POINT", (3.0, 2.0, 6.0), 2500.0, shadow_soft_size=0.15)
+    world_color(scene, (0.5, 0.55, 0.65), strength=0.6)
+    camera(scene, (0.5, -1.5, 1.4), (0.0, 12.0, 0.7), lens=35.0)
+    return scene
+
+
 PARITY = {builder.__name__: builder for builder in (
     glass_sphere_checker, glass_monkey_hdri, metal_glass_sun_point, glass_instances_ortho,
     textured_floor_spot_area, dense_glass_mesh, bumpy_glass_blob_hdri, thin_glassware_area_spot,
-    glass_cylinder_mirror_sized_lights, far_checker_mirror_spheres, rough_and_tinted_glass_hdri)}
+    glass_cylinder_mirror_sized_lights, far_checker_mirror_spheres, rough_and_tinted_glass_hdri,
+    rotated_checker_chrome_shapes)}
 LIMITS = {builder.__name__: builder for builder in (limits_caustics_bleeding_rough,)}
 ALL = {**PARITY, **LIMITS}
 
