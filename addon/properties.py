@@ -97,7 +97,7 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     adaptive_samples: IntProperty(
         name="Adaptive Samples",
         description="M: M x M extra camera rays in each pixel that adaptive supersampling refines, and "
-                    "(3M/4 rounded up) squared in each pixel beside one that holds an edge",
+                    "(3M/4 rounded up) squared in each pixel beside an edge",
         default=8, min=0, soft_max=8, max=32)
     threads: IntProperty(
         name="Threads",

@@ -4,8 +4,9 @@ For each tile: generate camera rays -> intersect -> escaped rays take the world 
 emission and, as shadow rays, their light from every lamp, from emissive triangles and from the world)
 -> test the shadow rays -> spawn reflection / refraction / pass-through rays -> repeat until Max Depth or
 the throughput is below Min Contribution; then refine the pixels whose samples disagree and those beside
-an edge (adaptive supersampling, once the tiles around have their first samples). pbrt-v4's wavefront loop is the model: every stage between Embree's queries is a
-compiled kernel over a queue (camera.py, hits.py, bsdf.py, shading.py), Embree (accel.py) the traversal.
+an edge (adaptive supersampling, once the tiles around have their first samples). pbrt-v4's wavefront
+loop is the model: every stage between Embree's queries is a compiled kernel over a queue (camera.py,
+hits.py, bsdf.py, shading.py), Embree (accel.py) the traversal.
 Tiles run on a thread pool (kernels and embreex release the GIL); random numbers are hashes of per-sample
 keys (sampling.py), so the image is the same bits whatever the thread count, tile size or render region.
 """
@@ -541,9 +542,9 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
 
 
 def _needs_refining(sample_color, samples, threshold):
-    """((pixels,) bool, (pixels,) bool): which pixels hold an edge, and which adaptive supersampling refines
-    (those and the uncertain ones), from their samples' colours (pixels, samples^2, 3) on the samples x
-    samples film grid, in tone-mapped luminance L / (1 + L).
+    """((pixels, 4) bool, (pixels,) bool): on which sides (-x, +x, -y, +y) pixels hold an edge, and which
+    pixels adaptive supersampling refines (those with an edge and the uncertain ones), from their samples'
+    colours (pixels, samples^2, 3) on the samples x samples film grid, in tone-mapped luminance L / (1 + L).
 
     A pixel is refined where its estimate is uncertain: the two halves of its samples (a checkerboard of the
     film grid, each half spread over the whole pixel and, by the joint strata, over every light and lobe)
@@ -561,18 +562,25 @@ def _needs_refining(sample_color, samples, threshold):
         # Halves of fewer than 8 samples estimate the error too poorly (at Samples 2 they refined more
         # than single samples did): below Samples 4, any two samples more than threshold apart.
         edge = contrast > threshold
-        return edge, edge
+        return np.repeat(edge[:, None], 4, axis=1), edge
     edge = contrast > 5.0 * threshold
     cell = np.arange(mapped.shape[1])
     half = (cell % samples + cell // samples) % 2 == 0
     error = 0.5 * np.abs(mapped[:, half].mean(axis=1) - mapped[:, ~half].mean(axis=1))
-    return edge, edge | (error > threshold / 8.0)
+    # The edge's sides: an edge among the samples of the half of the film grid towards -x, +x, -y, +y. The
+    # neighbour there sees this pixel's half beside it through its filter's tail; an edge in the far half
+    # (only the outermost column tried: far_checker 0.0074, missed) it does not.
+    grid = mapped.reshape(len(mapped), samples, samples)       # [pixel, row (y), column (x)]
+    h = samples // 2
+    outer = (grid[:, :, :h], grid[:, :, -h:], grid[:, :h, :], grid[:, -h:, :])
+    sides = np.stack([side.max(axis=(1, 2)) - side.min(axis=(1, 2)) > 5.0 * threshold for side in outer], axis=1)
+    return sides, edge | (error > threshold / 8.0)
 
 
-def _next_to(edge):
-    """(h, w) bool: the pixels whose left, right, upper or lower neighbour is set in edge (h + 2, w + 2), the
-    pixels and a border of one around them."""
-    return edge[:-2, 1:-1] | edge[2:, 1:-1] | edge[1:-1, :-2] | edge[1:-1, 2:]
+def _next_to(sides):
+    """(h, w) bool: the pixels whose left, right, lower or upper neighbour holds an edge on the side towards
+    them, from sides (h + 2, w + 2, 4) (-x, +x, -y, +y: _needs_refining) of the pixels and a border of one."""
+    return (sides[:-2, 1:-1, 3] | sides[2:, 1:-1, 2] | sides[1:-1, :-2, 1] | sides[1:-1, 2:, 0])
 
 
 def _ring_samples(adaptive_samples):
@@ -657,7 +665,7 @@ def _render_tile(ctx, x0, y0, width, height, region, edges=None):
     # boundaries; the filter spreads them over 3 pixels, so they see the neighbours too), trace
     # adaptive_samples^2 more. Judged on tone-mapped luminance within each pixel.
     edge, refined = _needs_refining(traced_color.reshape(-1, spp, 3), settings.samples, settings.adaptive_threshold)
-    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = edge.reshape(traced_height, traced_width)
+    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = edge.reshape(traced_height, traced_width, 4)
     return _Partial(x0, y0, width, height, total, total_coverage, weight,
                     refined.reshape(traced_height, traced_width)[inside], depth, normal, counts)
 
@@ -668,8 +676,8 @@ def _adaptive_pass(ctx, partial, region, edges):
     settings = ctx.settings
     x0, y0, width, height = partial.x0, partial.y0, partial.width, partial.height
     counts, total, total_coverage, weight = partial.counts, partial.total, partial.total_coverage, partial.weight
-    # a pixel next to one that holds an edge (its filter's tail reaches across the edge, though its own
-    # samples may all have missed it) gets _ring_samples^2 more
+    # a pixel next to one that holds an edge in its half beside it (the pixel's filter's tail reaches across
+    # the edge, though its own samples may all have missed it) gets _ring_samples^2 more
     around = edges[y0 - region[1]:y0 - region[1] + height + 2, x0 - region[0]:x0 - region[0] + width + 2]
     near = _next_to(around) & ~partial.refined
     # The extra camera rays already spread light, world and glossy sampling over the pixel: each carries one
@@ -816,7 +824,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     # it have their camera samples too: whether their pixels hold an edge) its refinement. Ready refinements
     # go first, so that few tiles wait between the two.
     adaptive = _adaptive(settings)
-    edges = np.zeros((height + 2, width + 2), np.bool_) if adaptive else None
+    edges = np.zeros((height + 2, width + 2, 4), np.bool_) if adaptive else None
     columns = len(range(x0, x1, tiles[0][2])) if tiles else 0
     sampled, waiting = set(), {}
 

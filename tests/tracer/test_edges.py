@@ -60,16 +60,17 @@ def _receding_checker_scene():
 def test_pixels_next_to_an_edge_are_refined_as_the_filter_reaches_across_it(monkeypatch):
     # A pixel's camera samples spread over its filter (1.5 pixels wide), whose tail reaches into the next
     # pixels: a pixel beside an edge may have none of its 16 samples across it though its value depends on
-    # what lies there. Adaptive supersampling gives such pixels (next to one that holds an edge, not refined
-    # themselves) 6 x 6 more samples. Against 32 x 32 samples per pixel, in sRGB, on the pixels that rule
-    # adds, the default render's mean error halves (measured 0.0229 -> 0.0102), and the frame's falls.
+    # what lies there. Adaptive supersampling gives such pixels (not refined themselves, next to one with an
+    # edge among the samples of its half towards them) 6 x 6 more samples. Against 32 x 32 samples per
+    # pixel, in sRGB, on the pixels that rule adds, the default render's mean error halves (measured 0.0230
+    # -> 0.0099; taking every neighbour of an edge pixel, 4 x as many, 0.0102), and the frame's falls.
     scene = _receding_checker_scene()
     reference = srgb(render(scene, Settings(samples=32, adaptive_threshold=0)).combined[..., :3])
     default = render(scene, Settings())
     monkeypatch.setattr(integrator, "_ring_samples", lambda adaptive_samples: 0)
     without = render(scene, Settings())
     assert default.stats["refined_pixels"] == without.stats["refined_pixels"]
-    assert default.stats["edge_neighbour_pixels"] > 200 and without.stats["edge_neighbour_pixels"] == 0
+    assert default.stats["edge_neighbour_pixels"] > 50 and without.stats["edge_neighbour_pixels"] == 0
     image, image_without = srgb(default.combined[..., :3]), srgb(without.combined[..., :3])
     added = np.abs(image - image_without).max(axis=2) > 0
     assert added.sum() > 50

@@ -659,16 +659,19 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
     # an edge through the pixel, the same in both halves: samples 0.15 apart (> 5 x 0.02)
     edge = base + np.where(cell % 4 < 2, 0.075, -0.075)
     colors = np.stack([pixel(base), pixel(spread), pixel(uncertain), pixel(edge)])
-    edges, refined = _needs_refining(colors, 4, 0.02)
+    sides, refined = _needs_refining(colors, 4, 0.02)
     np.testing.assert_array_equal(refined, [False, False, True, True])
-    # only the last holds an edge (its neighbours are refined too: test_pixels_next_to_an_edge_...)
-    np.testing.assert_array_equal(edges, [False, False, False, True])
+    # only the last holds an edge: between the film grid's second and third columns, so in both halves of
+    # its rows (-y, +y) and in neither half of its columns (test_edges: the neighbours on those sides)
+    np.testing.assert_array_equal(sides, [[False] * 4] * 3 + [[False, False, True, True]])
     # the test before (any two samples more than 0.02 apart) refined the spread pixel too
     assert spread.max() - spread.min() > 0.02
     # one sample per pixel: nothing to compare; 2 x 2 samples: any two more than the threshold apart
-    assert not np.any(_needs_refining(pixel([0.9])[None], 1, 0.02))
-    for flags in _needs_refining(np.stack([pixel([0.4, 0.41, 0.4, 0.41]), pixel([0.4, 0.43, 0.4, 0.4])]), 2, 0.02):
-        np.testing.assert_array_equal(flags, [False, True])
+    sides, refined = _needs_refining(pixel([0.9])[None], 1, 0.02)
+    assert not sides.any() and not refined.any()
+    sides, refined = _needs_refining(np.stack([pixel([0.4, 0.41, 0.4, 0.41]), pixel([0.4, 0.43, 0.4, 0.4])]), 2, 0.02)
+    np.testing.assert_array_equal(refined, [False, True])
+    np.testing.assert_array_equal(sides, [[False] * 4, [True] * 4])
 
 
 def test_world_light_below_a_mirror_takes_a_quarter_of_the_rays_and_the_same_light():
