@@ -183,8 +183,8 @@ def _take_probe_hits(rows, first, count, found, found_t, found_u, found_v, found
         raw_normal[r, 0], raw_normal[r, 1], raw_normal[r, 2] = found_normal[i, 0], found_normal[i, 1], found_normal[i, 2]
 
 
-def prefer_opaque(ids, probe, transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle,
-                  t, u, v, raw_normal):
+def prefer_opaque(ids, probe, transmissive_triangle, triangle_offset, offset_relative, origin, direction,
+                  triangle, t, u, v, raw_normal):
     """Where a ray (origin, direction (n, 3)) hit glass with an opaque surface coincident with it, the opaque
     surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe:
     opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials; triangle_offset,

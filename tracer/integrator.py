@@ -488,8 +488,8 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
             counts["secondary_rays"] += len(rays.sample)
         triangle, t, u, v, raw_normal = ctx.accel.intersect(rays.origin, rays.direction, rays.tmax)
         if ctx.probe is not None:
-            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, tables.geometry.offset, ctx.offset_relative,
-                          rays.origin, rays.direction, triangle, t, u, v, raw_normal)
+            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, tables.geometry.offset,
+                          ctx.offset_relative, rays.origin, rays.direction, triangle, t, u, v, raw_normal)
         if ctx.lamps_visible:
             # rays that meet a light with a size end there (triangle -2)
             shading.lamps_in_view(tables.lights, params, rays, triangle, t, film, coverage)
@@ -623,7 +623,7 @@ def _adaptive(settings):
 
 def _render_tile(ctx, x0, y0, width, height, region, edges=None):
     """Trace one tile of the frame; x0, y0 in full-frame pixels. Returns a TileResult, or with adaptive
-    supersampling a _Partial, its flags of which pixels hold an edge written into edges (the region's pixels
+    supersampling a _Partial, its pixels' edge sides (_needs_refining) written into edges (the region's pixels
     and a border of one around them), for _adaptive_pass once the tiles around it have theirs."""
     settings = ctx.settings
     passes = settings.depth_pass or settings.normal_pass
@@ -664,8 +664,9 @@ def _render_tile(ctx, x0, y0, width, height, region, edges=None):
     # Whitted's adaptive supersampling: where a pixel's samples disagree (edges, refractions, shadow
     # boundaries; the filter spreads them over 3 pixels, so they see the neighbours too), trace
     # adaptive_samples^2 more. Judged on tone-mapped luminance within each pixel.
-    edge, refined = _needs_refining(traced_color.reshape(-1, spp, 3), settings.samples, settings.adaptive_threshold)
-    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = edge.reshape(traced_height, traced_width, 4)
+    sides, refined = _needs_refining(traced_color.reshape(-1, spp, 3), settings.samples,
+                                     settings.adaptive_threshold)
+    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = sides.reshape(traced_height, traced_width, 4)
     return _Partial(x0, y0, width, height, total, total_coverage, weight,
                     refined.reshape(traced_height, traced_width)[inside], depth, normal, counts)
 
@@ -829,7 +830,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     sampled, waiting = set(), {}
 
     def ready(i):
-        row, column = divmod(i, columns)
+        column = i % columns
         beside = [i - columns, i + columns] + ([i - 1] if column else []) + ([i + 1] if column + 1 < columns else [])
         return all(j in sampled for j in beside if 0 <= j < len(tiles))
 
