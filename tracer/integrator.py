@@ -577,10 +577,15 @@ def _needs_refining(sample_color, samples, threshold):
     return sides, edge | (error > threshold / 8.0)
 
 
-def _next_to(sides):
+def _side_bits(sides):
+    """(n,) uint8 from sides (n, 4) bool (-x, +x, -y, +y): bits 1, 2, 4, 8 (a byte per pixel of the frame)."""
+    return (sides * np.array([1, 2, 4, 8], np.uint8)).sum(axis=1, dtype=np.uint8)
+
+
+def _next_to(bits):
     """(h, w) bool: the pixels whose left, right, lower or upper neighbour holds an edge on the side towards
-    them, from sides (h + 2, w + 2, 4) (-x, +x, -y, +y: _needs_refining) of the pixels and a border of one."""
-    return (sides[:-2, 1:-1, 3] | sides[2:, 1:-1, 2] | sides[1:-1, :-2, 1] | sides[1:-1, 2:, 0])
+    them, from bits (h + 2, w + 2) uint8 (_side_bits) of the pixels and a border of one."""
+    return ((bits[:-2, 1:-1] & 8) | (bits[2:, 1:-1] & 4) | (bits[1:-1, :-2] & 2) | (bits[1:-1, 2:] & 1)) != 0
 
 
 def _ring_samples(adaptive_samples):
@@ -618,7 +623,9 @@ class _Partial:
 
 
 def _adaptive(settings):
-    return settings.adaptive_threshold > 0 and settings.adaptive_samples > 0
+    """Whether adaptive supersampling can refine a pixel: it is on, and a pixel has two samples to compare (at
+    Samples 1, the viewport's passes among them, a tile is done in one step and keeps no edge flags)."""
+    return settings.adaptive_threshold > 0 and settings.adaptive_samples > 0 and settings.samples > 1
 
 
 def _render_tile(ctx, x0, y0, width, height, region, edges=None):
@@ -666,7 +673,8 @@ def _render_tile(ctx, x0, y0, width, height, region, edges=None):
     # adaptive_samples^2 more. Judged on tone-mapped luminance within each pixel.
     sides, refined = _needs_refining(traced_color.reshape(-1, spp, 3), settings.samples,
                                      settings.adaptive_threshold)
-    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = sides.reshape(traced_height, traced_width, 4)
+    edges[by0 - ry0 + 1:by1 - ry0 + 1, bx0 - rx0 + 1:bx1 - rx0 + 1] = _side_bits(sides).reshape(traced_height,
+                                                                                            traced_width)
     return _Partial(x0, y0, width, height, total, total_coverage, weight,
                     refined.reshape(traced_height, traced_width)[inside], depth, normal, counts)
 
@@ -825,7 +833,7 @@ def render(scene, settings: Settings = None, progress=None, cancel=None, on_tile
     # it have their camera samples too: whether their pixels hold an edge) its refinement. Ready refinements
     # go first, so that few tiles wait between the two.
     adaptive = _adaptive(settings)
-    edges = np.zeros((height + 2, width + 2, 4), np.bool_) if adaptive else None
+    edges = np.zeros((height + 2, width + 2), np.uint8) if adaptive else None
     columns = len(range(x0, x1, tiles[0][2])) if tiles else 0
     sampled, waiting = set(), {}
 

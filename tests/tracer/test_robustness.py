@@ -315,3 +315,19 @@ def test_tiles_only_render_keeps_no_frame_and_delivers_every_pixel():
     result = render(scene, Settings(samples=1, tile_size=16), on_tile=store, keep_image=False)
     assert result.combined is None and result.stats["tiles"] == 15
     assert assembled.tobytes() == full.tobytes()
+
+
+def test_one_sample_renders_take_one_step_per_tile(monkeypatch):
+    # At Samples 1 (the viewport's passes) no pixel has two samples to compare: no tile waits for its
+    # neighbours' edges or keeps them, and the image is the one adaptive supersampling would leave alone.
+    from tracer import integrator
+    scene = classic_scene(width=64, height=48)
+    with_adaptive = render(scene, Settings(samples=1, tile_size=16)).combined
+
+    def refuse(*args):
+        raise AssertionError("a Samples 1 render took the adaptive step")
+
+    monkeypatch.setattr(integrator, "_adaptive_pass", refuse)
+    assert render(scene, Settings(samples=1, tile_size=16)).combined.tobytes() == with_adaptive.tobytes()
+    off = render(scene, Settings(samples=1, tile_size=16, adaptive_threshold=0)).combined
+    assert off.tobytes() == with_adaptive.tobytes()
