@@ -97,19 +97,23 @@ def test_whitted_matches_cycles(renders, name):
         pytest.fail(f"{numbers(name, images)}; allowed FLIP <= {flip_max}, PSNR >= {psnr_min} dB; images: {path}")
 
 
-# Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples: strict
-# xfail, with the numbers measured when this was written, so the test starts failing (XPASS) once it holds.
+# Scenes where Whitted at its defaults is not yet closer to the reference than Cycles at 64 samples, on the
+# Blenders where that was measured: strict xfail there, with the numbers, so the test starts failing (XPASS)
+# once it holds. textured_floor_spot_area at this small size (the tiles' lines thinner than a pixel
+# everywhere): Whitted 0.0197-0.0198 on all three Blenders since the pixels beside edges are refined (0.0268
+# before); Cycles 64's own error is 0.0190 with Cycles 4.2 and 5.3, 0.0208 with 5.0 (met there). At make
+# compare's 480 x 270 it is met: 0.0099 vs 0.0113.
 TARGET_NOT_MET = {
-    "textured_floor_spot_area": "measured FLIP Whitted 0.0268 vs Cycles 64 0.0208 (PSNR 35.9 vs 39.5 dB): at "
-                                "this small size the tiles' lines are thinner than a pixel everywhere, and "
-                                "anti-aliasing noise on them dominates (met at make compare's 480 x 270: "
-                                "0.0107 vs 0.0113)",
+    "textured_floor_spot_area": (
+        blender_versions.VERSION[:2] in ((4, 2), (5, 3)),
+        "measured FLIP Whitted 0.0197 vs Cycles 64 0.0190 (PSNR 39.76 vs 39.66 dB) on Blender 4.2 and 5.3: "
+        "anti-aliasing noise on the tiles' sub-pixel lines"),
 }
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=TARGET_NOT_MET[name]))
-    if name in TARGET_NOT_MET else name for name in sorted(THRESHOLDS)])
+    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=TARGET_NOT_MET[name][1]))
+    if TARGET_NOT_MET.get(name, (False,))[0] else name for name in sorted(THRESHOLDS)])
 def test_whitted_is_closer_to_cycles_than_cycles_64(renders, name):
     images = renders.get(name)
     if images["flip_whitted"] > images["flip_low"]:
