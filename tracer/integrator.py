@@ -182,7 +182,7 @@ class _Context:
         # Secondary rays start off their surface by a share of the triangle's size (OFFSET_SHARE:
         # hits.triangle_offsets) plus a share of the hit point's magnitude for float32 rounding far from the
         # origin. Both scale with the scene, so the same scene at 1e-3 or 1e3 renders alike. The same share of
-        # the scene's size is the tolerance of the tests for flat and coincident faces (offset_scene).
+        # the scene's size (offset_scene) is left only as the step of transparent shadows past a surface.
         self.offset_scene = float(np.float32(max(diagonal, 1e-30) * OFFSET_SHARE))
         self.offset_relative = 4e-6
         self.cancel_event = threading.Event()
@@ -729,8 +729,8 @@ def _tile_result(x0, y0, width, height, region, total, total_coverage, weight, d
     return result
 
 
-# The share of a triangle's size (and, for the tests of flat and coincident faces, of the scene's) that rays
-# leaving it start off its surface.
+# The share of a triangle's size that rays leaving it start off its surface (and of the scene's size that
+# transparent shadows step past one).
 OFFSET_SHARE = 2e-5
 # Adaptive supersampling's camera rays per batch: a 64 x 64 tile's worst case at 8 x 8 extra samples.
 ADAPTIVE_BATCH = 64 * 64 * 64

@@ -630,7 +630,9 @@ def test_the_glass_probe_of_a_scene_holds_every_opaque_triangle_near_glass():
         corners = vertices[triangles]
         low, high = corners.min(axis=1), corners.max(axis=1)
         glass = material == 1
-        margin = 4 * (context.offset_scene + context.offset_relative * np.abs(corners[glass]).max())
+        # the glass triangles' largest ray offset (hits.triangle_offsets) and the relative part, four times
+        margin = 4 * (context.tables.geometry.offset[glass].max()
+                      + context.offset_relative * np.abs(corners[glass]).max())
         truth = np.zeros(count, bool)
         for o in np.flatnonzero(~glass):
             truth[o] = np.any(np.all((low[glass] - margin <= high[o]) & (high[glass] + margin >= low[o]), axis=1))
