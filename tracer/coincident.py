@@ -10,6 +10,7 @@ import numpy as np
 
 from . import vector
 from .accel import Accelerator
+from .hits import ray_offset
 from .jit import kernel
 
 
@@ -25,7 +26,8 @@ def opaque_near_glass(mesh, transmissive, triangle_offset, offset_relative):
         return None, None
     glass, opaque = np.flatnonzero(glass_triangles), np.flatnonzero(~glass_triangles)
     glass_union = _vertex_bounds(mesh, glass)
-    margin = np.float32(4 * (float(triangle_offset[glass].max()) + offset_relative * float(np.abs(glass_union).max())))
+    margin = np.float32(4 * (float(triangle_offset[glass].max())
+                             + offset_relative * float(np.abs(glass_union).max())))
     # Only triangles near the other side's common bounds need their own bounds (per-vertex outcodes cut
     # the rest): a million-triangle glass on a small floor keeps the few glass triangles at the floor.
     opaque = opaque[_not_outside(mesh, opaque, glass_union[0] - margin, glass_union[1] + margin)]
@@ -158,7 +160,7 @@ def _probe_rays(transmissive_triangle, triangle_offset, offset_relative, origin,
         d = vector.load(direction, r)
         o = vector.load(origin, r)
         point = vector.madd(o, d, t[r])
-        offset = triangle_offset[tri] + offset_relative * max(abs(point[0]), max(abs(point[1]), abs(point[2])))
+        offset = ray_offset(triangle_offset, tri, offset_relative, point)
         cos = abs(vector.dot(d, vector.normalize(vector.load(raw_normal, r))))
         around = 2.0 * offset / max(cos, 0.05)
         first[count] = max(t[r] - around, 0.0)

@@ -82,8 +82,14 @@ def hit_points(geometry, origin, direction, rows, triangle, t, u, v, raw_normal,
         hits.material[j] = geometry.material_index[tri]
         hits.triangle[j] = tri
         hits.weights[j, 0], hits.weights[j, 1], hits.weights[j, 2] = w0, w1, w2
-        hits.offset[j] = geometry.offset[tri] + offset_relative * max(abs(position[0]), max(abs(position[1]),
-                                                                                   abs(position[2])))
+        hits.offset[j] = ray_offset(geometry.offset, tri, offset_relative, position)
+
+
+@device
+def ray_offset(triangle_offset, tri, relative, point):
+    """How far rays leaving triangle tri at point start off it: its fixed part (triangle_offsets) plus
+    `relative` x the point's largest coordinate, for float32 rounding far from the origin."""
+    return triangle_offset[tri] + relative * max(abs(point[0]), max(abs(point[1]), abs(point[2])))
 
 
 def triangle_offsets(mesh, share, relative):
