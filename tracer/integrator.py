@@ -465,6 +465,7 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
     rays.stratum[:] = rays.sample % per_pixel
     rays.absorption.fill(0.0)
     rays.kind.fill(queues.RAY_CAMERA)
+    rays.sharp.fill(True)
     film = np.zeros((count, 3), np.float64)
     coverage = np.zeros(count, np.float64)
     depth = np.full(count, BACKGROUND_DEPTH, np.float64) if passes else np.zeros(1)

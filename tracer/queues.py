@@ -11,7 +11,7 @@ from . import vector
 from .jit import device
 
 RayQueue = namedtuple("RayQueue", "origin direction tmax throughput escape sampled sample depth camera cover key "
-                                  "group stratum absorption kind")
+                                  "group stratum absorption kind sharp")
 # RayQueue.kind: what made the ray (which lights with a size it sees: scene.VISIBLE_*)
 RAY_CAMERA, RAY_REFLECTION, RAY_TRANSMISSION = 0, 1, 2
 RayQueue.__doc__ = """Rays to intersect: origin, direction (n, 3) float32 (unit), tmax (n,) float32;
@@ -25,7 +25,9 @@ pass-through only); cover (n,) float32 the share of the sample's coverage carrie
 random key, group (n,) uint32 the key shared by the pixel's samples on the same path, stratum (n,) int32
 which of the pixel's camera samples the ray serves (sampling.py); absorption (n, 3) float32 the Beer-Lambert
 coefficient (per metre) of the medium the ray travels through (0: none); kind (n,) int8 RAY_CAMERA,
-RAY_REFLECTION or RAY_TRANSMISSION (through alpha a ray keeps its kind)."""
+RAY_REFLECTION or RAY_TRANSMISSION (through alpha a ray keeps its kind); sharp (n,) bool its path from the camera
+has only sharp bounces (mirrors, clear glass, alpha): a hit it makes while carrying most of its camera sample's
+weight takes a camera hit's sampling budget (shading.first_budget)."""
 
 ShadowQueue = namedtuple("ShadowQueue", "origin direction tmax light sample")
 ShadowQueue.__doc__ = """Shadow rays: origin, direction (n, 3) float32, tmax (n,) float32, light (n, 3) float32
@@ -49,7 +51,8 @@ def ray_queue(count):
                     np.empty((count, 3), np.float32), np.empty((count, 3), np.float32), np.empty(count, np.float32),
                     np.empty(count, np.int32), np.empty(count, np.int32), np.empty(count, np.bool_),
                     np.empty(count, np.float32), np.empty(count, np.uint32), np.empty(count, np.uint32),
-                    np.empty(count, np.int32), np.empty((count, 3), np.float32), np.empty(count, np.int8))
+                    np.empty(count, np.int32), np.empty((count, 3), np.float32), np.empty(count, np.int8),
+                    np.empty(count, np.bool_))
 
 
 def shadow_queue(count):
@@ -98,7 +101,7 @@ def check_fill(queue, count, what):
 
 @device
 def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, depth, camera, cover, key, group,
-             stratum, absorption, kind):
+             stratum, absorption, kind, sharp):
     if k >= len(queue.sample):
         return
     vector.store(queue.origin, k, origin)
@@ -116,6 +119,7 @@ def push_ray(queue, k, origin, direction, throughput, escape, sampled, sample, d
     queue.stratum[k] = stratum
     vector.store(queue.absorption, k, absorption)
     queue.kind[k] = kind
+    queue.sharp[k] = sharp
 
 
 @device

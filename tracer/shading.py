@@ -131,6 +131,22 @@ def _cosine_direction(normal, u, v):
     return vector.to_world(normal, radius * cos_phi, radius * sin_phi, math.sqrt(max(1.0 - u, 0.0)))
 
 
+# the share of its camera sample's weight a ray seen through sharp bounces carries to still get a camera hit's
+# budget: at most one of a hit's sharp rays (their weights add up to at most 1)
+FIRST_BUDGET_WEIGHT = 0.5
+
+
+@device
+def first_budget(depth, sharp, throughput):
+    """Whether a hit takes a camera hit's budget of glossy and world rays (Glossy Samples, World Samples) and
+    their tables, or the least (one glossy ray, a quarter of the world rays): camera hits do, and hits whose
+    path from the camera has only sharp bounces (mirrors, clear glass) while the ray carries at least
+    FIRST_BUDGET_WEIGHT of its sample's weight in some channel (a rough floor seen through a glass pane is
+    what the pixel shows, as much as one seen directly). Below a glossy bounce the path's rays have split
+    already: one each, as Cycles' single path."""
+    return depth == 0 or (sharp and vector.max3(throughput) >= FIRST_BUDGET_WEIGHT)
+
+
 @device
 def _strata_rows(table, group, stratum, purpose, strata):
     """The rows of a Strata table (columns, rows, column table, row table) a sample reads for `purpose`."""
@@ -228,9 +244,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         # (rays that carry nothing are not traced, also at Min Contribution 0)
         reflecting = deeper and vector.max3(reflect_throughput) > 1e-12 and vector.max3(reflect_throughput) >= minimum
         glossy = reflecting and lobes.rough and params.glossy_samples > 0
+        # camera hits, and hits seen through sharp bounces that still carry most of their sample's weight,
+        # take the camera hit's budget of glossy and world rays; the others, Cycles' one path, the least
+        first = first_budget(depth, rays.sharp[r], throughput)
         glossy_count = 0
         if glossy or (rough_glass and deeper):
-            glossy_count = params.glossy_samples if depth == 0 else min(params.glossy_samples, 1)
+            glossy_count = params.glossy_samples if first else min(params.glossy_samples, 1)
 
         if not params.env_sampling:
             _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
@@ -363,12 +382,11 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
 
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
         if params.env_sampling and diffusing:
-            camera_hit = depth == 0
-            samples = params.env_samples if camera_hit else params.deep_env_samples
+            samples = params.env_samples if first else params.deep_env_samples
             by_image = samples // 2 if params.image_world else 0
             by_cosine = samples - by_image
-            cosine_table = strata.world if camera_hit else strata.world_deep
-            image_table = strata.world_image if camera_hit else strata.world_image_deep
+            cosine_table = strata.world if first else strata.world_deep
+            image_table = strata.world_image if first else strata.world_image_deep
             albedo = vector.mul(throughput, diffuse)
             # each technique stratifies its own set of points over the whole square, jointly for the pixel
             cosine_at = _strata_rows(cosine_table, group, stratum, sampling.WORLD, params.strata)
@@ -432,18 +450,18 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             queues.push_ray(spawned, n_spawned, lifted, mirrored, mirror_weight, mirror_weight, 0.0,
                             sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0)),
                             sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum, medium,
-                            queues.RAY_REFLECTION)
+                            queues.RAY_REFLECTION, rays.sharp[r])
             n_spawned += 1
         if glossy:
             n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset,
-                                     throughput, reflect_throughput, sample, depth, key, group, stratum, medium,
-                                     spawned, n_spawned, schlick)
+                                     throughput, reflect_throughput, sample, depth, first, key, group, stratum,
+                                     medium, spawned, n_spawned, schlick)
         # entering glass, a ray takes its medium's absorption; leaving it, none (media do not nest)
         inside = bsdf.color(row, columns.ABSORPTION) if front else (0.0, 0.0, 0.0)
         if rough_glass and deeper:
             n_spawned = _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, position, offset,
-                                          throughput, alpha, sample, depth, key, group, stratum, medium, inside,
-                                          spawned, n_spawned, schlick)
+                                          throughput, alpha, sample, depth, first, key, group, stratum, medium,
+                                          inside, spawned, n_spawned, schlick)
         elif transmission > 0.0:
             refract_weight = vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
                                         vector.sub((1.0, 1.0, 1.0), lobes.glass_fresnel))
@@ -464,7 +482,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     queues.push_ray(spawned, n_spawned, below, refracted, channel_weight, channel_weight, 0.0,
                                     sample, depth + 1, False, 0.0, sampling.child_key(key, branch, channel),
                                     sampling.child_key(group, branch, channel), stratum, inside,
-                                    queues.RAY_TRANSMISSION)
+                                    queues.RAY_TRANSMISSION, rays.sharp[r])
                     n_spawned += 1
         transparent = color(row, columns.TRANSPARENT)
         if vector.max3(transparent) > 0.0:
@@ -477,15 +495,16 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                                 sample, depth, rays.camera[r], np.float64(rays.cover[r]) * (1.0 - alpha),
                                 sampling.child_key(key, sampling.BRANCH_THROUGH, np.int64(0)),
                                 sampling.child_key(group, sampling.BRANCH_THROUGH, np.int64(0)), stratum, medium,
-                                rays.kind[r])
+                                rays.kind[r], rays.sharp[r])
                 n_spawned += 1
     cursor[0], cursor[1], cursor[2], cursor[3] = n_shadows, n_probes, n_spawned, n_emitted
 
 
 @device
 def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset, throughput,
-                 reflect_throughput, sample, depth, key, group, stratum, medium, spawned, n_spawned, schlick):
-    """Distributed reflection over the GGX lobe: Glossy Samples rays at camera hits, one deeper down, their
+                 reflect_throughput, sample, depth, first, key, group, stratum, medium, spawned, n_spawned, schlick):
+    """Distributed reflection over the GGX lobe: Glossy Samples rays at hits with the first budget (first_budget),
+    one at the others, their
     microfacet normals stratified jointly over the pixel's camera samples.
 
     reflect_throughput holds every lobe at its reflectance towards the viewer; of it the dielectric
@@ -493,8 +512,8 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     metal's (Schlick's F(wo.h) with F0 its colour). Rays of surfaces with a diffuse base take the light
     Cycles' closure selection lets through them (bsdf.closure_cut). Returns the queue's new fill count.
     """
-    count = params.glossy_samples if depth == 0 else 1
-    table = strata.glossy if depth == 0 else strata.glossy_deep
+    count = params.glossy_samples if first else 1
+    table = strata.glossy if first else strata.glossy_deep
     at = _strata_rows(table, group, stratum, sampling.GLOSSY, params.strata)
     share = 1.0 / count
     alpha = np.float64(row[columns.ALPHA])
@@ -540,23 +559,23 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
         queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
                         False, 0.0, sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
                         sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
-                        queues.RAY_REFLECTION)
+                        queues.RAY_REFLECTION, False)
         n_spawned += 1
     return n_spawned
 
 
 @device
 def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, position, offset, throughput, alpha,
-                      sample, depth, key, group, stratum, medium, inside, spawned, n_spawned, schlick):
-    """Rough glass: Glossy Samples microfacet normals at camera hits, one deeper down (drawn with density
+                      sample, depth, first, key, group, stratum, medium, inside, spawned, n_spawned, schlick):
+    """Rough glass: Glossy Samples microfacet normals at hits with the first budget, one at the others (drawn with density
     D(h) cos(h), stratified jointly over the pixel's camera samples like the glossy rays), each sending a
     reflection ray and a refraction ray (one per colour channel where the IOR differs per channel) split
     by the dielectric Fresnel at that microfacet. Drawing h by D(h) cos(h) makes f |cos_i| / pdf =
     F G2 |wo.h| / (cos_o cos_h) for the reflection and (1 - F) G2 |wo.h| / (cos_o cos_h) for the refraction
     (no radiance scaling by eta^2, as Cycles); both are scaled by 1 / E, the lobe's albedo (Cycles'
     multiscatter glass). Returns the queue's new fill count."""
-    count = params.glossy_samples if depth == 0 else 1
-    table = strata.glossy if depth == 0 else strata.glossy_deep
+    count = params.glossy_samples if first else 1
+    table = strata.glossy if first else strata.glossy_deep
     at = _strata_rows(table, group, stratum, sampling.REFRACT, params.strata)
     share = 1.0 / count
     a2 = lobes.alpha * lobes.alpha
@@ -576,10 +595,10 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             continue
         cos_h = max(vector.dot(normal, shading), 1e-6)
         scale = cos_oh / (cos_o * cos_h)
-        first = optics.fresnel(cos_oh, eta[0], schlick)
-        fresnel = (first, first, first)
+        red = optics.fresnel(cos_oh, eta[0], schlick)
+        fresnel = (red, red, red)
         if dispersive:
-            fresnel = (first, optics.fresnel(cos_oh, eta[1], schlick), optics.fresnel(cos_oh, eta[2], schlick))
+            fresnel = (red, optics.fresnel(cos_oh, eta[1], schlick), optics.fresnel(cos_oh, eta[2], schlick))
         fresnel = vector.scale(fresnel, reflection_share)
         reflected = optics.reflect(wo, normal)
         cos_i = vector.dot(reflected, shading)
@@ -593,7 +612,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
                                 drawn / share, sample, depth + 1, False, 0.0,
                                 sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
                                 sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
-                        queues.RAY_REFLECTION)
+                        queues.RAY_REFLECTION, False)
                 n_spawned += 1
         for channel in range(3 if dispersive else 1):
             total_internal, refracted, _ = optics.refract(wo, normal, eta[channel])
@@ -613,7 +632,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             index = np.int64(k * 3 + channel)
             queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, 0.0, sample, depth + 1,
                             False, 0.0, sampling.child_key(key, branch, index), sampling.child_key(group, branch, index),
-                            stratum, inside, queues.RAY_TRANSMISSION)
+                            stratum, inside, queues.RAY_TRANSMISSION, False)
             n_spawned += 1
     return n_spawned
 

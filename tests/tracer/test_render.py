@@ -676,10 +676,13 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
     np.testing.assert_array_equal(sides, [[False] * 4, [True] * 4])
 
 
-def test_world_light_below_a_mirror_takes_a_quarter_of_the_rays_and_the_same_light():
+@pytest.mark.parametrize("reflectance", [1.0, 0.4])
+def test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_passes_half(reflectance):
     """The foot of the wall of test_world_light_is_occluded_like_cycles seen in a 45-degree mirror: E = L / 2
-    still, from World Samples / 4 rays per hit below the mirror (256 per camera sample on the camera's own
-    hits, 64 here) stratified over the pixel's 16 camera samples together."""
+    still, times the mirror's reflectance. A mirror that passes at least half of the light
+    (shading.FIRST_BUDGET_WEIGHT) shows the floor as the camera's own hits would: World Samples rays per hit
+    (256); a darker one, a quarter of them (64), as below any other bounce; both stratified over the pixel's
+    16 camera samples together."""
     floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
     wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
     # a small mirror 1 m above the foot of the wall, facing the camera (+x) and the floor: it hides 1e-5 of
@@ -687,12 +690,12 @@ def test_world_light_below_a_mirror_takes_a_quarter_of_the_rays_and_the_same_lig
     size = 2e-3
     mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=2)
     materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0)),
-                                material_row(diffuse_color=(0, 0, 0), mirror_color=(1, 1, 1), roughness=0)])
+                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
     camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
                      width=1, height=1, clip_start=0.01, clip_end=100)
     scene = Scene(merge(floor, wall, mirror), materials, camera, world=World(color=(1, 1, 1)))
     result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
-    assert result.combined[0, 0, 0] == pytest.approx(0.5, abs=0.02)
+    assert result.combined[0, 0, 0] == pytest.approx(0.5 * reflectance, abs=0.02 * reflectance)
     # the camera's 16 samples hit the mirror (no world rays: it is not diffuse), their reflections the floor
-    assert result.stats["shadow_rays"] == 16 * 256 // 4
+    assert result.stats["shadow_rays"] == 16 * (256 if reflectance >= 0.5 else 256 // 4)
 
