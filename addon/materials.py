@@ -223,6 +223,8 @@ class Lobes:
     (addon.nodes), so a textured Mix Shader factor makes a per-hit combination and constants fold.
 
     Colour lobes (3 wide): diffuse, metal (weight x F0), mirror, emission; specular is coat x Specular Tint.
+    glass_reflection_sum: the glass reflection's tint x the weight that reflects (a Glass BSDF's colour, a
+    Principled's Specular Tint; transmission_tint_sum is the refraction's: Principled's is sqrt(Base Color)).
     Scalars: metal_weight, coat, transmission (refraction_only: the part of it from Refraction BSDFs),
     transparency (coverage lost to Transparent BSDFs / Alpha; transparent_color is the light they pass);
     *_sum fields are weight x value, divided out at the end. weight: the closures' total weight;
@@ -230,7 +232,7 @@ class Lobes:
     """
 
     COLOR_FIELDS = ("diffuse", "specular", "metal", "mirror", "emission", "transmission_tint_sum", "ior_sum",
-                    "transparent_color")
+                    "transparent_color", "glass_reflection_sum")
     SCALAR_FIELDS = ("metal_weight", "coat", "coat_ior_sum", "transmission", "refraction_only", "transparency",
                      "roughness_sum", "roughness_weight", "weight")
 
@@ -296,6 +298,8 @@ def channels_from_lobes(lobes):
         transmission_color=per_unit(lobes.transmission_tint_sum, transmission, g.const(1.0, 3)),
         ior=per_unit(lobes.ior_sum, transmission, g.const(1.5, 3)),
         glass_reflection=g.sub(g.const(1.0), per_unit(lobes.refraction_only, transmission, g.const(0.0))),
+        glass_reflection_color=per_unit(lobes.glass_reflection_sum, g.sub(transmission, lobes.refraction_only),
+                                        g.const(1.0, 3)),
         # what passes straight through is not shaded, so it is not divided by alpha
         transparent_color=lobes.transparent_color,
         roughness=per_unit(lobes.roughness_sum, lobes.roughness_weight, g.const(0.5)),
@@ -367,7 +371,10 @@ def _principled(node, stack, context):
     dielectric = g.mul(g.sub(one, metallic), g.sub(one, transmission))
     lobes.metal, lobes.metal_weight = g.mul(metallic, base), metallic
     lobes.transmission = g.mul(g.sub(one, metallic), transmission)
-    lobes.transmission_tint_sum = g.mul(lobes.transmission, base)
+    # Cycles tints a Principled's refraction by the square root of the (clamped) Base Color, so that light
+    # through a closed object (in and out) takes the colour once, and its reflection by Specular Tint alone
+    lobes.transmission_tint_sum = g.mul(lobes.transmission, g.math("SQRT", g.clamp01(base)))
+    lobes.glass_reflection_sum = g.mul(lobes.transmission, tint)
     abbe = abbe_number(context.material)
     if ior.constant:
         lobes.ior_sum = g.mul(lobes.transmission, g.const(tracer.dispersive_ior(float(ior.value[0]), abbe), 3))
@@ -401,6 +408,8 @@ def _glass(node, stack, context):
     # Cycles' Refraction BSDF has no Fresnel reflection: all of its light refracts.
     lobes.refraction_only = g.const(1.0 if node.type == "BSDF_REFRACTION" else 0.0)
     lobes.transmission_tint_sum = n.color(node.inputs["Color"], stack)
+    # the Glass BSDF's colour tints its reflection too (a Refraction BSDF reflects nothing)
+    lobes.glass_reflection_sum = g.mul(lobes.transmission_tint_sum, g.sub(g.const(1.0), lobes.refraction_only))
     ior = g.maximum(n.float(node.inputs["IOR"], stack), g.const(1e-3))
     if ior.constant:
         lobes.ior_sum = g.const(tracer.dispersive_ior(float(ior.value[0]), abbe_number(context.material)), 3)
@@ -559,7 +568,7 @@ def compile_material(material, report, textures):
         if name != "normal":
             row[name] = values if width > 1 else float(values[0])
     for key in ("diffuse_color", "specular_color", "metal_color", "mirror_color", "transmission_color", "ior",
-                "emission", "transparent_color", "absorption"):
+                "emission", "transparent_color", "absorption", "glass_reflection_color"):
         row[key] = np.maximum(np.nan_to_num(np.asarray(row[key], np.float64)), 0.0)
     for key in ("roughness", "metal_weight", "coat_weight", "transmission_weight", "alpha", "glass_reflection"):
         row[key] = max(float(np.nan_to_num(row[key])), 0.0)

@@ -42,8 +42,8 @@ Closure.__doc__ = """A hit's lobes towards its viewer: diffuse albedo (x alpha, 
 the specular reflectance of all lobes together (x alpha) as 3-tuples; rough: GGX, not a mirror; alpha =
 roughness^2; coat the layer's reflectance (its albedo when rough); coat_boost, metal_boost the multiple
 scattering factors; metal_albedo a rough metal's single-scattering albedo; for glass its Fresnel per channel,
-relative IOR per channel (inverted on the way out), tint (transmission weight x colour), its share of the
-reflectance (x alpha) and, rough, its energy scale 1 / E (Cycles' multiscatter glass; 1 when sharp)."""
+relative IOR per channel (inverted on the way out), the transmission's tint (transmission weight x colour),
+its share of the reflectance (x alpha, tinted by the glass's reflection colour) and, rough, its energy scale 1 / E (Cycles' multiscatter glass; 1 when sharp)."""
 
 
 @kernel
@@ -181,8 +181,10 @@ def closure(materials, row, m, cos_o, front, schlick, rough_lobes):
             glass_fresnel = (f, optics.fresnel(cos_o, eta[1], schlick) * share,
                              optics.fresnel(cos_o, eta[2], schlick) * share)
         glass_tint = vector.scale(color(row, columns.TRANSMISSION_COLOR), transmission)
-        glass_reflectance = vector.scale(vector.mul(glass_tint, glass_fresnel), alpha_coverage)
-        reflectance = vector.add(reflectance, vector.mul(glass_tint, glass_fresnel))
+        # the reflection's own tint: a Glass BSDF's colour, a Principled's Specular Tint
+        reflected = vector.mul(vector.scale(color(row, columns.GLASS_REFLECTION_COLOR), transmission), glass_fresnel)
+        glass_reflectance = vector.scale(reflected, alpha_coverage)
+        reflectance = vector.add(reflectance, reflected)
     # alpha < 1 lets the rest through; every lobe keeps only alpha of the light
     reflectance = vector.scale(reflectance, alpha_coverage)
     diffuse = vector.scale(color(row, columns.DIFFUSE), alpha_coverage * max(1.0 - layer, 0.0))
@@ -236,7 +238,7 @@ def highlight(row, lobes, direction, wo, shading, cos_o, cos_s, front, schlick):
     if glass > 0.0:
         ior = np.float64(row[columns.IOR])
         glass *= optics.fresnel(cos_lh, ior if front else 1.0 / ior, schlick) * lobes.glass_energy
-        fresnel = vector.madd(fresnel, color(row, columns.TRANSMISSION_COLOR), glass)
+        fresnel = vector.madd(fresnel, color(row, columns.GLASS_REFLECTION_COLOR), glass)
     lobe = ggx(cos_h, max(cos_s, 1e-6), max(cos_o, 1e-6), max(lobes.alpha, 1e-4))
     return vector.scale(fresnel, row[columns.ALPHA] * lobe)
 

@@ -179,6 +179,10 @@ class Materials:
     transparent_color: np.ndarray = None  # (M, 3) float32, light passing straight through; None = 1 - alpha
     glass_reflection: np.ndarray = None  # (M,) float32, 1 = Glass (Fresnel split), 0 = Refraction BSDF (no
     #                                       reflection: all light refracts); None = 1
+    glass_reflection_color: np.ndarray = None  # (M, 3) float32, tint of the glass lobe's reflection: a Glass
+    #                                       BSDF's colour (as its transmission), a Principled's Specular Tint
+    #                                       (its transmission: the square root of Base Color); None =
+    #                                       transmission_color
     absorption: np.ndarray = None   # (M, 3) float32, Beer-Lambert coefficient per metre inside; None = 0
     bump_correction: np.ndarray = None  # (M,) float32, 1 = Cycles' Bump Map Correction (Material > Settings >
     #                                     Surface) on, as by default; 0 = off: a Normal Map / Bump normal is used
@@ -192,6 +196,8 @@ class Materials:
             self.transparent_color = np.repeat(1.0 - np.asarray(self.alpha, np.float32).reshape(-1, 1), 3, axis=1)
         if self.glass_reflection is None:
             self.glass_reflection = np.ones(count, np.float32)
+        if self.glass_reflection_color is None:
+            self.glass_reflection_color = np.array(self.transmission_color, np.float32, copy=True).reshape(-1, 3)
         if self.absorption is None:
             self.absorption = np.zeros((count, 3), np.float32)
         if self.bump_correction is None:
@@ -204,7 +210,8 @@ class Materials:
             "transmission_color": (np.float32, (None, 3)), "ior": (np.float32, (None, 3)),
             "emission": (np.float32, (None, 3)), "alpha": (np.float32, (None,)),
             "metal_weight": (np.float32, (None,)), "transparent_color": (np.float32, (None, 3)),
-            "glass_reflection": (np.float32, (None,)), "absorption": (np.float32, (None, 3)),
+            "glass_reflection": (np.float32, (None,)), "glass_reflection_color": (np.float32, (None, 3)),
+            "absorption": (np.float32, (None, 3)),
             "bump_correction": (np.float32, (None,)),
         })
         self.names = np.asarray(self.names, dtype=str).reshape(-1)
@@ -212,7 +219,8 @@ class Materials:
         _same_length(self, [f.name for f in dataclasses.fields(self)], count, "material")
         for name in ("diffuse_color", "metal_color", "mirror_color", "transmission_color", "emission",
                      "roughness", "coat_weight", "transmission_weight", "alpha", "specular_color", "metal_weight",
-                     "transparent_color", "glass_reflection", "absorption", "bump_correction"):
+                     "transparent_color", "glass_reflection", "glass_reflection_color", "absorption",
+                     "bump_correction"):
             values = getattr(self, name)
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise SceneError(f"Materials.{name}: values must be finite and >= 0")
@@ -235,10 +243,11 @@ def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=
                  metal_color=(0, 0, 0), metal_weight=0.0, mirror_color=(0, 0, 0), coat_weight=0.0, coat_ior=1.5,
                  transmission_weight=0.0, transmission_color=(1, 1, 1), ior=1.5, emission=(0, 0, 0),
                  alpha=1.0, transparent_color=None, glass_reflection=1.0, absorption=(0, 0, 0),
-                 bump_correction=1.0):
+                 bump_correction=1.0, glass_reflection_color=None):
     """One material row as a dict; the defaults are Blender's default grey diffuse.
 
-    transparent_color defaults to (1 - alpha) grey: what Principled's Alpha lets through.
+    transparent_color defaults to (1 - alpha) grey: what Principled's Alpha lets through; glass_reflection_color
+    to transmission_color (a Glass BSDF's one colour).
     """
     ior = np.broadcast_to(np.asarray(ior, np.float32), (3,)).copy()
     if transparent_color is None:
@@ -248,12 +257,14 @@ def material_row(name="Material", diffuse_color=(0.8, 0.8, 0.8), specular_color=
                 coat_weight=coat_weight, coat_ior=coat_ior,
                 transmission_weight=transmission_weight, transmission_color=transmission_color, ior=ior,
                 emission=emission, alpha=alpha, transparent_color=transparent_color,
-                glass_reflection=glass_reflection, absorption=absorption, bump_correction=bump_correction)
+                glass_reflection=glass_reflection, absorption=absorption, bump_correction=bump_correction,
+                glass_reflection_color=transmission_color if glass_reflection_color is None else glass_reflection_color)
 
 
 # Materials fields with one value per colour channel, (M, 3); the others are (M,).
 MATERIAL_COLOR_FIELDS = frozenset({"diffuse_color", "specular_color", "metal_color", "mirror_color",
-                                   "transmission_color", "ior", "emission", "transparent_color", "absorption"})
+                                   "transmission_color", "ior", "emission", "transparent_color", "absorption",
+                                   "glass_reflection_color"})
 
 
 def _empty_material_field(name):

@@ -584,6 +584,10 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
     dispersive = eta[1] != eta[0] or eta[2] != eta[0]
     reflection_share = np.float64(row[columns.GLASS_REFLECTION])
     weight = vector.scale(vector.mul(throughput, lobes.glass_tint), alpha * lobes.glass_energy * share)
+    # the reflection's tint is its own (a Principled's Specular Tint); the transmission's, glass_tint
+    reflect_weight = vector.scale(vector.mul(throughput, vector.scale(color(row, columns.GLASS_REFLECTION_COLOR),
+                                                                      np.float64(row[columns.TRANSMISSION]))),
+                                  alpha * lobes.glass_energy * share)
     lifted = vector.madd(position, geometric, offset)
     below = vector.madd(position, geometric, -offset)
     minimum = params.min_contribution
@@ -603,7 +607,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
         reflected = optics.reflect(wo, normal)
         cos_i = vector.dot(reflected, shading)
         if cos_i > 0.0 and vector.dot(reflected, geometric) > 0.0:
-            ray_weight = vector.scale(vector.mul(weight, fresnel),
+            ray_weight = vector.scale(vector.mul(reflect_weight, fresnel),
                                       optics.ggx_masking_shadowing(cos_i, cos_o, a2) * scale)
             ray_weight = _started(ray_weight, medium, reflected, geometric, offset)
             if vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum:

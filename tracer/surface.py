@@ -11,7 +11,7 @@ CHANNELS = (
     ("diffuse_color", 3), ("specular_color", 3), ("roughness", 1), ("metal_color", 3), ("metal_weight", 1),
     ("mirror_color", 3), ("coat_weight", 1), ("coat_ior", 1), ("transmission_weight", 1),
     ("transmission_color", 3), ("ior", 3), ("emission", 3), ("alpha", 1), ("transparent_color", 3),
-    ("glass_reflection", 1),
+    ("glass_reflection", 1), ("glass_reflection_color", 3),
     # a shading normal from a Normal Map / Bump node (world space, unit; all zero = the smooth normal)
     ("normal", 3),
     # Volume Absorption inside the material: Beer-Lambert coefficient per metre, per channel
@@ -30,7 +30,8 @@ del _start, _name, _width
 
 # Named column offsets, for kernels (numba reads module-level ints as constants).
 DIFFUSE, SPECULAR, ROUGHNESS, METAL, METAL_WEIGHT, MIRROR, COAT_WEIGHT, COAT_IOR, TRANSMISSION, \
-    TRANSMISSION_COLOR, IOR, EMISSION, ALPHA, TRANSPARENT, GLASS_REFLECTION, NORMAL, ABSORPTION, BUMP_CORRECTION = \
+    TRANSMISSION_COLOR, IOR, EMISSION, ALPHA, TRANSPARENT, GLASS_REFLECTION, GLASS_REFLECTION_COLOR, NORMAL, \
+    ABSORPTION, BUMP_CORRECTION = \
     (COLUMN[name] for name, _ in CHANNELS)
 
 

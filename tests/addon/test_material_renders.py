@@ -11,6 +11,8 @@ import sys
 import numpy as np
 import pytest
 
+import blender_versions
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "out" / "test-artifacts"
 sys.path.insert(0, str(REPO / "scripts" / "compare"))
@@ -217,12 +219,12 @@ def gltf_renders(whitted, tmp_path_factory):
     return GltfRenders(tmp_path_factory.mktemp("gltf"))
 
 
-# measured FLIP against Cycles 1024 with margin (Blender 5.0; 4.2 within 0.0003 of it): the material as built
-# 0.0267 (Cycles 64: 0.0156), without its transmission 0.0148 (0.0148), without transmission and normal map
-# 0.0147 (0.0136). Before the bump shadowing term (each Blender's own) the opaque variant was 0.021, and 0.028
-# on Blender 4.2. The same scene with a plain constant Principled: 0.0128 (Cycles 64: 0.0115), so at this size
-# the floor's anti-aliasing alone keeps Whitted above Cycles 64
-LIMITS = {"full": 0.032, "opaque": 0.018, "opaque_unmapped": 0.018}
+# measured FLIP against Cycles 1024 with margin (Blender 5.0): the material as built 0.0141 (Cycles 64: 0.0156),
+# without its transmission 0.0141 (0.0148), without transmission and normal map 0.0140 (0.0136); a plain
+# constant Principled in the same scene 0.0128 (0.0115). Before the refraction took sqrt(Base Color) and the
+# reflection Specular Tint (as Cycles' Principled), the material as built was 0.026 (its glass too dark and its
+# reflections tinted); before the bump shadowing term the opaque variant was 0.021, and 0.028 on Blender 4.2
+LIMITS = {"full": 0.018, "opaque": 0.018, "opaque_unmapped": 0.018}
 
 
 @pytest.mark.parametrize("variant", sorted(LIMITS))
@@ -235,10 +237,14 @@ def test_gltf_imported_kind_of_material_is_close_to_cycles(gltf_renders, variant
                     f"{images['flip_low']:.4f}, brightness {images['brightness']:.3f}; images: {path}")
 
 
-@pytest.mark.xfail(strict=True, reason="measured FLIP Whitted 0.0267 vs Cycles 64 0.0156 (Blender 4.2: 0.0268 vs "
-                   "0.0134): glass seen into the closed objects shows their rough insides, which Whitted samples with "
-                   "one glossy ray below the first hit (grain); and at 96 x 64 the floor's anti-aliasing alone keeps a "
-                   "plain material above Cycles 64 (0.0128 vs 0.0115)")
+# At this small size the floor's anti-aliasing alone keeps even a plain Principled above Cycles 64 with the
+# Cycles of Blender 4.2 and 5.3 (Cycles 64 0.0133-0.0134 there, 0.0156 with 5.0): strict xfail on those two,
+# with the numbers, so that it fails once it holds. make compare's gltf_imported_glass is the scene made for
+# the target, at 480 x 270.
+@pytest.mark.xfail(blender_versions.VERSION[:2] in ((4, 2), (5, 3)), strict=True,
+                   reason="measured FLIP Whitted 0.0140 vs Cycles 64 0.0133 (4.2) / 0.0134 (5.3); without the "
+                          "transmission 0.0142 vs 0.0129: the floor's anti-aliasing at 96 x 64")
 def test_gltf_imported_kind_of_material_is_closer_to_cycles_than_cycles_64(gltf_renders):
     images = gltf_renders.get("full")
     assert images["flip_whitted"] <= images["flip_low"]
+

@@ -119,9 +119,15 @@ def test_principled_metallic_and_transmission_split_the_base(materials, tracer, 
                                                      "Transmission Weight": 0.5, "IOR": 1.33, "Roughness": 0.1})
     rows, _, _ = row_of(materials, tracer, material)
     base = np.array(base[:3])
+    # Cycles tints the refraction by sqrt(Base Color) (in and out of a closed object: the colour once) and
+    # the glass's reflection by Specular Tint (white by default), not by the base
     assert_row(rows, metal_weight=0.25, metal_color=base, transmission_weight=0.75 * 0.5,
-               transmission_color=base, ior=1.33, diffuse_color=0.75 * 0.5 * base, coat_weight=0.75 * 0.5,
-               coat_ior=1.33, roughness=0.1)
+               transmission_color=np.sqrt(base), glass_reflection_color=1.0, ior=1.33,
+               diffuse_color=0.75 * 0.5 * base, coat_weight=0.75 * 0.5, coat_ior=1.33, roughness=0.1)
+    single(material, "ShaderNodeBsdfPrincipled", **{"Base Color": (1.5, 0.25, -0.5, 1), "Transmission Weight": 1.0,
+                                                     "Specular Tint": (1.0, 0.8, 0.6, 1)})
+    rows, _, _ = row_of(materials, tracer, material)
+    assert_row(rows, transmission_color=(1.0, 0.5, 0.0), glass_reflection_color=(1.0, 0.8, 0.6))
 
 
 def test_principled_fully_metallic(materials, tracer, fresh_file):
@@ -146,7 +152,7 @@ def test_glass(materials, tracer, fresh_file):
     single(material, "ShaderNodeBsdfGlass", Color=(0.9, 1.0, 0.8, 1), IOR=1.52, Roughness=0.0)
     rows, _, _ = row_of(materials, tracer, material)
     assert_row(rows, transmission_weight=1.0, transmission_color=(0.9, 1.0, 0.8), ior=1.52, roughness=0.0,
-               diffuse_color=0.0, coat_weight=0.0, metal_weight=0.0)
+               diffuse_color=0.0, coat_weight=0.0, metal_weight=0.0, glass_reflection_color=(0.9, 1.0, 0.8))
 
 
 def test_glass_with_an_abbe_number_disperses(materials, tracer, fresh_file):
@@ -358,11 +364,12 @@ def test_textured_base_colour_feeds_metal_transmission_and_diffuse(materials, tr
     compiled = compiled_of(materials, material)
     assert set(compiled.channels) == {"diffuse_color", "metal_color", "transmission_color"}
     # a lobe's colour per unit of its weight is the texture itself
-    for name in ("metal_color", "transmission_color"):
-        assert compiled.channels[name].op == tracer.scene.OP_IMAGE
+    assert compiled.channels["metal_color"].op == tracer.scene.OP_IMAGE
+    # the refraction's tint is the square root of the texture, per hit
+    transmission = compiled.channels["transmission_color"]
+    assert transmission.op == tracer.scene.OP_MATH and transmission.args[0].op == tracer.scene.OP_IMAGE
     mean = np.array([1 + 3 * 0.21586, 3 * 0.21586, 3 * 0.21586]) / 4
-    assert_row(rows, metal_color=mean, metal_weight=0.5, transmission_color=mean, diffuse_color=0.25 * mean,
-               transmission_weight=0.25)
+    assert_row(rows, metal_color=mean, metal_weight=0.5, diffuse_color=0.25 * mean, transmission_weight=0.25)
 
 
 def test_checker_texture_with_generated_coordinates(materials, tracer, fresh_file):

@@ -121,6 +121,25 @@ def test_oblique_split_is_the_exact_fresnel_or_schlicks(fresnel):
     assert sin_t == pytest.approx(math.sin(angle) / 1.5, abs=1e-6)
 
 
+def test_the_glass_reflection_takes_its_own_tint_and_the_refraction_the_transmission_colour():
+    # Cycles' Principled tints a glass's reflection by Specular Tint and its refraction by sqrt(Base Color):
+    # the reflection weight is F x reflection colour, the refraction's (1 - F) x transmission colour, per channel
+    angle = math.radians(60)
+    direction = (math.sin(angle), 0.0, -math.cos(angle))
+    tinted = glass(1.5, transmission_color=(0.2, 0.6, 1.0), glass_reflection_color=(1.0, 0.5, 0.25))
+    scene = Scene(merge(box((0, 0, 0), (5, 5, 1))), Materials.make([tinted]),
+                  ray_camera(np.array([0, 0, 1.0]) - 3 * np.array(direction), direction), world=World(color=(1, 1, 1)))
+    tree = raytree.trace_pixel(scene, 0, 0, settings=Settings(samples=1))
+    f = exact_fresnel(0.5, 1.5)
+    np.testing.assert_allclose(only_child(tree, tree.root, "reflection")["weight"], f * np.array([1.0, 0.5, 0.25]),
+                               atol=1e-6)
+    np.testing.assert_allclose(only_child(tree, tree.root, "refraction")["weight"],
+                               (1 - f) * np.array([0.2, 0.6, 1.0]), atol=1e-6)
+    # without a reflection colour of its own a glass reflects in its one colour, as Cycles' Glass BSDF
+    plain = Materials.make([glass(1.5, transmission_color=(0.2, 0.6, 1.0))])
+    np.testing.assert_allclose(plain.glass_reflection_color[0], (0.2, 0.6, 1.0))
+
+
 def test_inside_glass_beyond_the_critical_angle_everything_reflects():
     # A ray enters the top of a glass cube at 60 degrees (refracted to 35.26) and meets the cube's side at
     # 54.74 degrees from its normal, beyond the critical angle asin(1 / 1.5) = 41.81: total internal reflection.
