@@ -201,20 +201,94 @@ def ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
 
 
 @device
-def drawn_pdf(cos_n_h, cos_o_h, a2):
-    """Solid-angle pdf of a glossy ray's direction drawn by D(h) cos(n, h) (sample_ggx_normal) and
-    reflected: D cos(n, h) / (4 |wo.h|)."""
-    return optics.ggx_distribution(cos_n_h, a2) * cos_n_h / (4.0 * cos_o_h)
+def drawn_pdf(cos_n_h, cos_o, a2):
+    """Solid-angle pdf of a glossy ray's direction drawn from the normals visible from wo
+    (sample_visible_normal) and reflected: D(h) G1(wo) / (4 cos_o), as Cycles draws its glossy bounces."""
+    return optics.ggx_distribution(cos_n_h, a2) / ((1.0 + optics.ggx_lambda(cos_o, a2)) * 4.0 * cos_o)
 
 
 @device
-def sample_ggx_normal(normal, alpha, u, v):
-    """A microfacet normal drawn with density D(h) cos(theta_h) around a unit normal."""
-    tan2 = alpha * alpha * u / max(1.0 - u, 1e-7)
-    cos_theta = 1.0 / math.sqrt(1.0 + tan2)
-    sin_theta = math.sqrt(max(1.0 - cos_theta * cos_theta, 0.0))
+def _refraction_lobe(eta, wo, shading, wi, cos_o, cos_i, a2, share, schlick):
+    """f_t |cos_i| of one channel's GGX refraction from wo to wi (wi on the far side, cos_i = -wi.n > 0)."""
+    half = vector.neg(vector.madd(wo, wi, eta))
+    length = math.sqrt(vector.dot(half, half))
+    if length <= 0.0:
+        return 0.0
+    half = vector.scale(half, 1.0 / length)
+    if vector.dot(half, shading) < 0.0:
+        half = vector.neg(half)
+    cos_oh, cos_ih = vector.dot(wo, half), vector.dot(wi, half)
+    if cos_oh <= 0.0 or cos_ih >= 0.0:
+        return 0.0
+    cos_h = min(vector.dot(half, shading), 1.0)
+    passed = 1.0 - optics.fresnel(cos_oh, eta, schlick) * share
+    denominator = cos_oh + eta * cos_ih
+    return (passed * optics.ggx_masking_shadowing(cos_i, cos_o, a2) * optics.ggx_distribution(cos_h, a2) * cos_oh
+            * eta * eta * -cos_ih / (cos_o * denominator * denominator))
+
+
+@device
+def rough_refraction(row, lobes, wo, shading, wi, cos_o, schlick):
+    """f_t |cos_i| per colour channel of a rough glass's refraction lobe from wo to wi, wi on the far side of
+    the shading normal: (1 - F) G2 D(h) (wo.h) eta^2 |wi.h| / (cos_o (wo.h + eta wi.h)^2) at the refraction
+    half vector h = -(wo + eta wi) (normalised), each channel at its own eta, times the lobe's energy scale
+    1 / E. It is what the refraction rays of the shading's _rough_glass_rays (visible normals, weight
+    (1 - F) G2 / G1(wo)) estimate, written out for lamps those rays cannot find (no size). The tint is the
+    caller's (lobes.glass_tint)."""
+    cos_i = -vector.dot(wi, shading)
+    if cos_i <= 0.0:
+        return (0.0, 0.0, 0.0)
+    cos_o = max(cos_o, 1e-6)
+    a2 = lobes.alpha * lobes.alpha
+    share = np.float64(row[columns.GLASS_REFLECTION])
+    eta = lobes.eta
+    red = _refraction_lobe(eta[0], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
+    green, blue = red, red
+    if eta[1] != eta[0]:
+        green = _refraction_lobe(eta[1], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
+    if eta[2] != eta[0]:
+        blue = _refraction_lobe(eta[2], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
+    return vector.scale((red, green, blue), lobes.glass_energy)
+
+
+@device
+def sample_visible_normal(normal, wo, alpha, u, v):
+    """A microfacet normal of the GGX lobe of roughness alpha about a unit normal, drawn from the normals
+    visible from wo (Heitz 2018, "Sampling the GGX Distribution of Visible Normals"): density
+    G1(wo) D(h) max(wo.h, 0) / cos_o. Sampled so, a lobe's f cos_i / pdf is F G2 / G1(wo), at most F: no
+    rare heavy samples at grazing views, where drawing D(h) cos(h) gave weights up to 1 / cos_o."""
+    tangent, bitangent = vector.frame(normal)
+    # wo in the normal's frame, stretched to the hemisphere configuration (alpha 1)
+    x, y = alpha * vector.dot(wo, tangent), alpha * vector.dot(wo, bitangent)
+    z = max(vector.dot(wo, normal), 1e-6)
+    length = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / length, y / length, z / length
+    across = x * x + y * y
+    if across > 0.0:
+        inverse = 1.0 / math.sqrt(across)
+        t1 = (-y * inverse, x * inverse, 0.0)
+    else:
+        t1 = (1.0, 0.0, 0.0)
+    t2 = (y * t1[2] - z * t1[1], z * t1[0] - x * t1[2], x * t1[1] - y * t1[0])
+    # a point on the disk, its second coordinate warped to the visible half of the projected hemisphere
+    radius = math.sqrt(u)
     cos_phi, sin_phi = vector.turn(v)
-    return vector.to_world(normal, sin_theta * cos_phi, sin_theta * sin_phi, cos_theta)
+    p1, p2 = radius * cos_phi, radius * sin_phi
+    s = 0.5 * (1.0 + z)
+    p2 = (1.0 - s) * math.sqrt(max(1.0 - p1 * p1, 0.0)) + s * p2
+    p3 = math.sqrt(max(1.0 - p1 * p1 - p2 * p2, 0.0))
+    hx = p1 * t1[0] + p2 * t2[0] + p3 * x
+    hy = p1 * t1[1] + p2 * t2[1] + p3 * y
+    hz = p1 * t1[2] + p2 * t2[2] + p3 * z
+    # unstretched back to the lobe's roughness
+    hx, hy, hz = alpha * hx, alpha * hy, max(hz, 0.0)
+    length = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if length <= 0.0:
+        return normal
+    hx, hy, hz = hx / length, hy / length, hz / length
+    return (tangent[0] * hx + bitangent[0] * hy + normal[0] * hz,
+            tangent[1] * hx + bitangent[1] * hy + normal[1] * hz,
+            tangent[2] * hx + bitangent[2] * hy + normal[2] * hz)
 
 
 @device
@@ -252,8 +326,7 @@ def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2
     p_g pdf_g + p_d pdf_d; the diffuse-picked paths then stop at the bounce limit. In expectation the glossy
     ray's light from surfaces comes in weighted by w_g = p_g pdf_g / (p_g pdf_g + p_d pdf_d), and the diffuse
     BSDF adds f_d cos w_g along it (the floor next to an object takes its colour), with Cycles' pdfs (pdf_g
-    of its visible-normal sampling). Whitted's glossy rays are drawn by D(h) cos(h) instead, so that part is
-    divided by that pdf (drawn). The world and emitters the ray reaches directly are Cycles' direct light,
+    of its visible-normal sampling, as Whitted's glossy rays are drawn: drawn, their pdf, divides that part). The world and emitters the ray reaches directly are Cycles' direct light,
     uncut (the ray's escape weight).
 
     diffuse, reflectance: the hit's albedos (x alpha); throughput: the hit's; the ray's cos_i, cos_h,

@@ -266,7 +266,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             _add(film, sample, seen)
 
         # -- lamps: Lambert and the GGX highlight, behind shadow rays (N x N for lights with a size) --------
-        if rough or diffusing:
+        if rough or diffusing or rough_glass:
             for light in range(len(lights.kind)):
                 soft = lights.soft[light] and per_light * params.strata > 1
                 repeat = per_light if soft else 1
@@ -281,6 +281,23 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it
                     cos_s = vector.dot(smooth, to_light)
+                    if cos_s <= 0.0 and rough_glass and not lights.soft[light] and vector.max3(irradiance) > 0.0 \
+                            and vector.dot(geometric, to_light) < 0.0:
+                        # a lamp on the far side of rough glass, through its refraction lobe: the refracted
+                        # rays find lamps with a size themselves, never one without
+                        through = bsdf.rough_refraction(row, lobes, wo, shading, to_light, cos_o, schlick)
+                        light_in = vector.mul(vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
+                                                         through), irradiance)
+                        if vector.max3(light_in) <= 0.0:
+                            continue
+                        if not params.shadows:
+                            _add(film, sample, light_in)
+                            continue
+                        reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
+                        queues.push_shadow(shadows, n_shadows, vector.madd(position, geometric, -offset), to_light,
+                                           reach, light_in, sample)
+                        n_shadows += 1
+                        continue
                     if cos_s <= 0.0 or vector.max3(irradiance) <= 0.0:
                         continue
                     response = vector.scale(diffuse, 1.0 / math.pi)
@@ -294,7 +311,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                             # the glossy rays see this light too: the balance heuristic against them
                             half = vector.normalize(vector.add(wo, to_light))
                             cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
-                            glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(abs(vector.dot(wo, half)), 1e-6),
+                            glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6),
                                                                        lobes.alpha * lobes.alpha)
                             shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
                             highlight = vector.scale(highlight, _shadow_share(params, shadow_pdf, glossy_pdf))
@@ -356,8 +373,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     # the rough lobes' share, weighed against the glossy rays that could have found the point
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
-                    cos_oh = max(abs(vector.dot(wo, half)), 1e-6)
-                    glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, cos_oh, lobes.alpha * lobes.alpha)
+                    glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6), lobes.alpha * lobes.alpha)
                     share = _shadow_share(params, per_light * point_pdf, glossy_pdf)
                     response = vector.madd(response, bsdf.highlight(row, lobes, toward, wo, shading, cos_o, cos_s,
                                                                     front, schlick), share)
@@ -526,17 +542,18 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     rough_metal = metal_weight > 0.0 and params.rough_lobes
     a2 = lobes.alpha * lobes.alpha
     cos_o = max(cos_o, 1e-6)
+    # 1 / G1(wo): drawing visible normals makes f cos / pdf = F G2 / G1(wo)
+    unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
     for k in range(count):
         u, v = _point(table, at, sampling.GLOSSY, key, k)
-        normal = bsdf.sample_ggx_normal(shading, lobes.alpha, u, v)
+        normal = bsdf.sample_visible_normal(shading, wo, lobes.alpha, u, v)
         direction = optics.reflect(wo, normal)
         cos_i = vector.dot(direction, shading)
         if not (cos_i > 0.0 and vector.dot(direction, geometric) > 0.0):
             continue
         cos_oh = abs(vector.dot(wo, normal))
         cos_h = max(vector.dot(normal, shading), 1e-6)
-        # sampling D(h) cos(h) makes f cos / pdf = F G2 (wo.h) / (cos_o cos_h)
-        weight = optics.ggx_masking_shadowing(max(cos_i, 1e-6), cos_o, a2) * cos_oh / (cos_o * cos_h) * share
+        weight = optics.ggx_masking_shadowing(max(cos_i, 1e-6), cos_o, a2) * unmasked * share
         fresnel = optics.fresnel(cos_oh, np.float64(row[columns.COAT_IOR]), schlick)
         lobe = vector.madd(vector.sub(reflect_throughput, coat_part), coat_color, fresnel)
         if rough_metal:
@@ -544,7 +561,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
                 cos_oh, color(row, columns.METAL))), metal_part))
         ray_throughput = vector.scale(lobe, weight)
         escape = ray_throughput
-        drawn = bsdf.drawn_pdf(cos_h, max(cos_oh, 1e-6), a2)
+        drawn = bsdf.drawn_pdf(cos_h, cos_o, a2)
         if params.closure_cut:
             applies, factor, bleed = bsdf.closure_cut(lobes.diffuse, lobes.reflectance, throughput, max(cos_i, 1e-6),
                                                       cos_h, cos_o, drawn, a2, share)
@@ -567,13 +584,13 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
 @device
 def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, position, offset, throughput, alpha,
                       sample, depth, first, key, group, stratum, medium, inside, spawned, n_spawned, schlick):
-    """Rough glass: Glossy Samples microfacet normals at hits with the first budget, one at the others (drawn with density
-    D(h) cos(h), stratified jointly over the pixel's camera samples like the glossy rays), each sending a
-    reflection ray and a refraction ray (one per colour channel where the IOR differs per channel) split
-    by the dielectric Fresnel at that microfacet. Drawing h by D(h) cos(h) makes f |cos_i| / pdf =
-    F G2 |wo.h| / (cos_o cos_h) for the reflection and (1 - F) G2 |wo.h| / (cos_o cos_h) for the refraction
-    (no radiance scaling by eta^2, as Cycles); both are scaled by 1 / E, the lobe's albedo (Cycles'
-    multiscatter glass). Returns the queue's new fill count."""
+    """Rough glass: Glossy Samples microfacet normals at hits with the first budget, one at the others (drawn
+    from the normals visible from wo, stratified jointly over the pixel's camera samples like the glossy
+    rays), each sending a reflection ray and a refraction ray (one per colour channel where the IOR differs
+    per channel) split by the dielectric Fresnel at that microfacet. Drawing visible normals makes
+    f |cos_i| / pdf = F G2 / G1(wo) for the reflection and (1 - F) G2 / G1(wo) for the refraction (no
+    radiance scaling by eta^2, as Cycles); both are scaled by 1 / E, the lobe's albedo (Cycles' multiscatter
+    glass). Returns the queue's new fill count."""
     count = params.glossy_samples if first else 1
     table = strata.glossy if first else strata.glossy_deep
     at = _strata_rows(table, group, stratum, sampling.REFRACT, params.strata)
@@ -591,14 +608,14 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
     lifted = vector.madd(position, geometric, offset)
     below = vector.madd(position, geometric, -offset)
     minimum = params.min_contribution
+    scale = 1.0 + optics.ggx_lambda(cos_o, a2)          # 1 / G1(wo)
     for k in range(count):
         u, v = _point(table, at, sampling.REFRACT, key, k)
-        normal = bsdf.sample_ggx_normal(shading, lobes.alpha, u, v)
+        normal = bsdf.sample_visible_normal(shading, wo, lobes.alpha, u, v)
         cos_oh = vector.dot(wo, normal)
         if cos_oh <= 0.0:
             continue
         cos_h = max(vector.dot(normal, shading), 1e-6)
-        scale = cos_oh / (cos_o * cos_h)
         red = optics.fresnel(cos_oh, eta[0], schlick)
         fresnel = (red, red, red)
         if dispersive:
@@ -611,7 +628,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
                                       optics.ggx_masking_shadowing(cos_i, cos_o, a2) * scale)
             ray_weight = _started(ray_weight, medium, reflected, geometric, offset)
             if vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum:
-                drawn = bsdf.drawn_pdf(cos_h, cos_oh, a2)
+                drawn = bsdf.drawn_pdf(cos_h, cos_o, a2)
                 queues.push_ray(spawned, n_spawned, lifted, reflected, ray_weight, ray_weight,
                                 drawn / share, sample, depth + 1, False, 0.0,
                                 sampling.child_key(key, sampling.BRANCH_GLOSSY, k),

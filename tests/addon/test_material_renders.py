@@ -115,6 +115,37 @@ def test_normal_mapped_highlight_matches_cycles(whitted, tmp_path):
                     f"map {flip_flat:.4f}, brightness {brightness:.3f}; {path}")
 
 
+def test_a_point_lamp_glows_through_frosted_glass_as_in_cycles(whitted, tmp_path):
+    # A slab of rough glass (roughness 0.35) with a point lamp (radius 0) behind it: the light reaches the
+    # camera only through the refraction lobes of both faces, towards a lamp no refracted ray can find.
+    # Measured (Blender 5.0): FLIP against Cycles 4096 0.0420 (Cycles 64: 0.0462), brightness 1.012. Before
+    # the tracer evaluated the rough refraction lobe towards lamps without a size, the slab was dark where
+    # Cycles glows: brightness 0.18, FLIP 0.153.
+    import bpy
+    import metrics
+    import scenes
+
+    scene = scenes._new_scene(64, 48)
+    scenes.floor(scenes.diffuse("Grey", (0.5, 0.5, 0.5)), size=10.0)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0.8))
+    slab = scenes._active("Frosted Slab", scenes.glass("Frosted", roughness=0.35))
+    slab.scale = (1.6, 0.12, 1.2)
+    scenes.light(scene, "POINT", (0.3, 1.2, 1.1), 40.0)
+    scenes.world_color(scene, (0.03, 0.03, 0.04))
+    scenes.camera(scene, (0.4, -4.0, 1.2), (0, 0, 0.8), lens=45.0)
+    images = render_three(bpy, scene, tmp_path, "frosted-lamp", reference_samples=4096)
+    flip_whitted = metrics.flip(images["reference"], images["whitted"])[0]
+    flip_low = metrics.flip(images["reference"], images["cycles64"])[0]
+    brightness = metrics.mean_ratio(images["reference"], images["whitted"])
+    print(f"frosted glass and a point lamp: FLIP Whitted {flip_whitted:.4f}, Cycles 64 {flip_low:.4f}; "
+          f"brightness Whitted / Cycles {brightness:.3f}")
+    if flip_whitted > 0.05 or abs(brightness - 1) > 0.04:
+        path = write_strip("frosted-lamp", [images["whitted"], images["reference"], images["cycles64"]],
+                           ["Whitted", "Cycles 4096", "Cycles 64"])
+        pytest.fail(f"FLIP Whitted {flip_whitted:.4f} (allowed 0.05; Cycles 64 {flip_low:.4f}), brightness "
+                    f"{brightness:.3f}; {path}")
+
+
 def gltf_material(bpy, folder):
     """A material as Blender's glTF importer builds one from a metallic-roughness glTF material with base colour,
     metallic-roughness, transmission and normal textures and factors."""

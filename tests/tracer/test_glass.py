@@ -1,5 +1,7 @@
 """Glass beyond the sharp, clear kind: absorption inside (Beer-Lambert) and rough glass (GGX reflection and
 refraction at each microfacet, with Cycles' energy compensation)."""
+import math
+
 import numpy as np
 import pytest
 
@@ -61,3 +63,85 @@ def test_rough_glass_in_a_white_furnace_keeps_its_energy(roughness, save_images)
     materials.roughness[:] = 0.0
     sharp = render(scene, Settings(samples=2, max_depth=24, min_contribution=0, adaptive_threshold=0)).combined
     assert sharp[6:18, 6:18, :3].mean() == pytest.approx(1.0, abs=0.005)
+
+
+def _rough_lobes(alpha, eta):
+    from tracer import bsdf
+    from tracer.surface import GLASS_REFLECTION, SURFACE_WIDTH
+    row = np.zeros(SURFACE_WIDTH, np.float32)
+    row[GLASS_REFLECTION] = 1.0
+    zero, one = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)
+    return row, bsdf.Closure(zero, zero, True, alpha, 0.0, one, one, zero, zero, (eta, eta, eta), one, zero, 1.0)
+
+
+@pytest.mark.parametrize("alpha, cos_o", [(0.1, 0.9), (0.36, 0.5), (0.36, 0.12), (0.64, 0.3)])
+def test_the_lamps_refraction_lobe_integrates_to_what_the_refracted_rays_carry(alpha, cos_o):
+    # Rough glass refracts light from lamps without a size through bsdf.rough_refraction, and everything else
+    # through rays drawn from the visible normals with weight (1 - F) G2 / G1 (shading._rough_glass_rays).
+    # The two must be the same lobe: integrated over the far hemisphere (a 300 x 600 grid in theta, phi) the
+    # first equals the second's mean over 14 400 stratified draws, to 1 % (also at grazing views, where the
+    # draws were once D(h) cos(h) and their weights up to 1 / cos_o).
+    from tracer import bsdf, optics
+    eta = 1.5
+    row, lobes = _rough_lobes(alpha, eta)
+    normal = (0.0, 0.0, 1.0)
+    wo = (math.sqrt(1 - cos_o * cos_o), 0.0, cos_o)
+    theta = (np.arange(300) + 0.5) / 300 * (math.pi / 2)
+    phi = (np.arange(600) + 0.5) / 600 * (2 * math.pi)
+    integral = 0.0
+    for t in theta:
+        ring = 0.0
+        for p in phi:
+            wi = (math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), -math.cos(t))
+            ring += bsdf.rough_refraction(row, lobes, wo, normal, wi, cos_o, False)[0]
+        integral += ring * math.sin(t) * (math.pi / 2 / 300) * (2 * math.pi / 600)
+    a2 = alpha * alpha
+    unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
+    carried = 0.0
+    side = 120
+    for i in range(side):
+        for j in range(side):
+            h = bsdf.sample_visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
+            cos_oh = sum(a * b for a, b in zip(wo, h))
+            if cos_oh <= 0:
+                continue
+            total_internal, wt, _ = optics.refract(wo, h, eta)
+            if total_internal or wt[2] >= 0:
+                continue
+            passed = 1.0 - optics.fresnel(cos_oh, eta, False)
+            carried += passed * optics.ggx_masking_shadowing(-wt[2], cos_o, a2) * unmasked
+    carried /= side * side
+    assert integral == pytest.approx(carried, rel=0.01)
+    assert 0.3 < carried < 1.0
+
+
+@pytest.mark.parametrize("alpha, cos_o", [(0.1, 0.9), (0.36, 0.12), (0.64, 0.3)])
+def test_glossy_rays_from_visible_normals_carry_the_lobes_albedo(alpha, cos_o):
+    # The glossy rays' weight G2 / G1(wo) (F = 1) averaged over stratified visible-normal draws is the GGX
+    # lobe's directional albedo, the integral of D G2 / (4 cos_o) over the directions above the surface, and
+    # their pdf (bsdf.drawn_pdf, for the lights they find) integrates to the share of draws above it
+    from tracer import bsdf, optics
+    a2 = alpha * alpha
+    normal, wo = (0.0, 0.0, 1.0), (math.sqrt(1 - cos_o * cos_o), 0.0, cos_o)
+    albedo, mass = 0.0, 0.0
+    steps_t, steps_p = 300, 600
+    for t in (np.arange(steps_t) + 0.5) / steps_t * (math.pi / 2):
+        for p in (np.arange(steps_p) + 0.5) / steps_p * (2 * math.pi):
+            wi = (math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t))
+            half = np.add(wi, wo)
+            half = tuple(half / np.linalg.norm(half))
+            area = math.sin(t) * (math.pi / 2 / steps_t) * (2 * math.pi / steps_p)
+            albedo += optics.ggx_distribution(half[2], a2) * optics.ggx_masking_shadowing(wi[2], cos_o, a2) \
+                / (4 * cos_o) * area
+            mass += bsdf.drawn_pdf(half[2], cos_o, a2) * area
+    carried, above, side = 0.0, 0, 120
+    for i in range(side):
+        for j in range(side):
+            h = bsdf.sample_visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
+            wi = optics.reflect(wo, h)
+            if wi[2] <= 0:
+                continue
+            above += 1
+            carried += optics.ggx_masking_shadowing(wi[2], cos_o, a2) * (1.0 + optics.ggx_lambda(cos_o, a2))
+    assert carried / side ** 2 == pytest.approx(albedo, rel=0.01)
+    assert mass == pytest.approx(above / side ** 2, rel=0.01)
