@@ -208,23 +208,35 @@ def drawn_pdf(cos_n_h, cos_o, a2):
 
 
 @device
+def refracted_pdf(cos_h, cos_oh, cos_ih, cos_o, eta, a2):
+    """Solid-angle pdf of a refracted direction drawn from the normals visible from wo and refracted at
+    relative IOR eta: G1(wo) D(h) (wo.h) / cos_o x the half vector's Jacobian eta^2 |wi.h| / (wo.h + eta
+    wi.h)^2 (wi.h < 0)."""
+    denominator = cos_oh + eta * cos_ih
+    return (optics.ggx_distribution(cos_h, a2) * cos_oh / ((1.0 + optics.ggx_lambda(cos_o, a2)) * cos_o)
+            * eta * eta * -cos_ih / max(denominator * denominator, 1e-30))
+
+
+@device
 def _refraction_lobe(eta, wo, shading, wi, cos_o, cos_i, a2, share, schlick):
-    """f_t |cos_i| of one channel's GGX refraction from wo to wi (wi on the far side, cos_i = -wi.n > 0)."""
+    """(f_t |cos_i|, pdf) of one channel's GGX refraction from wo to wi (wi on the far side, cos_i = -wi.n > 0):
+    the lobe and the density the refracted rays draw wi with (refracted_pdf)."""
     half = vector.neg(vector.madd(wo, wi, eta))
     length = math.sqrt(vector.dot(half, half))
     if length <= 0.0:
-        return 0.0
+        return 0.0, 0.0
     half = vector.scale(half, 1.0 / length)
     if vector.dot(half, shading) < 0.0:
         half = vector.neg(half)
     cos_oh, cos_ih = vector.dot(wo, half), vector.dot(wi, half)
     if cos_oh <= 0.0 or cos_ih >= 0.0:
-        return 0.0
+        return 0.0, 0.0
     cos_h = min(vector.dot(half, shading), 1.0)
     passed = 1.0 - optics.fresnel(cos_oh, eta, schlick) * share
     denominator = cos_oh + eta * cos_ih
-    return (passed * optics.ggx_masking_shadowing(cos_i, cos_o, a2) * optics.ggx_distribution(cos_h, a2) * cos_oh
-            * eta * eta * -cos_ih / (cos_o * denominator * denominator))
+    value = (passed * optics.ggx_masking_shadowing(cos_i, cos_o, a2) * optics.ggx_distribution(cos_h, a2) * cos_oh
+             * eta * eta * -cos_ih / (cos_o * denominator * denominator))
+    return value, refracted_pdf(cos_h, cos_oh, cos_ih, cos_o, eta, a2)
 
 
 @device
@@ -233,22 +245,23 @@ def rough_refraction(row, lobes, wo, shading, wi, cos_o, schlick):
     the shading normal: (1 - F) G2 D(h) (wo.h) eta^2 |wi.h| / (cos_o (wo.h + eta wi.h)^2) at the refraction
     half vector h = -(wo + eta wi) (normalised), each channel at its own eta, times the lobe's energy scale
     1 / E. It is what the refraction rays of the shading's _rough_glass_rays (visible normals, weight
-    (1 - F) G2 / G1(wo)) estimate, written out for lamps those rays cannot find (no size). The tint is the
-    caller's (lobes.glass_tint)."""
+    (1 - F) G2 / G1(wo)) estimate, written out for the lamps' shadow rays. The tint is the caller's
+    (lobes.glass_tint). Returns (that 3-tuple, the density the refracted rays draw wi with: the first
+    channel's, for the balance heuristic)."""
     cos_i = -vector.dot(wi, shading)
     if cos_i <= 0.0:
-        return (0.0, 0.0, 0.0)
+        return (0.0, 0.0, 0.0), 0.0
     cos_o = max(cos_o, 1e-6)
     a2 = lobes.alpha * lobes.alpha
     share = np.float64(row[columns.GLASS_REFLECTION])
     eta = lobes.eta
-    red = _refraction_lobe(eta[0], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
+    red, pdf = _refraction_lobe(eta[0], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
     green, blue = red, red
     if eta[1] != eta[0]:
-        green = _refraction_lobe(eta[1], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
+        green = _refraction_lobe(eta[1], wo, shading, wi, cos_o, cos_i, a2, share, schlick)[0]
     if eta[2] != eta[0]:
-        blue = _refraction_lobe(eta[2], wo, shading, wi, cos_o, cos_i, a2, share, schlick)
-    return vector.scale((red, green, blue), lobes.glass_energy)
+        blue = _refraction_lobe(eta[2], wo, shading, wi, cos_o, cos_i, a2, share, schlick)[0]
+    return vector.scale((red, green, blue), lobes.glass_energy), pdf
 
 
 @device
@@ -326,7 +339,8 @@ def closure_cut(diffuse, reflectance, throughput, cos_i, cos_h, cos_o, drawn, a2
     p_g pdf_g + p_d pdf_d; the diffuse-picked paths then stop at the bounce limit. In expectation the glossy
     ray's light from surfaces comes in weighted by w_g = p_g pdf_g / (p_g pdf_g + p_d pdf_d), and the diffuse
     BSDF adds f_d cos w_g along it (the floor next to an object takes its colour), with Cycles' pdfs (pdf_g
-    of its visible-normal sampling, as Whitted's glossy rays are drawn: drawn, their pdf, divides that part). The world and emitters the ray reaches directly are Cycles' direct light,
+    of its visible-normal sampling, as Whitted's glossy rays are drawn: drawn, their pdf, divides that
+    part). The world and emitters the ray reaches directly are Cycles' direct light,
     uncut (the ray's escape weight).
 
     diffuse, reflectance: the hit's albedos (x alpha); throughput: the hit's; the ray's cos_i, cos_h,

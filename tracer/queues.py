@@ -18,8 +18,8 @@ RayQueue.__doc__ = """Rays to intersect: origin, direction (n, 3) float32 (unit)
 throughput (n, 3) float32 (from the ray to its camera sample); escape (n, 3) float32, the weight of the light
 the ray itself finds (the world where it escapes, the emission of what it hits): the throughput, except on
 glossy rays of diffuse-and-glossy surfaces, whose light from other surfaces Cycles cuts (bsdf.closure_cut);
-sampled (n,) float32: for glossy rays their count per hit x the pdf they were drawn with (for the multiple
-importance sampling of the emitters they find), else 0; sample (n,) int32 the camera sample (row of the
+sampled (n,) float32: for glossy rays and rough glass's refracted rays their count per hit x the pdf they were
+drawn with (for the multiple importance sampling of the lamps and, glossy, the emitters they find), else 0; sample (n,) int32 the camera sample (row of the
 film); depth (n,) int32 specular bounces so far; camera (n,) bool reached straight from the camera (alpha
 pass-through only); cover (n,) float32 the share of the sample's coverage carried; key (n,) uint32 the ray's
 random key, group (n,) uint32 the key shared by the pixel's samples on the same path, stratum (n,) int32

@@ -256,7 +256,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         if params.has_emission:
             seen = vector.scale(vector.mul(color(row, columns.EMISSION), escape), alpha)
             drawn = np.float64(rays.sampled[r])
-            if drawn > 0.0 and params.has_emitters and materials.area_pdf[m] > 0.0:
+            # (no emitter shadow ray goes through a refraction lobe: what a refracted ray finds is all its own)
+            if drawn > 0.0 and params.has_emitters and materials.area_pdf[m] > 0.0 \
+                    and rays.kind[r] != queues.RAY_TRANSMISSION:
                 # multiple importance sampling against the emitter shadow rays of the hit the glossy ray left
                 # (the balance heuristic: n_g pdf_g / (n_g pdf_g + n_l pdf_l), pdf_l = area pdf x t^2 / cos_l)
                 to_hit = vector.sub(position, vector.load(rays.origin, r))
@@ -281,13 +283,18 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it
                     cos_s = vector.dot(smooth, to_light)
-                    if cos_s <= 0.0 and rough_glass and not lights.soft[light] and vector.max3(irradiance) > 0.0 \
+                    if cos_s <= 0.0 and rough_glass and vector.max3(irradiance) > 0.0 \
                             and vector.dot(geometric, to_light) < 0.0:
-                        # a lamp on the far side of rough glass, through its refraction lobe: the refracted
-                        # rays find lamps with a size themselves, never one without
-                        through = bsdf.rough_refraction(row, lobes, wo, shading, to_light, cos_o, schlick)
-                        light_in = vector.mul(vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint), alpha),
-                                                         through), irradiance)
+                        # a lamp on the far side of rough glass, through its refraction lobe; the refracted
+                        # rays find lamps with a size too: the balance heuristic between them
+                        through, refracted_pdf = bsdf.rough_refraction(row, lobes, wo, shading, to_light, cos_o,
+                                                                       schlick)
+                        if soft and glossy_count and lights.visibility[light] & VISIBLE_TRANSMISSION:
+                            shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
+                            through = vector.scale(through, _shadow_share(params, shadow_pdf,
+                                                                          glossy_count * refracted_pdf))
+                        light_in = vector.mul(vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint),
+                                                                      alpha * share), through), irradiance)
                         if vector.max3(light_in) <= 0.0:
                             continue
                         if not params.shadows:
@@ -651,9 +658,12 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
                 continue
             branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
             index = np.int64(k * 3 + channel)
-            queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, 0.0, sample, depth + 1,
-                            False, 0.0, sampling.child_key(key, branch, index), sampling.child_key(group, branch, index),
-                            stratum, inside, queues.RAY_TRANSMISSION, False)
+            # count per hit x the density it was drawn with, for the lamps with a size it finds (their shadow
+            # rays through the refraction lobe drew them too)
+            drawn = bsdf.refracted_pdf(cos_h, cos_oh, vector.dot(refracted, normal), cos_o, eta[channel], a2)
+            queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, drawn / share, sample,
+                            depth + 1, False, 0.0, sampling.child_key(key, branch, index),
+                            sampling.child_key(group, branch, index), stratum, inside, queues.RAY_TRANSMISSION, False)
             n_spawned += 1
     return n_spawned
 

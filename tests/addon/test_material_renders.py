@@ -115,12 +115,15 @@ def test_normal_mapped_highlight_matches_cycles(whitted, tmp_path):
                     f"map {flip_flat:.4f}, brightness {brightness:.3f}; {path}")
 
 
-def test_a_point_lamp_glows_through_frosted_glass_as_in_cycles(whitted, tmp_path):
-    # A slab of rough glass (roughness 0.35) with a point lamp (radius 0) behind it: the light reaches the
-    # camera only through the refraction lobes of both faces, towards a lamp no refracted ray can find.
-    # Measured (Blender 5.0): FLIP against Cycles 4096 0.0420 (Cycles 64: 0.0462), brightness 1.012. Before
-    # the tracer evaluated the rough refraction lobe towards lamps without a size, the slab was dark where
-    # Cycles glows: brightness 0.18, FLIP 0.153.
+@pytest.mark.parametrize("radius", [0.0, 0.15])
+def test_a_point_lamp_glows_through_frosted_glass_as_in_cycles(whitted, tmp_path, radius):
+    # A slab of rough glass (roughness 0.35) with a point lamp behind it: the light reaches the camera only
+    # through the refraction lobes of both faces. Radius 0: towards a lamp no refracted ray can find;
+    # measured (Blender 5.0) FLIP against Cycles 4096 0.0420 (Cycles 64: 0.0462), brightness 1.012; before
+    # the tracer evaluated the rough refraction lobe towards lamps, the slab was dark where Cycles glows:
+    # brightness 0.18, FLIP 0.153. Radius 0.15: shadow rays through the lobe and the refracted rays that hit
+    # the lamp, weighed against each other; measured FLIP 0.0400 (Cycles 64: 0.0439), brightness 1.011; with
+    # the refracted rays alone (before the shadow rays) as bright, grainier: 0.0597.
     import bpy
     import metrics
     import scenes
@@ -130,7 +133,7 @@ def test_a_point_lamp_glows_through_frosted_glass_as_in_cycles(whitted, tmp_path
     bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0.8))
     slab = scenes._active("Frosted Slab", scenes.glass("Frosted", roughness=0.35))
     slab.scale = (1.6, 0.12, 1.2)
-    scenes.light(scene, "POINT", (0.3, 1.2, 1.1), 40.0)
+    scenes.light(scene, "POINT", (0.3, 1.2, 1.1), 40.0, shadow_soft_size=radius)
     scenes.world_color(scene, (0.03, 0.03, 0.04))
     scenes.camera(scene, (0.4, -4.0, 1.2), (0, 0, 0.8), lens=45.0)
     images = render_three(bpy, scene, tmp_path, "frosted-lamp", reference_samples=4096)
@@ -250,8 +253,8 @@ def gltf_renders(whitted, tmp_path_factory):
     return GltfRenders(tmp_path_factory.mktemp("gltf"))
 
 
-# measured FLIP against Cycles 1024 with margin (Blender 5.0): the material as built 0.0141 (Cycles 64: 0.0156),
-# without its transmission 0.0141 (0.0148), without transmission and normal map 0.0140 (0.0136); a plain
+# measured FLIP against Cycles 1024 with margin (Blender 5.0): the material as built 0.0138 (Cycles 64: 0.0156),
+# without its transmission 0.0134 (0.0148), without transmission and normal map 0.0135 (0.0136); a plain
 # constant Principled in the same scene 0.0128 (0.0115). Before the refraction took sqrt(Base Color) and the
 # reflection Specular Tint (as Cycles' Principled), the material as built was 0.026 (its glass too dark and its
 # reflections tinted); before the bump shadowing term the opaque variant was 0.021, and 0.028 on Blender 4.2
@@ -273,8 +276,8 @@ def test_gltf_imported_kind_of_material_is_close_to_cycles(gltf_renders, variant
 # with the numbers, so that it fails once it holds. make compare's gltf_imported_glass is the scene made for
 # the target, at 480 x 270.
 @pytest.mark.xfail(blender_versions.VERSION[:2] in ((4, 2), (5, 3)), strict=True,
-                   reason="measured FLIP Whitted 0.0140 vs Cycles 64 0.0133 (4.2) / 0.0134 (5.3); without the "
-                          "transmission 0.0142 vs 0.0129: the floor's anti-aliasing at 96 x 64")
+                   reason="measured FLIP Whitted 0.0140 vs Cycles 64 0.0134 (4.2), 0.0137 vs 0.0133 (5.3); without "
+                          "the transmission 0.0140 / 0.0137 vs 0.0129: the floor's anti-aliasing at 96 x 64")
 def test_gltf_imported_kind_of_material_is_closer_to_cycles_than_cycles_64(gltf_renders):
     images = gltf_renders.get("full")
     assert images["flip_whitted"] <= images["flip_low"]

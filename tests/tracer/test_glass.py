@@ -88,16 +88,19 @@ def test_the_lamps_refraction_lobe_integrates_to_what_the_refracted_rays_carry(a
     wo = (math.sqrt(1 - cos_o * cos_o), 0.0, cos_o)
     theta = (np.arange(300) + 0.5) / 300 * (math.pi / 2)
     phi = (np.arange(600) + 0.5) / 600 * (2 * math.pi)
-    integral = 0.0
+    integral, mass = 0.0, 0.0
     for t in theta:
-        ring = 0.0
+        ring, ring_mass = 0.0, 0.0
         for p in phi:
             wi = (math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), -math.cos(t))
-            ring += bsdf.rough_refraction(row, lobes, wo, normal, wi, cos_o, False)[0]
+            value, pdf = bsdf.rough_refraction(row, lobes, wo, normal, wi, cos_o, False)
+            ring += value[0]
+            ring_mass += pdf
         integral += ring * math.sin(t) * (math.pi / 2 / 300) * (2 * math.pi / 600)
+        mass += ring_mass * math.sin(t) * (math.pi / 2 / 300) * (2 * math.pi / 600)
     a2 = alpha * alpha
     unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
-    carried = 0.0
+    carried, refracted = 0.0, 0
     side = 120
     for i in range(side):
         for j in range(side):
@@ -108,11 +111,15 @@ def test_the_lamps_refraction_lobe_integrates_to_what_the_refracted_rays_carry(a
             total_internal, wt, _ = optics.refract(wo, h, eta)
             if total_internal or wt[2] >= 0:
                 continue
+            refracted += 1
             passed = 1.0 - optics.fresnel(cos_oh, eta, False)
             carried += passed * optics.ggx_masking_shadowing(-wt[2], cos_o, a2) * unmasked
     carried /= side * side
     assert integral == pytest.approx(carried, rel=0.01)
     assert 0.3 < carried < 1.0
+    # and the density the lamps' shadow rays weigh the refracted rays by integrates to the share of draws
+    # that refract
+    assert mass == pytest.approx(refracted / side ** 2, rel=0.01)
 
 
 @pytest.mark.parametrize("alpha, cos_o", [(0.1, 0.9), (0.36, 0.12), (0.64, 0.3)])
