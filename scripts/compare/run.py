@@ -77,7 +77,11 @@ def scene_code(name):
     import scenes
     source = (HERE / "scenes.py").read_text()
     shared = source[:source.index(SCENES_MARKER)]
-    return shared + inspect.getsource(scenes.ALL[name])
+    builder = inspect.getsource(scenes.ALL[name])
+    # a builder that writes its assets as glTF (gltf_assets.py) depends on that module's code too
+    if "gltf_assets." in builder:
+        builder += (HERE / "gltf_assets.py").read_text()
+    return shared + builder
 
 
 SCENES_MARKER = "# -- the scenes --"

@@ -492,11 +492,84 @@ def rotated_checker_chrome_shapes(width, height, assets):
     return scene
 
 
+def gltf_imported_glass(width, height, assets):
+    """Materials as Blender's glTF importer builds them (issue 21), from a .gltf written here: a clear glass ball
+    on a chrome base (metallic and transmission from textures), a block of absorbing glass with a rippled normal
+    map (KHR_materials_volume), a frosted amber ball (rough glass, roughness 0.2-0.45 from a texture) and a
+    textured crate (base colour, metallic-roughness and normal textures), on a checker floor in the procedural
+    HDRI under a sun."""
+    import gltf_assets
+    scene = _new_scene(width, height)
+    size = 128
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size          # glTF texture space: y = 0 is the image's top
+
+    def rgb(*channels):
+        return np.stack([np.broadcast_to(c, x.shape) for c in channels], axis=2)
+
+    def ripples(waves, tilt):
+        normal = np.stack([tilt * np.sin(2 * math.pi * waves * (x + 0.3 * y)),
+                           0.7 * tilt * np.cos(2 * math.pi * waves * 0.8 * y), np.ones_like(x)], axis=2)
+        return normal / np.linalg.norm(normal, axis=2, keepdims=True) * 0.5 + 0.5
+    base_band = y > 0.72                                      # the ball's lowest 28 %: chrome
+    tiles = (np.floor(x * 4) + np.floor(y * 4)) % 2
+    textures = [
+        ("ball_metal_rough.png", rgb(0.0, np.where(base_band, 0.12, 0.0), base_band.astype(float))),
+        ("ball_transmission.png", rgb((~base_band).astype(float), 0.0, 0.0)),
+        ("block_normal.png", ripples(3, 0.25)),
+        ("frosted_rough.png", rgb(0.0, 0.2 + 0.25 * (0.5 + 0.5 * np.sin(2 * math.pi * 2 * x)), 0.0)),
+        ("crate_base.png", rgb(0.55 + 0.35 * tiles, 0.35 + 0.3 * y, 0.2 + 0.5 * (1 - tiles))),
+        ("crate_metal_rough.png", rgb(0.0, 0.3 + 0.4 * x, (np.floor(y * 8) % 4 == 0).astype(float))),
+        ("crate_normal.png", ripples(5, 0.35)),
+    ]
+    texture = {name: {"index": index} for index, (name, _) in enumerate(textures)}
+
+    def pbr(base=(1, 1, 1, 1), metallic=0.0, roughness=1.0, **more):
+        return {"baseColorFactor": list(base), "metallicFactor": metallic, "roughnessFactor": roughness, **more}
+    materials = [
+        {"name": "Glass On Chrome", "pbrMetallicRoughness": pbr(
+            metallic=1.0, metallicRoughnessTexture=texture["ball_metal_rough.png"]),
+         "extensions": {"KHR_materials_transmission": {"transmissionFactor": 1.0,
+                                                       "transmissionTexture": texture["ball_transmission.png"]},
+                        "KHR_materials_ior": {"ior": 1.5}}},
+        {"name": "Absorbing Glass", "pbrMetallicRoughness": pbr(roughness=0.0),
+         "normalTexture": {**texture["block_normal.png"], "scale": 1.0},
+         "extensions": {"KHR_materials_transmission": {"transmissionFactor": 1.0},
+                        "KHR_materials_ior": {"ior": 1.45},
+                        "KHR_materials_volume": {"thicknessFactor": 1.0, "attenuationDistance": 0.7,
+                                                 "attenuationColor": [0.35, 0.65, 0.9]}}},
+        {"name": "Frosted Amber", "pbrMetallicRoughness": pbr(
+            base=(0.95, 0.7, 0.45, 1), metallicRoughnessTexture=texture["frosted_rough.png"]),
+         "extensions": {"KHR_materials_transmission": {"transmissionFactor": 1.0},
+                        "KHR_materials_ior": {"ior": 1.5}}},
+        {"name": "Crate", "pbrMetallicRoughness": pbr(
+            base=(0.95, 0.9, 0.85, 1), baseColorTexture=texture["crate_base.png"],
+            metallicRoughnessTexture=texture["crate_metal_rough.png"]),
+         "normalTexture": {**texture["crate_normal.png"], "scale": 0.8}},
+    ]
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=0.7, location=(-1.5, 0.3, 0.71))
+    ball = _active("Glass Ball On Chrome", smooth=True)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.9, 0.51), rotation=(0, 0, math.radians(30)))
+    block = _active("Absorbing Block")
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=0.45, location=(1.05, -0.6, 0.46))
+    frosted = _active("Frosted Ball", smooth=True)
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(2.05, 0.9, 0.31), rotation=(0, 0, math.radians(-20)))
+    crate = _active("Crate")
+    path = gltf_assets.write(assets / "gltf_glass" / "assets.gltf",
+                             [("Ball", ball, 0), ("Block", block, 1), ("Frosted", frosted, 2), ("Crate", crate, 3)],
+                             materials, textures)
+    gltf_assets.imported(path)
+    floor(checker("Floor Checker", scale=7.0, light=(0.75, 0.75, 0.72), dark=(0.12, 0.12, 0.14)), size=14.0)
+    world_image(scene, sky_hdri(assets / "sky.exr"), strength=0.8)
+    light(scene, "SUN", (4, -3, 6), 2.5, target=(0, 0, 0))
+    camera(scene, (0.2, -5.0, 2.0), (0.1, 0.4, 0.5), lens=38.0)
+    return scene
+
+
 PARITY = {builder.__name__: builder for builder in (
     glass_sphere_checker, glass_monkey_hdri, metal_glass_sun_point, glass_instances_ortho,
     textured_floor_spot_area, dense_glass_mesh, bumpy_glass_blob_hdri, thin_glassware_area_spot,
     glass_cylinder_mirror_sized_lights, far_checker_mirror_spheres, rough_and_tinted_glass_hdri,
-    rotated_checker_chrome_shapes)}
+    rotated_checker_chrome_shapes, gltf_imported_glass)}
 LIMITS = {builder.__name__: builder for builder in (limits_caustics_bleeding_rough,)}
 ALL = {**PARITY, **LIMITS}
 

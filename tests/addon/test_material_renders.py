@@ -282,3 +282,35 @@ def test_gltf_imported_kind_of_material_is_closer_to_cycles_than_cycles_64(gltf_
     images = gltf_renders.get("full")
     assert images["flip_whitted"] <= images["flip_low"]
 
+
+def test_what_the_gltf_importer_builds_exports_with_no_fallback(whitted, tmp_path):
+    # make compare's gltf_imported_glass: a .gltf with transmission, IOR, volume, metallic-roughness and normal
+    # textures, read by Blender's own importer. Every node it makes is one Whitted compiles: no warning, and
+    # the numbers the materials carry are the glTF file's
+    import importlib
+
+    import bpy
+    import scenes
+
+    export = importlib.import_module(whitted.__name__ + ".addon.export")
+    scenes.build("gltf_imported_glass", 96, 54, tmp_path)
+    imported = {material.name: sorted({node.bl_idname for node in material.node_tree.nodes})
+                for material in bpy.data.materials if material.name != "Floor Checker"}
+    # what the importer built (Blender's importer, not this project's code)
+    assert "ShaderNodeVolumeAbsorption" in imported["Absorbing Glass"]
+    assert "ShaderNodeNormalMap" in imported["Absorbing Glass"] and "ShaderNodeNormalMap" in imported["Crate"]
+    assert "ShaderNodeSeparateColor" in imported["Glass On Chrome"] and "ShaderNodeMix" in imported["Crate"]
+    messages = []
+    exported = export.export_scene(bpy.context.evaluated_depsgraph_get(), lambda level, message: messages.append(
+        (level, message)))
+    assert [message for level, message in messages if level == "WARNING"] == [], imported
+    materials = exported.materials
+    row = {name: index for index, name in enumerate(materials.names)}
+    # KHR_materials_volume: attenuationColor (0.35, 0.65, 0.9) at attenuationDistance 0.7 m
+    np.testing.assert_allclose(materials.absorption[row["Absorbing Glass"]], np.array([0.65, 0.35, 0.1]) / 0.7,
+                               rtol=1e-5)
+    np.testing.assert_allclose(materials.ior[row["Absorbing Glass"]], 1.45, rtol=1e-6)
+    # Principled's refraction takes sqrt(Base Color), its reflection Specular Tint (white)
+    np.testing.assert_allclose(materials.transmission_color[row["Frosted Amber"]], np.sqrt([0.95, 0.7, 0.45]),
+                               rtol=1e-5)
+    np.testing.assert_allclose(materials.glass_reflection_color[row["Frosted Amber"]], 1.0)
