@@ -203,7 +203,7 @@ def ggx(cos_n_h, cos_n_i, cos_n_o, alpha):
 @device
 def drawn_pdf(cos_n_h, cos_o, a2):
     """Solid-angle pdf of a glossy ray's direction drawn from the normals visible from wo
-    (sample_visible_normal) and reflected: D(h) G1(wo) / (4 cos_o), as Cycles draws its glossy bounces."""
+    (optics.visible_normal) and reflected: D(h) G1(wo) / (4 cos_o), as Cycles draws its glossy bounces."""
     return optics.ggx_distribution(cos_n_h, a2) / ((1.0 + optics.ggx_lambda(cos_o, a2)) * 4.0 * cos_o)
 
 
@@ -262,46 +262,6 @@ def rough_refraction(row, lobes, wo, shading, wi, cos_o, schlick):
     if eta[2] != eta[0]:
         blue = _refraction_lobe(eta[2], wo, shading, wi, cos_o, cos_i, a2, share, schlick)[0]
     return vector.scale((red, green, blue), lobes.glass_energy), pdf
-
-
-@device
-def sample_visible_normal(normal, wo, alpha, u, v):
-    """A microfacet normal of the GGX lobe of roughness alpha about a unit normal, drawn from the normals
-    visible from wo (Heitz 2018, "Sampling the GGX Distribution of Visible Normals"): density
-    G1(wo) D(h) max(wo.h, 0) / cos_o. Sampled so, a lobe's f cos_i / pdf is F G2 / G1(wo), at most F: no
-    rare heavy samples at grazing views, where drawing D(h) cos(h) gave weights up to 1 / cos_o."""
-    tangent, bitangent = vector.frame(normal)
-    # wo in the normal's frame, stretched to the hemisphere configuration (alpha 1)
-    x, y = alpha * vector.dot(wo, tangent), alpha * vector.dot(wo, bitangent)
-    z = max(vector.dot(wo, normal), 1e-6)
-    length = math.sqrt(x * x + y * y + z * z)
-    x, y, z = x / length, y / length, z / length
-    across = x * x + y * y
-    if across > 0.0:
-        inverse = 1.0 / math.sqrt(across)
-        t1 = (-y * inverse, x * inverse, 0.0)
-    else:
-        t1 = (1.0, 0.0, 0.0)
-    t2 = (y * t1[2] - z * t1[1], z * t1[0] - x * t1[2], x * t1[1] - y * t1[0])
-    # a point on the disk, its second coordinate warped to the visible half of the projected hemisphere
-    radius = math.sqrt(u)
-    cos_phi, sin_phi = vector.turn(v)
-    p1, p2 = radius * cos_phi, radius * sin_phi
-    s = 0.5 * (1.0 + z)
-    p2 = (1.0 - s) * math.sqrt(max(1.0 - p1 * p1, 0.0)) + s * p2
-    p3 = math.sqrt(max(1.0 - p1 * p1 - p2 * p2, 0.0))
-    hx = p1 * t1[0] + p2 * t2[0] + p3 * x
-    hy = p1 * t1[1] + p2 * t2[1] + p3 * y
-    hz = p1 * t1[2] + p2 * t2[2] + p3 * z
-    # unstretched back to the lobe's roughness
-    hx, hy, hz = alpha * hx, alpha * hy, max(hz, 0.0)
-    length = math.sqrt(hx * hx + hy * hy + hz * hz)
-    if length <= 0.0:
-        return normal
-    hx, hy, hz = hx / length, hy / length, hz / length
-    return (tangent[0] * hx + bitangent[0] * hy + normal[0] * hz,
-            tangent[1] * hx + bitangent[1] * hy + normal[1] * hz,
-            tangent[2] * hx + bitangent[2] * hy + normal[2] * hz)
 
 
 @device

@@ -265,25 +265,62 @@ def ggx_masking_shadowing_rows(cos_i, cos_o, alpha2):
     return out.reshape(shape)
 
 
+@device
+def visible_normal(normal, wo, alpha, u, v):
+    """A microfacet normal of the GGX lobe of roughness alpha about a unit normal, drawn from the normals
+    visible from wo (Heitz 2018, "Sampling the GGX Distribution of Visible Normals"): density
+    G1(wo) D(h) max(wo.h, 0) / cos_o. Sampled so, a lobe's f cos_i / pdf is F G2 / G1(wo), at most F: no
+    rare heavy samples at grazing views, where drawing D(h) cos(h) gave weights up to 1 / cos_o."""
+    tangent, bitangent = vector.frame(normal)
+    # wo in the normal's frame, stretched to the hemisphere configuration (alpha 1)
+    x, y = alpha * vector.dot(wo, tangent), alpha * vector.dot(wo, bitangent)
+    z = max(vector.dot(wo, normal), 1e-6)
+    length = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / length, y / length, z / length
+    across = x * x + y * y
+    if across > 0.0:
+        inverse = 1.0 / math.sqrt(across)
+        t1 = (-y * inverse, x * inverse, 0.0)
+    else:
+        t1 = (1.0, 0.0, 0.0)
+    t2 = (y * t1[2] - z * t1[1], z * t1[0] - x * t1[2], x * t1[1] - y * t1[0])
+    # a point on the disk, its second coordinate warped to the visible half of the projected hemisphere
+    radius = math.sqrt(u)
+    cos_phi, sin_phi = vector.turn(v)
+    p1, p2 = radius * cos_phi, radius * sin_phi
+    s = 0.5 * (1.0 + z)
+    p2 = (1.0 - s) * math.sqrt(max(1.0 - p1 * p1, 0.0)) + s * p2
+    p3 = math.sqrt(max(1.0 - p1 * p1 - p2 * p2, 0.0))
+    hx = p1 * t1[0] + p2 * t2[0] + p3 * x
+    hy = p1 * t1[1] + p2 * t2[1] + p3 * y
+    hz = p1 * t1[2] + p2 * t2[2] + p3 * z
+    # unstretched back to the lobe's roughness
+    hx, hy, hz = alpha * hx, alpha * hy, max(hz, 0.0)
+    length = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if length <= 0.0:
+        return normal
+    hx, hy, hz = hx / length, hy / length, hz / length
+    return (tangent[0] * hx + bitangent[0] * hy + normal[0] * hz,
+            tangent[1] * hx + bitangent[1] * hy + normal[1] * hz,
+            tangent[2] * hx + bitangent[2] * hy + normal[2] * hz)
+
+
+
+@kernel
+def _visible_normal_rows(cos_o, alpha, u, v, out):
+    for i in range(len(out)):
+        sin_o = math.sqrt(max(1.0 - cos_o[i] * cos_o[i], 0.0))
+        vector.store(out, i, visible_normal((0.0, 0.0, 1.0), (sin_o, 0.0, np.float64(cos_o[i])), alpha,
+                                            np.float64(u[i]), np.float64(v[i])))
+
+
 def ggx_visible_normals(cos_o, alpha, u, v):
     """Microfacet normals (n, 3) in the local frame (normal +z, wo in the xz plane with wo.x >= 0) drawn from
-    the distribution of normals visible from wo (Heitz 2018), for uniform numbers u, v (n,)."""
-    sin_o = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
-    # stretch wo to the hemisphere configuration; T1 = z x V is +y whenever wo is tilted
-    stretched = np.stack([alpha * sin_o, np.zeros_like(cos_o), cos_o], axis=-1)
-    stretched /= np.linalg.norm(stretched, axis=-1, keepdims=True)
-    t1_axis = np.array([0.0, 1.0, 0.0])
-    t2_axis = np.cross(stretched, t1_axis)
-    radius = np.sqrt(u)
-    phi = 2.0 * np.pi * v
-    t1 = radius * np.cos(phi)
-    t2 = radius * np.sin(phi)
-    s = 0.5 * (1.0 + stretched[:, 2])
-    t2 = (1.0 - s) * np.sqrt(np.maximum(1.0 - t1 * t1, 0.0)) + s * t2
-    up = np.sqrt(np.maximum(1.0 - t1 * t1 - t2 * t2, 0.0))
-    hemisphere = t1[:, None] * t1_axis + t2[:, None] * t2_axis + up[:, None] * stretched
-    normal = np.stack([alpha * hemisphere[:, 0], alpha * hemisphere[:, 1], np.maximum(hemisphere[:, 2], 0.0)], axis=-1)
-    return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    the distribution of normals visible from wo (visible_normal), for uniform numbers u, v (n,)."""
+    (cos_o, u, v), _ = _rows(cos_o, u, v)
+    out = np.empty((len(cos_o), 3))
+    _visible_normal_rows(cos_o, float(alpha), u, v, out)
+    return out
 
 
 ALBEDO_GRID_SIZE = 64

@@ -527,8 +527,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
 def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset, throughput,
                  reflect_throughput, sample, depth, first, key, group, stratum, medium, spawned, n_spawned, schlick):
     """Distributed reflection over the GGX lobe: Glossy Samples rays at hits with the first budget (first_budget),
-    one at the others, their
-    microfacet normals stratified jointly over the pixel's camera samples.
+    one at the others, their microfacet normals drawn from those visible from wo (optics.visible_normal) and
+    stratified jointly over the pixel's camera samples.
 
     reflect_throughput holds every lobe at its reflectance towards the viewer; of it the dielectric
     layer's part (its albedo) is replaced by its Fresnel at each ray's microfacet, and so is a rough
@@ -553,7 +553,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
     for k in range(count):
         u, v = _point(table, at, sampling.GLOSSY, key, k)
-        normal = bsdf.sample_visible_normal(shading, wo, lobes.alpha, u, v)
+        normal = optics.visible_normal(shading, wo, lobes.alpha, u, v)
         direction = optics.reflect(wo, normal)
         cos_i = vector.dot(direction, shading)
         if not (cos_i > 0.0 and vector.dot(direction, geometric) > 0.0):
@@ -618,7 +618,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
     scale = 1.0 + optics.ggx_lambda(cos_o, a2)          # 1 / G1(wo)
     for k in range(count):
         u, v = _point(table, at, sampling.REFRACT, key, k)
-        normal = bsdf.sample_visible_normal(shading, wo, lobes.alpha, u, v)
+        normal = optics.visible_normal(shading, wo, lobes.alpha, u, v)
         cos_oh = vector.dot(wo, normal)
         if cos_oh <= 0.0:
             continue

@@ -104,7 +104,7 @@ def test_the_lamps_refraction_lobe_integrates_to_what_the_refracted_rays_carry(a
     side = 120
     for i in range(side):
         for j in range(side):
-            h = bsdf.sample_visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
+            h = optics.visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
             cos_oh = sum(a * b for a, b in zip(wo, h))
             if cos_oh <= 0:
                 continue
@@ -144,7 +144,7 @@ def test_glossy_rays_from_visible_normals_carry_the_lobes_albedo(alpha, cos_o):
     carried, above, side = 0.0, 0, 120
     for i in range(side):
         for j in range(side):
-            h = bsdf.sample_visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
+            h = optics.visible_normal(normal, wo, alpha, (i + 0.5) / side, (j + 0.5) / side)
             wi = optics.reflect(wo, h)
             if wi[2] <= 0:
                 continue
