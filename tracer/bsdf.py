@@ -43,7 +43,8 @@ the specular reflectance of all lobes together (x alpha) as 3-tuples; rough: GGX
 roughness^2; coat the layer's reflectance (its albedo when rough); coat_boost, metal_boost the multiple
 scattering factors; metal_albedo a rough metal's single-scattering albedo; for glass its Fresnel per channel,
 relative IOR per channel (inverted on the way out), the transmission's tint (transmission weight x colour),
-its share of the reflectance (x alpha, tinted by the glass's reflection colour) and, rough, its energy scale 1 / E (Cycles' multiscatter glass; 1 when sharp)."""
+its share of the reflectance (x alpha, tinted by the glass's reflection colour) and, rough, its energy scale
+1 / E (Cycles' multiscatter glass; 1 when sharp)."""
 
 
 @kernel
@@ -232,11 +233,11 @@ def _refraction_lobe(eta, wo, shading, wi, cos_o, cos_i, a2, share, schlick):
     if cos_oh <= 0.0 or cos_ih >= 0.0:
         return 0.0, 0.0
     cos_h = min(vector.dot(half, shading), 1.0)
+    pdf = refracted_pdf(cos_h, cos_oh, cos_ih, cos_o, eta, a2)
+    # the refracted rays' weight (1 - F) G2 / G1(wo) times the density they are drawn with
     passed = 1.0 - optics.fresnel(cos_oh, eta, schlick) * share
-    denominator = cos_oh + eta * cos_ih
-    value = (passed * optics.ggx_masking_shadowing(cos_i, cos_o, a2) * optics.ggx_distribution(cos_h, a2) * cos_oh
-             * eta * eta * -cos_ih / (cos_o * denominator * denominator))
-    return value, refracted_pdf(cos_h, cos_oh, cos_ih, cos_o, eta, a2)
+    unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
+    return passed * optics.ggx_masking_shadowing(cos_i, cos_o, a2) * unmasked * pdf, pdf
 
 
 @device

@@ -305,7 +305,6 @@ def visible_normal(normal, wo, alpha, u, v):
             tangent[2] * hx + bitangent[2] * hy + normal[2] * hz)
 
 
-
 @kernel
 def _visible_normal_rows(cos_o, alpha, u, v, out):
     for i in range(len(out)):

@@ -283,8 +283,10 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it
                     cos_s = vector.dot(smooth, to_light)
-                    if cos_s <= 0.0 and rough_glass and vector.max3(irradiance) > 0.0 \
-                            and vector.dot(geometric, to_light) < 0.0:
+                    far_side = cos_s <= 0.0 and rough_glass and vector.dot(geometric, to_light) < 0.0
+                    if not (cos_s > 0.0 or far_side) or vector.max3(irradiance) <= 0.0:
+                        continue
+                    if far_side:
                         # a lamp on the far side of rough glass, through its refraction lobe; the refracted
                         # rays find lamps with a size too: the balance heuristic between them
                         through, refracted_pdf = bsdf.rough_refraction(row, lobes, wo, shading, to_light, cos_o,
@@ -297,40 +299,34 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                                                                       alpha * share), through), irradiance)
                         if vector.max3(light_in) <= 0.0:
                             continue
-                        if not params.shadows:
-                            _add(film, sample, light_in)
-                            continue
-                        reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
-                        queues.push_shadow(shadows, n_shadows, vector.madd(position, geometric, -offset), to_light,
-                                           reach, light_in, sample)
-                        n_shadows += 1
-                        continue
-                    if cos_s <= 0.0 or vector.max3(irradiance) <= 0.0:
-                        continue
-                    response = vector.scale(diffuse, 1.0 / math.pi)
-                    if bumped:
-                        response = vector.scale(response,
-                                                bsdf.bump_shadowing(reference, smooth, to_light, True, model))
-                    if rough and (not bumped
-                                  or bsdf.bump_shadowing(reference, shading, to_light, False, model) > 0.0):
-                        highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front, schlick)
-                        if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
-                            # the glossy rays see this light too: the balance heuristic against them
-                            half = vector.normalize(vector.add(wo, to_light))
-                            cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
-                            glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6),
-                                                                       lobes.alpha * lobes.alpha)
-                            shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
-                            highlight = vector.scale(highlight, _shadow_share(params, shadow_pdf, glossy_pdf))
-                        response = vector.add(response, highlight)
-                    light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance), cos_s * share)
+                    else:
+                        response = vector.scale(diffuse, 1.0 / math.pi)
+                        if bumped:
+                            response = vector.scale(response,
+                                                    bsdf.bump_shadowing(reference, smooth, to_light, True, model))
+                        if rough and (not bumped
+                                      or bsdf.bump_shadowing(reference, shading, to_light, False, model) > 0.0):
+                            highlight = bsdf.highlight(row, lobes, to_light, wo, shading, cos_o, cos_s, front,
+                                                       schlick)
+                            if soft and glossy_count and lights.visibility[light] & VISIBLE_GLOSSY:
+                                # the glossy rays see this light too: the balance heuristic against them
+                                half = vector.normalize(vector.add(wo, to_light))
+                                cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
+                                glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6),
+                                                                           lobes.alpha * lobes.alpha)
+                                shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
+                                highlight = vector.scale(highlight, _shadow_share(params, shadow_pdf, glossy_pdf))
+                            response = vector.add(response, highlight)
+                        light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance),
+                                                cos_s * share)
                     if not params.shadows:
                         _add(film, sample, light_in)
                         continue
                     reach = distance * (1.0 - 1e-4) - offset if math.isfinite(distance) else 1e30
-                    queues.push_shadow(shadows, n_shadows, hit_geometry.shadow_origin(
-                        geometry, tri, front, corners, position, lifted, curved, geometric, smooth,
-                        to_light), to_light, reach, light_in, sample)
+                    # through the glass from just below it; on the viewer's side from the smooth surface
+                    origin = vector.madd(position, geometric, -offset) if far_side else hit_geometry.shadow_origin(
+                        geometry, tri, front, corners, position, lifted, curved, geometric, smooth, to_light)
+                    queues.push_shadow(shadows, n_shadows, origin, to_light, reach, light_in, sample)
                     n_shadows += 1
 
         # -- emissive triangles: points drawn by power, and the diffuse lobe's probes ------------------------
