@@ -55,12 +55,30 @@ def texture_table(textures):
     return TextureTable(*(np.ascontiguousarray(getattr(textures, name)) for name in TextureTable._fields))
 
 
+def _decode_srgb_exact(magnitude):
+    return np.where(magnitude <= 0.04045, magnitude / 12.92, ((magnitude + 0.055) / 1.055) ** 2.4)
+
+
+# decode_srgb1's power law between 0.04045 and 1 by linear interpolation in a table of it at SRGB_STEPS + 1
+# points (one more beyond, for the index at 1): the power costs a libm pow per channel (measured: a fifth of
+# the shading kernel's time on a scene under an 8-bit HDRI, where every world lookup decodes three), the
+# table an add and a multiply. Its largest error, f'' h^2 / 8 with f'' <= 3.1: 1.5e-9 (float32's spacing
+# at 0.04 is 3.7e-9).
+SRGB_STEPS = 16384
+_SRGB_TABLE = ((np.minimum(np.arange(SRGB_STEPS + 2, dtype=np.float64) / SRGB_STEPS, 1.0) + 0.055) / 1.055) ** 2.4
+
+
 @device
 def decode_srgb1(y):
     """decode_srgb of one value (float64)."""
     magnitude = abs(y)
     if magnitude <= 0.04045:
         linear = magnitude / 12.92
+    elif magnitude <= 1.0:
+        x = magnitude * SRGB_STEPS
+        i = np.int64(x)
+        low = _SRGB_TABLE[i]
+        linear = low + (x - i) * (_SRGB_TABLE[i + 1] - low)
     else:
         linear = ((magnitude + 0.055) / 1.055) ** 2.4
     return linear if y >= 0.0 else -linear
