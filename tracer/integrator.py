@@ -271,7 +271,7 @@ class _Context:
 
         world_cosine, world_image = world(env_samples)
         deep_cosine, deep_image = world(deep)
-        strata_tables = shading.Strata(table(light_samples * light_samples), world_cosine, deep_cosine, world_image,
+        strata_tables = shading.Strata(table(light_samples * light_samples), table(1), world_cosine, deep_cosine, world_image,
                                        deep_image, table(glossy_samples), table(1))
         return params, strata_tables
 

@@ -21,10 +21,11 @@ from .textures import world_map_uv, world_pdf, world_radiance1, world_radiance_u
 
 SceneTables = namedtuple("SceneTables", "geometry materials lights emitters world")
 
-Strata = namedtuple("Strata", "light world world_deep world_image world_image_deep glossy glossy_deep")
+Strata = namedtuple("Strata", "light light_deep world world_deep world_image world_image_deep glossy glossy_deep")
 Strata.__doc__ = """The joint stratification tables (sampling.joint_tables) a pass uses, each (columns, rows,
 column table, row table) for its count of camera samples per pixel and points per sample: light (Light
-Samples^2: lamps, emitter points and emitter probes), world and world_image (the world rays by the cosine
+Samples^2: lamps, emitter points and emitter probes at hits with the first budget) and light_deep (one point
+per sample, at the others), world and world_image (the world rays by the cosine
 and by the image, at camera hits and below specular bounces), glossy (at camera hits and deeper)."""
 
 Params = namedtuple("Params", "offset_scene offset_relative schlick shadows env_sampling ambient has_emission "
@@ -148,6 +149,22 @@ def first_budget(depth, sharp, throughput):
 
 
 @device
+def light_points(params, first):
+    """Shadow rays per hit to each light with a size, and emitter points (and probes): Light Samples^2 at hits
+    with the first budget, one at the others (the pixel's camera samples stratify them jointly, as they do
+    the deep hits' glossy and world rays)."""
+    return params.light_samples * params.light_samples if first else 1
+
+
+@device
+def _light_ratio(params, first):
+    """Light Samples^2 over a hit's light_points: what its glossy and refracted rays' `sampled` is scaled by,
+    so that the lights and emitters they find (which weigh them against Light Samples^2 shadow rays) weigh
+    them against the shadow rays their hit drew."""
+    return params.light_samples * params.light_samples / light_points(params, first)
+
+
+@device
 def _strata_rows(table, group, stratum, purpose, strata):
     """The rows of a Strata table (columns, rows, column table, row table) a sample reads for `purpose`."""
     columns_, rows_, _, _ = table
@@ -250,6 +267,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         glossy_count = 0
         if glossy or (rough_glass and deeper):
             glossy_count = params.glossy_samples if first else min(params.glossy_samples, 1)
+        # shadow rays per light with a size and emitter points, and the table that stratifies them
+        points = light_points(params, first)
+        light_table = strata.light if first else strata.light_deep
 
         if not params.env_sampling:
             _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
@@ -271,14 +291,14 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         if rough or diffusing or rough_glass:
             for light in range(len(lights.kind)):
                 soft = lights.soft[light] and per_light * params.strata > 1
-                repeat = per_light if soft else 1
+                repeat = points if soft else 1
                 share = 1.0 / repeat
                 purpose = sampling.LIGHT + 16 * light
-                at = _strata_rows(strata.light, group, stratum, purpose, params.strata)
+                at = _strata_rows(light_table, group, stratum, purpose, params.strata)
                 for k in range(repeat):
                     u, v = 0.0, 0.0
                     if soft:
-                        u, v = _point(strata.light, at, purpose, key, k)
+                        u, v = _point(light_table, at, purpose, key, k)
                     to_light, distance, irradiance = illuminate(lights, light, position, soft, u, v)
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it
@@ -292,7 +312,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         through, refracted_pdf = bsdf.rough_refraction(row, lobes, wo, shading, to_light, cos_o,
                                                                        schlick)
                         if soft and glossy_count and lights.visibility[light] & VISIBLE_TRANSMISSION:
-                            shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
+                            shadow_pdf = points * light_pdf(lights, light, position, to_light, distance)
                             through = vector.scale(through, _shadow_share(params, shadow_pdf,
                                                                           glossy_count * refracted_pdf))
                         light_in = vector.mul(vector.mul(vector.scale(vector.mul(throughput, lobes.glass_tint),
@@ -314,7 +334,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                                 cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
                                 glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6),
                                                                            lobes.alpha * lobes.alpha)
-                                shadow_pdf = per_light * light_pdf(lights, light, position, to_light, distance)
+                                shadow_pdf = points * light_pdf(lights, light, position, to_light, distance)
                                 highlight = vector.scale(highlight, _shadow_share(params, shadow_pdf, glossy_pdf))
                             response = vector.add(response, highlight)
                         light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance),
@@ -336,10 +356,10 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             # surfaces, where shadow rays alone serve), so that a large or close emitter is not left to
             # points drawn by area
             if params.cosine_rays and diffusing:
-                probe_weight = vector.scale(vector.mul(throughput, diffuse), 1.0 / per_light)
-                at = _strata_rows(strata.light, group, stratum, sampling.EMITTER_COSINE, params.strata)
-                for k in range(per_light):
-                    u, v = _point(strata.light, at, sampling.EMITTER_COSINE, key, k)
+                probe_weight = vector.scale(vector.mul(throughput, diffuse), 1.0 / points)
+                at = _strata_rows(light_table, group, stratum, sampling.EMITTER_COSINE, params.strata)
+                for k in range(points):
+                    u, v = _point(light_table, at, sampling.EMITTER_COSINE, key, k)
                     toward = _cosine_direction(smooth, u, v)
                     weight = probe_weight
                     if bumped:
@@ -349,9 +369,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         toward), toward, weight,
                         vector.dot(smooth, toward), sample)
                     n_probes += 1
-            at = _strata_rows(strata.light, group, stratum, sampling.EMITTER, params.strata)
-            for k in range(per_light):
-                u, v = _point(strata.light, at, sampling.EMITTER, key, k)
+            at = _strata_rows(light_table, group, stratum, sampling.EMITTER, params.strata)
+            for k in range(points):
+                u, v = _point(light_table, at, sampling.EMITTER, key, k)
                 chosen, point, s, t = emitter_point(emitters, u, v)
                 to_point = vector.sub(point, position)
                 distance = vector.length(to_point)
@@ -363,7 +383,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 emitter_material = emitters.material[chosen]
                 area_pdf = np.float64(materials.area_pdf[emitter_material])
                 # radiance x cos_s cos_l / (distance^2 pdf_area), shared by the points; pdf_l in solid angle
-                point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / per_light
+                point_weight = cos_s * cos_l / area_pdf / max(distance * distance, 1e-30) / points
                 point_pdf = area_pdf * distance * distance / max(cos_l, 1e-6)
                 response = vector.scale(diffuse, 1.0 / math.pi)
                 if bumped:
@@ -377,7 +397,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                     half = vector.normalize(vector.add(wo, toward))
                     cos_h = min(max(vector.dot(shading, half), 1e-6), 1.0)
                     glossy_pdf = glossy_count * bsdf.drawn_pdf(cos_h, max(cos_o, 1e-6), lobes.alpha * lobes.alpha)
-                    share = _shadow_share(params, per_light * point_pdf, glossy_pdf)
+                    share = _shadow_share(params, points * point_pdf, glossy_pdf)
                     response = vector.madd(response, bsdf.highlight(row, lobes, toward, wo, shading, cos_o, cos_s,
                                                                     front, schlick), share)
                 programmed = (materials.programmed[emitter_material] & EMISSION_BITS) != 0
@@ -573,7 +593,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
         if not params.escape_uncut:
             escape = ray_throughput
         # count per hit x the pdf the direction was drawn with, for the lights and emitters it finds
-        sampled = drawn / share
+        sampled = drawn / share * _light_ratio(params, first)
         ray_throughput = _started(ray_throughput, medium, direction, geometric, offset)
         escape = _started(escape, medium, direction, geometric, offset)
         queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
@@ -612,6 +632,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
     below = vector.madd(position, geometric, -offset)
     minimum = params.min_contribution
     scale = 1.0 + optics.ggx_lambda(cos_o, a2)          # 1 / G1(wo)
+    light_ratio = _light_ratio(params, first)
     for k in range(count):
         u, v = _point(table, at, sampling.REFRACT, key, k)
         normal = optics.visible_normal(shading, wo, lobes.alpha, u, v)
@@ -633,7 +654,7 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             if vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum:
                 drawn = bsdf.drawn_pdf(cos_h, cos_o, a2)
                 queues.push_ray(spawned, n_spawned, lifted, reflected, ray_weight, ray_weight,
-                                drawn / share, sample, depth + 1, False, 0.0,
+                                drawn / share * light_ratio, sample, depth + 1, False, 0.0,
                                 sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
                                 sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
                         queues.RAY_REFLECTION, False)
@@ -657,7 +678,8 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             # count per hit x the density it was drawn with, for the lamps with a size it finds (their shadow
             # rays through the refraction lobe drew them too)
             drawn = bsdf.refracted_pdf(cos_h, cos_oh, vector.dot(refracted, normal), cos_o, eta[channel], a2)
-            queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, drawn / share, sample,
+            queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, drawn / share * light_ratio,
+                            sample,
                             depth + 1, False, 0.0, sampling.child_key(key, branch, index),
                             sampling.child_key(group, branch, index), stratum, inside, queues.RAY_TRANSMISSION, False)
             n_spawned += 1

@@ -315,11 +315,12 @@ def test_shadow_rays_go_to_the_light_they_are_counted_for():
     lamps = [end for light, end in ends["shadow"] if light == 0]
     soft = [end for light, end in ends["shadow"] if light == 1]
     area = [end for light, end in ends["shadow"] if light == 2]
-    assert len(lamps) >= 5 and len(soft) >= 9 * 5 and len(area) >= 9 * 5
+    # (Light Samples^2 = 9 to each light with a size from a camera hit, one from a hit below a bounce)
+    assert len(lamps) >= 5 and len(soft) >= 9 * 3 and len(area) >= 9 * 3
     np.testing.assert_allclose(lamps, np.broadcast_to((2, -3, 4), (len(lamps), 3)), atol=0.01)
     assert np.all(np.abs(np.linalg.norm(np.subtract(soft, (-2, -3, 4)), axis=1) - 0.3) < 0.01)
     assert np.all(np.abs(np.subtract(area, (0, -2, 3))) < (0.51, 0.51, 0.01))
-    assert [light for light, _ in ends["emitter"]] == [None] * len(ends["emitter"]) and len(ends["emitter"]) >= 45
+    assert [light for light, _ in ends["emitter"]] == [None] * len(ends["emitter"]) and len(ends["emitter"]) >= 27
     assert np.all(np.abs(np.subtract([end for _, end in ends["emitter"]], (0, 0, 3))) < (0.51, 0.51, 0.01))
 
 
