@@ -229,8 +229,8 @@ def equirectangular(d):
     measured in Cycles (FACTS.md's atan2(d.y, -d.x) / (2 pi) + 0.5 is turned 180 degrees).
     v = atan2(d.z, hypot(d.x, d.y)) / pi + 0.5, image rows from the bottom.
     """
-    u = 0.5 - math.atan2(d[1], d[0]) * (0.5 / math.pi)
-    v = math.atan2(d[2], math.sqrt(d[0] * d[0] + d[1] * d[1])) / math.pi + 0.5
+    u = 0.5 - vector.angle(d[1], d[0]) * (0.5 / math.pi)
+    v = vector.angle(d[2], math.sqrt(d[0] * d[0] + d[1] * d[1])) / math.pi + 0.5
     return u, v
 
 

@@ -132,3 +132,33 @@ def turn(t):
     if q == 2:
         return -x, -y
     return y, -x
+
+
+# atan(t) = t P(t^2) for |t| <= tan(pi / 8): a least-squares fit reweighted towards equal ripple (error 1.2e-10)
+_ATAN = (0.9999999962704703, -0.33333271104744333, 0.1999702309292334, -0.14224160095734817, 0.10480591905154214,
+         -0.058377818517570755)
+_TAN_PI_8 = math.tan(math.pi / 8.0)
+
+
+@device
+def angle(y, x):
+    """atan2(y, x) in [-pi, pi] by octant and a polynomial (error below 2e-10): libm's atan2 took 3.5 % of a
+    render under an HDRI, two calls for every world direction mapped to the image."""
+    ax, ay = abs(x), abs(y)
+    big, small = max(ax, ay), min(ax, ay)
+    if big == 0.0:
+        return math.copysign(math.pi, y) if math.copysign(1.0, x) < 0.0 else math.copysign(0.0, y)
+    a = small / big
+    offset = 0.0
+    if a > _TAN_PI_8:
+        # atan(a) = pi / 4 + atan((a - 1) / (a + 1))
+        a, offset = (a - 1.0) / (a + 1.0), math.pi / 4.0
+    a2 = a * a
+    c0, c1, c2, c3, c4, c5 = _ATAN
+    r = offset + a * (c0 + a2 * (c1 + a2 * (c2 + a2 * (c3 + a2 * (c4 + a2 * c5)))))
+    if ay > ax:
+        r = math.pi / 2.0 - r
+    if x < 0.0:
+        r = math.pi - r
+    return math.copysign(r, y)
+
