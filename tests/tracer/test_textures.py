@@ -3,12 +3,14 @@ sRGB images decoded after interpolation."""
 import io
 import json
 
+import numba
 import numpy as np
 import pytest
 
 from tracer import Materials, Mesh, Scene, World, material_row
 from tracer.scene import (COORDS_UV, EXTEND_CLIP, EXTEND_EXTEND, EXTEND_REPEAT, INTERP_CLOSEST, INTERP_LINEAR,
                           Textures, checker_texture, image_texture)
+from tracer import textures, vector
 from tracer.shapes import look_at
 from tracer.textures import (EnvironmentSampler, checker, decode_srgb, encode_srgb,
                              equirectangular_uv, sample_textures, world_average,
@@ -211,3 +213,35 @@ def test_directions_drawn_from_the_world_image_keep_their_image_coordinates():
     assert np.abs(equirectangular_uv(d)[1] - exact_v).max() < 1e-6
     wrap = np.abs(mapped_u - exact_u)
     assert np.minimum(wrap, 1 - wrap).max() < 1e-6
+
+
+@numba.njit
+def _decode_each(values, out):
+    for i in range(len(values)):
+        out[i] = textures.decode_srgb1(values[i])
+
+
+@numba.njit
+def _angle_each(y, x, out):
+    for i in range(len(x)):
+        out[i] = vector.angle(y[i], x[i])
+
+
+def test_the_kernels_srgb_decode_and_atan2_follow_the_exact_functions():
+    # decode_srgb1 interpolates the power law in a table between 0.04045 and 1 (the power beyond, the line
+    # below): within 2e-9 of the formula in float64, signs kept
+    values = np.concatenate([np.linspace(-2.0, 2.0, 400_001), [0.04045, 0.0404501, 1.0, -1.0, 0.0]])
+    magnitude = np.abs(values)
+    exact = np.copysign(np.where(magnitude <= 0.04045, magnitude / 12.92, ((magnitude + 0.055) / 1.055) ** 2.4),
+                        values)
+    decoded = np.empty_like(values)
+    _decode_each(values, decoded)
+    assert np.abs(decoded - exact).max() < 2e-9
+    # vector.angle, the world mapping's atan2: within 2e-10 rad over every octant, the axes and signed zeros
+    rng = np.random.default_rng(7)
+    y = np.concatenate([rng.normal(size=200_000), [0.0, -0.0, 0.0, -0.0, 1.0, -1.0, 1.0, 0.0, 1e-300]])
+    x = np.concatenate([rng.normal(size=200_000), [1.0, 1.0, -1.0, -1.0, 0.0, 0.0, 1.0, 0.0, 1.0]])
+    angles = np.empty_like(x)
+    _angle_each(y, x, angles)
+    assert np.abs(angles - np.arctan2(y, x)).max() < 2e-10
+    np.testing.assert_array_equal(np.signbit(angles[-9:]), np.signbit(np.arctan2(y[-9:], x[-9:])))
