@@ -190,11 +190,30 @@ def checker(coordinates, scale, color1, color2):
 # -- the world ---------------------------------------------------------------------------------------------
 
 WorldTable = namedtuple("WorldTable", "color image width height srgb strength rotation rotated row_cdf column_cdf "
-                                      "texel_density sampled")
+                                      "row_guide column_guide texel_density sampled")
 WorldTable.__doc__ = """What rays that miss everything see, as the kernels take it: color (3,) float32 x strength
 for a plain world; image (H * W, 3) float32 as stored (sRGB-encoded when srgb), its width and height (0 = no
 image), strength, rotation (3, 3) float32 world-to-map (rotated: not the identity); and the importance
-sampling tables of EnvironmentSampler (sampled: they are filled in)."""
+sampling tables of EnvironmentSampler (sampled: they are filled in), with the guide tables of its CDFs
+(cdf_guide)."""
+
+
+def cdf_guide(cdf):
+    """(..., G + 1) int32 for non-decreasing CDFs cdf (..., G + 1): entry k is the last index whose value is
+    <= k / G (0 if none). The last entry <= x then lies between guide[floor(x G)] and guide[floor(x G) + 1],
+    so a search for it starts there (Chen and Asau's guide table, _search_guided): a step or two instead of
+    log2(G) mispredicted branches (measured: the world's two searches were the hottest lines of shade
+    under an HDRI)."""
+    cdf = np.asarray(cdf, np.float64)
+    count = cdf.shape[-1] - 1
+    rows = cdf.reshape(-1, count + 1)
+    # index i is <= k / G from k = first[i] on; the guide is the running maximum of the indices so placed
+    first = np.searchsorted(np.arange(count + 1) / count, rows, side="left")
+    placed = np.full((len(rows), count + 2), -1, np.int64)
+    np.maximum.at(placed, (np.repeat(np.arange(len(rows)), count + 1), first.ravel()),
+                  np.tile(np.arange(count + 1), len(rows)))
+    guide = np.maximum.accumulate(placed[:, :count + 1], axis=1)
+    return np.clip(guide, 0, count).astype(np.int32).reshape(cdf.shape)
 
 
 def world_table(world, sampler=None):
@@ -203,12 +222,15 @@ def world_table(world, sampler=None):
     rotation = np.ascontiguousarray(world.rotation, np.float32)
     if sampler is None:
         row_cdf, column_cdf, density = np.zeros(1), np.zeros((1, 1)), np.zeros(1, np.float32)
+        row_guide, column_guide = np.zeros(1, np.int32), np.zeros((1, 1), np.int32)
     else:
         row_cdf, column_cdf, density = sampler.row_cdf, sampler.column_cdf, sampler.texel_density
+        row_guide, column_guide = sampler.row_guide, sampler.column_guide
     return WorldTable(np.ascontiguousarray(world.color * np.float32(world.strength), np.float32), image, width,
                       height, bool(world.image_srgb), float(world.strength), rotation,
                       not np.array_equal(rotation, np.eye(3)), np.ascontiguousarray(row_cdf, np.float64),
-                      np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(density, np.float32),
+                      np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(row_guide, np.int32),
+                      np.ascontiguousarray(column_guide, np.int32), np.ascontiguousarray(density, np.float32),
                       sampler is not None)
 
 
@@ -286,13 +308,27 @@ def _search_right(cdf, start, stop, x):
 
 
 @device
+def _search_guided(cdf, guide, x):
+    """_search_right over the whole of cdf (G + 1 values from 0 to 1), starting from its guide (cdf_guide)."""
+    count = len(guide) - 1
+    k = min(max(np.int64(x * count), 0), count - 1)
+    start, stop = np.int64(guide[k]), np.int64(guide[k + 1]) + 1
+    # x * G rounded across a bucket's edge, or a guide entry that is not <= x: the whole range (never wrong)
+    if cdf[start] > x:
+        start = 0
+    if stop <= count and cdf[stop] <= x:
+        stop = count + 1
+    return _search_right(cdf, start, stop, x)
+
+
+@device
 def world_sample(world, s0, s1):
     """A direction drawn from the world image by its importance (EnvironmentSampler's tables) for uniform
     numbers s0, s1: (direction 3-tuple, u, v) with the image coordinates it was drawn at."""
     height, width = world.height, world.width
-    row = min(max(_search_right(world.row_cdf, 0, height + 1, s0), 0), height - 1)
+    row = min(max(_search_guided(world.row_cdf, world.row_guide, s0), 0), height - 1)
     column_cdf = world.column_cdf[row]
-    column = min(max(_search_right(column_cdf, 0, width + 1, s1), 0), width - 1)
+    column = min(max(_search_guided(column_cdf, world.column_guide[row], s1), 0), width - 1)
     # a uniform point inside the chosen texel (the leftover precision of the numbers)
     low, high = column_cdf[column], column_cdf[column + 1]
     inside_u = min(max((s1 - low) / max(high - low, 1e-30), 0.0), 1.0)
@@ -410,6 +446,7 @@ class EnvironmentSampler:
         self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
         self.column_cdf = np.concatenate([np.zeros((self.height, 1)), np.cumsum(weight, axis=1)], axis=1)
         self.column_cdf /= self.column_cdf[:, -1:]
+        self.row_guide, self.column_guide = cdf_guide(self.row_cdf), cdf_guide(self.column_cdf)
         self.texel_probability = weight / weight.sum()
         # world_pdf per texel before the cos(elevation) of the direction: probability / (its solid angle / cos)
         self.texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))

@@ -245,3 +245,29 @@ def test_the_kernels_srgb_decode_and_atan2_follow_the_exact_functions():
     _angle_each(y, x, angles)
     assert np.abs(angles - np.arctan2(y, x)).max() < 2e-10
     np.testing.assert_array_equal(np.signbit(angles[-9:]), np.signbit(np.arctan2(y[-9:], x[-9:])))
+
+
+@numba.njit
+def _searches(cdf, guide, x, out):
+    for i in range(len(x)):
+        out[i, 0] = textures._search_guided(cdf, guide, x[i])
+        out[i, 1] = textures._search_right(cdf, 0, len(cdf), x[i])
+
+
+def test_the_world_samplers_guided_search_finds_what_a_full_search_finds():
+    # CDFs with steep, flat (zero-weight) and uniform stretches, one with all its weight in the last bin
+    rng = np.random.default_rng(3)
+    weight = rng.random((5, 40)) ** 8
+    weight[2, 10:30] = 0
+    weight[3] = 1
+    weight[4, :39] = 0
+    cdf = np.concatenate([np.zeros((5, 1)), np.cumsum(weight, axis=1)], axis=1)
+    cdf /= cdf[:, -1:]
+    guide = textures.cdf_guide(cdf)
+    expected = np.searchsorted(cdf[0], np.arange(41) / 40, side="right") - 1
+    np.testing.assert_array_equal(guide[0], np.clip(expected, 0, 40))
+    x = np.concatenate([rng.random(20_000), np.arange(41) / 40, [1.0 - 1e-16, np.nextafter(0.5, 0)]])
+    for row in range(5):
+        found = np.empty((len(x), 2), np.int64)
+        _searches(cdf[row], guide[row], x, found)
+        np.testing.assert_array_equal(found[:, 0], found[:, 1])
