@@ -549,11 +549,14 @@ def _needs_refining(sample_color, samples, threshold):
 
     A pixel is refined where its estimate is uncertain: the two halves of its samples (a checkerboard of the
     film grid, each half spread over the whole pixel and, by the joint strata, over every light and lobe)
-    differ by more than threshold / 4 (their half-difference above threshold / 8), or where two of its
-    samples differ by more than 5 x threshold, an edge however well the halves agree. Comparing single
+    differ by more than threshold / 3 (their half-difference above threshold / 6), or where two of its
+    samples differ by more than 8 x threshold, an edge however well the halves agree. Comparing single
     samples alone (the test before) fired on 63-66 % of the pixels of the noisy compare scenes, because one
     sample of jointly stratified light sees only its share of the light; the halves measure the error of the
     mean itself (measured: HDRI monkey 0.0145 -> 0.0141 FLIP with 29 % refined instead of 65 %, 28 % faster).
+    The factors were 1/8 and 5 until 2026-12-17: at 5 x threshold the edge test still fired on noise (two
+    samples of a glossy or HDRI-lit pixel 0.1 apart), not only on edges, whose sides differ by far more; at
+    1/6 and 8 make compare's scenes refine 10-43 % fewer pixels at the same FLIP (docs/performance.md).
     With fewer than 4 x 4 samples the single-sample test stays.
     """
     luminance = _luminance(sample_color)
@@ -564,7 +567,7 @@ def _needs_refining(sample_color, samples, threshold):
         # than single samples did): below Samples 4, any two samples more than threshold apart.
         edge = contrast > threshold
         return np.repeat(edge[:, None], 4, axis=1), edge
-    edge = contrast > 5.0 * threshold
+    edge = contrast > 8.0 * threshold
     cell = np.arange(mapped.shape[1])
     half = (cell % samples + cell // samples) % 2 == 0
     error = 0.5 * np.abs(mapped[:, half].mean(axis=1) - mapped[:, ~half].mean(axis=1))
@@ -574,8 +577,8 @@ def _needs_refining(sample_color, samples, threshold):
     grid = mapped.reshape(len(mapped), samples, samples)       # [pixel, row (y), column (x)]
     h = samples // 2
     outer = (grid[:, :, :h], grid[:, :, -h:], grid[:, :h, :], grid[:, -h:, :])
-    sides = np.stack([side.max(axis=(1, 2)) - side.min(axis=(1, 2)) > 5.0 * threshold for side in outer], axis=1)
-    return sides, edge | (error > threshold / 8.0)
+    sides = np.stack([side.max(axis=(1, 2)) - side.min(axis=(1, 2)) > 8.0 * threshold for side in outer], axis=1)
+    return sides, edge | (error > threshold / 6.0)
 
 
 def _side_bits(sides):

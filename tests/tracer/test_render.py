@@ -653,13 +653,14 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
     cell = np.arange(16)
     half = (cell % 4 + cell // 4) % 2 == 0
     base = np.full(16, 0.4)
-    # jointly stratified light: samples spread by 0.06 but both halves see the same share of it
-    spread = base + np.where(cell % 2 == 0, 0.03, -0.03)
+    # jointly stratified light: samples spread by 0.12 (more than 5 x 0.02, the edge test's factor before
+    # 2026-12-17, less than its 8) but both halves see the same share of it
+    spread = base + np.where(cell % 2 == 0, 0.06, -0.06)
     assert np.isclose(spread[half].mean(), spread[~half].mean())
-    # the halves disagree by 0.008 (half-difference 0.004 > 0.02 / 8): the mean is uncertain
+    # the halves disagree by 0.008 (half-difference 0.004 > 0.02 / 6): the mean is uncertain
     uncertain = base + np.where(half, 0.004, -0.004)
-    # an edge through the pixel, the same in both halves: samples 0.15 apart (> 5 x 0.02)
-    edge = base + np.where(cell % 4 < 2, 0.075, -0.075)
+    # an edge through the pixel, the same in both halves: samples 0.2 apart (> 8 x 0.02)
+    edge = base + np.where(cell % 4 < 2, 0.1, -0.1)
     colors = np.stack([pixel(base), pixel(spread), pixel(uncertain), pixel(edge)])
     sides, refined = _needs_refining(colors, 4, 0.02)
     np.testing.assert_array_equal(refined, [False, False, True, True])
