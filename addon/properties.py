@@ -73,8 +73,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         name="Light Samples",
         description="Soft shadows: N gives N x N shadow rays per camera sample towards each light with a size "
                     "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together, "
-                    "and N x N towards the scene's emissive surfaces. Lights of radius or angle 0 cast hard "
-                    "shadows with one ray",
+                    "and N x N towards the scene's emissive surfaces, at camera hits and behind mirrors and "
+                    "clear glass passing half the light (one each deeper). Lights of radius or angle 0 cast "
+                    "hard shadows with one ray",
         default=3, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",
@@ -90,8 +91,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     adaptive_threshold: FloatProperty(
         name="Adaptive Threshold",
         description="Adaptive supersampling, as in Whitted's 1980 paper: pixels whose two interleaved halves "
-                    "of samples differ by more than a quarter of this, or whose samples differ by more than "
-                    "5 x this (an edge), in tone-mapped luminance, get Adaptive Samples more rays (below "
+                    "of samples differ by more than a third of this, or whose samples differ by more than "
+                    "8 x this (an edge), in tone-mapped luminance, get Adaptive Samples more rays (below "
                     "Samples 4: samples more than this apart). 0 = off",
         default=0.02, min=0.0, max=1.0, precision=3, step=0.1)
     adaptive_samples: IntProperty(
