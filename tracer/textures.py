@@ -61,7 +61,7 @@ def _decode_srgb_exact(magnitude):
 
 # decode_srgb1's power law between 0.04045 and 1 by linear interpolation in a table of it at SRGB_STEPS + 1
 # points (one more beyond, for the index at 1): the power costs a libm pow per channel (measured: a fifth of
-# the shading kernel's time on a scene under an 8-bit HDRI, where every world lookup decodes three), the
+# the shading kernel's time on a scene under an sRGB-encoded HDRI, where every world lookup decodes three), the
 # table an add and a multiply. Its largest error, f'' h^2 / 8 with f'' <= 3.1: 1.5e-9 (float32's spacing
 # at 0.04 is 3.7e-9).
 SRGB_STEPS = 16384
