@@ -55,10 +55,6 @@ def texture_table(textures):
     return TextureTable(*(np.ascontiguousarray(getattr(textures, name)) for name in TextureTable._fields))
 
 
-def _decode_srgb_exact(magnitude):
-    return np.where(magnitude <= 0.04045, magnitude / 12.92, ((magnitude + 0.055) / 1.055) ** 2.4)
-
-
 # decode_srgb1's power law between 0.04045 and 1 by linear interpolation in a table of it at SRGB_STEPS + 1
 # points (one more beyond, for the index at 1): the power costs a libm pow per channel (measured: a fifth of
 # the shading kernel's time on a scene under an sRGB-encoded HDRI, where every world lookup decodes three), the
