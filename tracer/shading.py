@@ -567,6 +567,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
     cos_o = max(cos_o, 1e-6)
     # 1 / G1(wo): drawing visible normals makes f cos / pdf = F G2 / G1(wo)
     unmasked = 1.0 + optics.ggx_lambda(cos_o, a2)
+    light_ratio = _light_ratio(params, first)
     for k in range(count):
         u, v = _point(table, at, sampling.GLOSSY, key, k)
         normal = optics.visible_normal(shading, wo, lobes.alpha, u, v)
@@ -593,7 +594,7 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
         if not params.escape_uncut:
             escape = ray_throughput
         # count per hit x the pdf the direction was drawn with, for the lights and emitters it finds
-        sampled = drawn / share * _light_ratio(params, first)
+        sampled = drawn / share * light_ratio
         ray_throughput = _started(ray_throughput, medium, direction, geometric, offset)
         escape = _started(escape, medium, direction, geometric, offset)
         queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
