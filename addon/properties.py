@@ -54,6 +54,13 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         description="Stop following a reflected or refracted ray once it can change the pixel by less than "
                     "this fraction (0 = always go to Max Depth)",
         default=0.001, min=0.0, max=1.0, precision=4, step=0.01)
+    roulette: FloatProperty(
+        name="Roulette",
+        description="A reflected or refracted ray that can change the pixel by less than this fraction goes on "
+                    "with probability fraction / Roulette, carrying Roulette (Russian roulette: the image's mean "
+                    "is kept, the faintest reflections get a little noise; 0 = off, every ray above Min "
+                    "Contribution is traced)",
+        default=0.01, min=0.0, max=1.0, precision=3, step=0.1)
     fresnel: EnumProperty(
         name="Fresnel",
         description="How glass splits light between reflection and refraction",
@@ -153,6 +160,7 @@ def settings_from_scene(scene, view_layer):
         samples=whitted.samples,
         max_depth=whitted.max_depth,
         min_contribution=whitted.min_contribution,
+        roulette=whitted.roulette,
         fresnel=whitted.fresnel,
         shadows=whitted.shadows,
         filter_width=whitted.filter_width,

@@ -60,6 +60,7 @@ class WHITTED_RENDER_PT_settings(WhittedPanel, bpy.types.Panel):
         column.prop(settings, "viewport_samples", text="Viewport")
         column.prop(settings, "max_depth")
         column.prop(settings, "min_contribution")
+        column.prop(settings, "roulette")
         column.prop(settings, "fresnel")
         column.prop(settings, "shadows")
         # Whitted against Cycles on this scene (addon/compare.py); the last result's numbers under the button

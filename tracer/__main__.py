@@ -58,6 +58,9 @@ def _add_tree_settings(parser):
     parser.add_argument("--max-depth", type=int, help=f"reflection/refraction depth (default {defaults.max_depth})")
     parser.add_argument("--min-contribution", type=float,
                         help=f"drop rays whose throughput is below this (default {defaults.min_contribution})")
+    parser.add_argument("--roulette", type=float,
+                        help="below this throughput a ray goes on with probability throughput / this, carrying "
+                             f"this (Russian roulette; 0 = off; default {defaults.roulette})")
     parser.add_argument("--fresnel", choices=["EXACT", "SCHLICK"], type=str.upper, help="Fresnel model")
     parser.add_argument("--shadows", choices=["on", "off"], help="trace shadow rays")
 
@@ -65,6 +68,7 @@ def _add_tree_settings(parser):
 def _settings(scene, args):
     """The scene's settings with the command line's overrides."""
     overrides = {"samples": args.samples, "max_depth": args.max_depth, "min_contribution": args.min_contribution,
+                 "roulette": args.roulette,
                  "fresnel": args.fresnel, "filter_width": getattr(args, "filter_width", None),
                  "threads": getattr(args, "threads", None), "tile_size": getattr(args, "tile_size", None),
                  "shadows": None if args.shadows is None else args.shadows == "on"}

@@ -224,7 +224,7 @@ class _Context:
             rough_lobes, not has_alpha and settings.shadows, settings.min_contribution, settings.max_depth,
             settings.light_samples, settings.glossy_samples, settings.env_samples,
             _deep_world_samples(settings.env_samples, self.image_world), self.image_world, settings.samples ** 2,
-            settings.bump_shadowing == "CUBIC", **TECHNIQUES)
+            settings.bump_shadowing == "CUBIC", roulette=settings.roulette, **TECHNIQUES)
         lights = self.tables.lights
         # some ray can see a light with a size (Cycles' lights are seen by glossy and transmission rays)
         self.lamps_visible = bool(np.any(lights.soft & (lights.visibility != 0)))

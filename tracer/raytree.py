@@ -33,7 +33,7 @@ RAY_KINDS = (CAMERA, REFLECTION, GLOSSY, REFRACTION, TRANSPARENT)
 LEAF_KINDS = (SHADOW, EMITTER, WORLD, PROBE)
 # Why a ray's branch ends where it does (Node "cut")
 CUT_NONE, CUT_ESCAPED, CUT_LIGHT = "none", "escaped", "light"
-CUT_MAX_DEPTH, CUT_MIN_CONTRIBUTION = "max depth", "min contribution"
+CUT_MAX_DEPTH, CUT_MIN_CONTRIBUTION, CUT_ROULETTE = "max depth", "min contribution", "roulette"
 CUT_TOTAL_INTERNAL_REFLECTION = "total internal reflection"
 CUT_LAYERS = "transparent layers"
 CHANNELS = "RGB"
@@ -127,7 +127,7 @@ class Recorder:
             node = self.nodes[rays.sample[rows[j]]]
             node.update(position=hits.position[j].astype(np.float64), normal=hits.shading[j].astype(np.float64),
                         front=bool(hits.front[j]), material=int(hits.material[j]), lobes=lobes[j].copy())
-        unlimited = params._replace(max_depth=np.iinfo(np.int32).max, min_contribution=0.0)
+        unlimited = params._replace(max_depth=np.iinfo(np.int32).max, min_contribution=0.0, roulette=0.0)
         potential = self._shade_again(unlimited, strata, rays, rows, hits, surfaces, count)[1]
         for i in range(len(potential.sample)):
             self.nodes[potential.sample[i]].setdefault("potential", []).append(dict(
@@ -326,8 +326,10 @@ class RayTree:
         return node
 
     def _cut(self, record, node):
-        """Why node's branch ends (node["cut"]), and the rays Max Depth and Min Contribution kept from being
-        traced (node["cut_rays"]): those its hit spawns with the limits lifted that it did not spawn."""
+        """Why node's branch ends (node["cut"]), and the rays Max Depth, Min Contribution and Roulette kept
+        from being traced (node["cut_rays"]): those its hit spawns with the limits lifted that it did not spawn.
+        A child that went on by roulette carries Roulette's weight in its strongest channel (node["rouletted"]:
+        the factor its weights were multiplied by)."""
         if node["kind"] not in RAY_KINDS:
             return
         triangle = record.get("triangle")
@@ -343,14 +345,22 @@ class RayTree:
         for ray in record.get("potential", []):
             if taken < len(actual):
                 child = actual[taken]
-                if child["depth"] == ray["depth"] and np.array_equal(child["direction"], ray["direction"]) \
-                        and np.array_equal(child["throughput"], ray["throughput"]):
+                same = child["depth"] == ray["depth"] and np.array_equal(child["direction"], ray["direction"])
+                if same and np.array_equal(child["throughput"], ray["throughput"]):
+                    taken += 1
+                    continue
+                strongest = np.max(ray["throughput"])
+                if same and 0.0 < strongest < settings.roulette and np.allclose(
+                        child["throughput"], ray["throughput"] * (settings.roulette / strongest), rtol=1e-5):
+                    child["rouletted"] = float(settings.roulette / strongest)
                     taken += 1
                     continue
             if node["depth"] >= settings.max_depth:
                 reason = CUT_MAX_DEPTH
             elif np.max(ray["throughput"]) < settings.min_contribution:
                 reason = CUT_MIN_CONTRIBUTION
+            elif np.max(ray["throughput"]) < settings.roulette:
+                reason = CUT_ROULETTE
             else:
                 reason = "other"
             name = REFRACTION if ray["queue_kind"] == queues.RAY_TRANSMISSION else (
@@ -368,7 +378,7 @@ class RayTree:
             node["total_internal_reflection"] = bool(np.any(carried) and np.all(
                 ((1.0 - cos * cos) >= eta * eta)[carried]))
         reasons = [ray["reason"] for ray in node["cut_rays"]]
-        for reason in (CUT_MAX_DEPTH, CUT_MIN_CONTRIBUTION):
+        for reason in (CUT_MAX_DEPTH, CUT_MIN_CONTRIBUTION, CUT_ROULETTE):
             if reason in reasons:
                 node["cut"] = reason
                 return
@@ -404,7 +414,8 @@ class RayTree:
             render_value=None if self.render_value is None else _vector(self.render_value),
             nodes=len(self.nodes),
             settings=dict(samples=settings.samples, max_depth=settings.max_depth,
-                          min_contribution=settings.min_contribution, fresnel=settings.fresnel,
+                          min_contribution=settings.min_contribution, roulette=settings.roulette,
+                          fresnel=settings.fresnel,
                           shadows=settings.shadows, light_samples=settings.light_samples,
                           env_samples=settings.env_samples, glossy_samples=settings.glossy_samples),
             tree=self.node_dict(self.root))
@@ -421,7 +432,7 @@ class RayTree:
         if self.render_value is not None:
             lines.append(f"  the same sample in a render: {_rgb(self.render_value)}")
         lines.append(f"  Max Depth {self.settings.max_depth}, Min Contribution {self.settings.min_contribution:g}, "
-                     f"Fresnel {self.settings.fresnel}")
+                     f"Roulette {self.settings.roulette:g}, Fresnel {self.settings.fresnel}")
         self._text(self.root, "", "", lines, every_shadow_ray)
         return "\n".join(lines) + "\n"
 
@@ -501,6 +512,8 @@ class RayTree:
         if node["weight"] is not None:
             parts.append(f"weight {_rgb(node['weight'])}")
         parts.append(f"T {_rgb(node['throughput'])}")
+        if node.get("rouletted"):
+            parts.append(f"(roulette: went on x{node['rouletted']:.3g})")
         if node["hit"] is not None:
             parts.append(f"hit{self._object_label(node['triangle'])} [{node['material']}] at {_point(node['hit'])} "
                          f"t {node['distance']:.4g}")

@@ -13,7 +13,7 @@ import numpy as np
 from .jit import device, kernel
 
 # Purposes: one stream each, so no two uses of a ray's key coincide.
-FILM_X, FILM_Y, LIGHT, WORLD, WORLD_IMAGE, GLOSSY, REFRACT, LENS, EMITTER, EMITTER_COSINE = range(1, 11)
+FILM_X, FILM_Y, LIGHT, WORLD, WORLD_IMAGE, GLOSSY, REFRACT, LENS, EMITTER, EMITTER_COSINE, ROULETTE = range(1, 12)
 # Branch numbers for child keys.
 BRANCH_REFLECT, BRANCH_REFRACT, BRANCH_THROUGH, BRANCH_CHANNEL, BRANCH_GLOSSY = range(1, 6)
 ADAPTIVE = 0x9E3779B9

@@ -682,6 +682,7 @@ class Settings:
     max_depth: int = 64             # reflection/refraction recursion limit (0 = no secondary rays); 64 converges
     #                                 in TIR-heavy glass (tests/tracer/test_depth.py)
     min_contribution: float = 0.001  # stop a ray once its throughput falls below this
+    roulette: float = 0.01          # below this throughput a ray goes on by Russian roulette (0 = off)
     fresnel: str = "EXACT"          # EXACT (Cycles) or SCHLICK
     shadows: bool = True
     filter_width: float = 1.5       # Blackman-Harris width in pixels (Cycles default)
@@ -713,6 +714,9 @@ class Settings:
         if min(self.env_samples, self.glossy_samples, self.adaptive_samples) < 0 or self.adaptive_threshold < 0:
             raise SceneError("Settings.env_samples, glossy_samples, adaptive_samples and adaptive_threshold must be >= 0")
         self.min_contribution, self.filter_width = float(self.min_contribution), float(self.filter_width)
+        self.roulette = float(self.roulette)
+        if not 0.0 <= self.roulette <= 1.0:
+            raise SceneError(f"Settings.roulette must be in [0, 1], got {self.roulette}")
         self.fresnel = str(self.fresnel).upper()
         self.bump_shadowing = str(self.bump_shadowing).upper()
         if self.bump_shadowing not in ("MICROFACET", "CUBIC"):

@@ -31,7 +31,7 @@ and by the image, at camera hits and below specular bounces), glossy (at camera 
 Params = namedtuple("Params", "offset_scene offset_relative schlick shadows env_sampling ambient has_emission "
                               "has_emitters has_alpha rough_lobes cosine_rays min_contribution max_depth "
                               "light_samples glossy_samples env_samples deep_env_samples image_world strata "
-                              "bump_cubic emission_mis closure_cut escape_uncut emitter_light")
+                              "bump_cubic emission_mis closure_cut escape_uncut emitter_light roulette")
 Params.__doc__ = """A pass's scalars: ray offsets; Fresnel (schlick), shadows; env_sampling (world light by rays,
 else the classic ambient term of colour ambient); which kinds of work the scene has; the tree's limits; the
 pass's budget per camera sample (Light Samples per axis, glossy rays at camera hits, world rays at camera
@@ -162,6 +162,20 @@ def _light_ratio(params, first):
     so that the lights and emitters they find (which weigh them against Light Samples^2 shadow rays) weigh
     them against the shadow rays their hit drew."""
     return params.light_samples * params.light_samples / light_points(params, first)
+
+
+@device
+def _roulette(params, weight, escape, key):
+    """Russian roulette for a ray about to be sent on with `weight` (and `escape`): below Params.roulette in
+    every channel it goes on with probability max3(weight) / roulette, its weights divided by that
+    probability (the mean is kept), decided by its own key. Returns (kept, weight, escape)."""
+    most = vector.max3(weight)
+    if most >= params.roulette:
+        return True, weight, escape
+    chance = most / params.roulette
+    if sampling.uniform(key, sampling.ROULETTE, 0, 0) >= chance:
+        return False, weight, escape
+    return True, vector.scale(weight, 1.0 / chance), vector.scale(escape, 1.0 / chance)
 
 
 @device
@@ -486,11 +500,14 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         mirrored = optics.reflect(wo, shading)
         if reflecting and not glossy and vector.dot(mirrored, geometric) > 0.0:
             mirror_weight = _started(reflect_throughput, medium, mirrored, geometric, offset)
-            queues.push_ray(spawned, n_spawned, lifted, mirrored, mirror_weight, mirror_weight, 0.0,
-                            sample, depth + 1, False, 0.0, sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0)),
-                            sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum, medium,
-                            queues.RAY_REFLECTION, rays.sharp[r])
-            n_spawned += 1
+            child = sampling.child_key(key, sampling.BRANCH_REFLECT, np.int64(0))
+            kept, mirror_weight, _ = _roulette(params, mirror_weight, mirror_weight, child)
+            if kept:
+                queues.push_ray(spawned, n_spawned, lifted, mirrored, mirror_weight, mirror_weight, 0.0,
+                                sample, depth + 1, False, 0.0, child,
+                                sampling.child_key(group, sampling.BRANCH_REFLECT, np.int64(0)), stratum, medium,
+                                queues.RAY_REFLECTION, rays.sharp[r])
+                n_spawned += 1
         if glossy:
             n_spawned = _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lifted, offset,
                                      throughput, reflect_throughput, sample, depth, first, key, group, stratum,
@@ -518,8 +535,12 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                         continue
                     branch = sampling.BRANCH_CHANNEL if dispersive else sampling.BRANCH_REFRACT
                     channel_weight = _started(channel_weight, inside, refracted, geometric, offset)
+                    child = sampling.child_key(key, branch, channel)
+                    kept, channel_weight, _ = _roulette(params, channel_weight, channel_weight, child)
+                    if not kept:
+                        continue
                     queues.push_ray(spawned, n_spawned, below, refracted, channel_weight, channel_weight, 0.0,
-                                    sample, depth + 1, False, 0.0, sampling.child_key(key, branch, channel),
+                                    sample, depth + 1, False, 0.0, child,
                                     sampling.child_key(group, branch, channel), stratum, inside,
                                     queues.RAY_TRANSMISSION, rays.sharp[r])
                     n_spawned += 1
@@ -597,8 +618,12 @@ def _glossy_rays(params, strata, row, lobes, wo, shading, geometric, cos_o, lift
         sampled = drawn / share * light_ratio
         ray_throughput = _started(ray_throughput, medium, direction, geometric, offset)
         escape = _started(escape, medium, direction, geometric, offset)
+        child = sampling.child_key(key, sampling.BRANCH_GLOSSY, k)
+        kept, ray_throughput, escape = _roulette(params, ray_throughput, escape, child)
+        if not kept:
+            continue
         queues.push_ray(spawned, n_spawned, lifted, direction, ray_throughput, escape, sampled, sample, depth + 1,
-                        False, 0.0, sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
+                        False, 0.0, child,
                         sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
                         queues.RAY_REFLECTION, False)
         n_spawned += 1
@@ -652,11 +677,14 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             ray_weight = vector.scale(vector.mul(reflect_weight, fresnel),
                                       optics.ggx_masking_shadowing(cos_i, cos_o, a2) * scale)
             ray_weight = _started(ray_weight, medium, reflected, geometric, offset)
-            if vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum:
+            child = sampling.child_key(key, sampling.BRANCH_GLOSSY, k)
+            kept = vector.max3(ray_weight) > 0.0 and vector.max3(ray_weight) >= minimum
+            if kept:
+                kept, ray_weight, _ = _roulette(params, ray_weight, ray_weight, child)
+            if kept:
                 drawn = bsdf.drawn_pdf(cos_h, cos_o, a2)
                 queues.push_ray(spawned, n_spawned, lifted, reflected, ray_weight, ray_weight,
-                                drawn / share * light_ratio, sample, depth + 1, False, 0.0,
-                                sampling.child_key(key, sampling.BRANCH_GLOSSY, k),
+                                drawn / share * light_ratio, sample, depth + 1, False, 0.0, child,
                                 sampling.child_key(group, sampling.BRANCH_GLOSSY, k), stratum, medium,
                         queues.RAY_REFLECTION, False)
                 n_spawned += 1
@@ -678,10 +706,14 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
             index = np.int64(k * 3 + channel)
             # count per hit x the density it was drawn with, for the lamps with a size it finds (their shadow
             # rays through the refraction lobe drew them too)
+            child = sampling.child_key(key, branch, index)
+            kept, ray_weight, _ = _roulette(params, ray_weight, ray_weight, child)
+            if not kept:
+                continue
             drawn = bsdf.refracted_pdf(cos_h, cos_oh, vector.dot(refracted, normal), cos_o, eta[channel], a2)
             queues.push_ray(spawned, n_spawned, below, refracted, ray_weight, ray_weight, drawn / share * light_ratio,
                             sample,
-                            depth + 1, False, 0.0, sampling.child_key(key, branch, index),
+                            depth + 1, False, 0.0, child,
                             sampling.child_key(group, branch, index), stratum, inside, queues.RAY_TRANSMISSION, False)
             n_spawned += 1
     return n_spawned

@@ -76,7 +76,7 @@ def head_on_sphere(ior, fresnel="EXACT"):
     # of the UV sphere, whose corner normal is the exact radial one)
     scene = Scene(merge(sphere((0, 0, 0), 1.0, material=0, segments=64, rings=32)), Materials.make([glass(ior)]),
                   look_at((0, -5, 0), (0, 0, 0), width=9, height=9, lens=50), world=World(color=(0.3, 0.4, 0.5)))
-    return raytree.trace_pixel(scene, 4, 4, settings=Settings(samples=1, fresnel=fresnel))
+    return raytree.trace_pixel(scene, 4, 4, settings=Settings(samples=1, fresnel=fresnel, roulette=0))
 
 
 @pytest.mark.parametrize("ior", [1.33, 1.5, 2.42])
@@ -265,6 +265,32 @@ def test_min_contribution_cuts_the_first_ray_that_would_carry_less(min_contribut
     assert last["cut"] == "min contribution"
     assert [ray["reason"] for ray in last["cut_rays"]] == ["min contribution"]
     np.testing.assert_allclose(last["cut_rays"][0]["throughput"], 0.5 ** (depth + 1), rtol=1e-6)
+
+
+def test_roulette_carries_a_weak_ray_on_at_its_threshold_or_ends_it():
+    # reflectance 1/2, Roulette 0.1, no Min Contribution: the rays at depth 1-3 carry 2^-d >= 0.1 whole; the one
+    # at depth 4 (1/16) goes on with probability 0.625 carrying 0.1 (x 1.6), every later one (0.05 when drawn)
+    # with 1/2 carrying 0.1 (x 2). The pixel's 16 camera samples each draw their own.
+    ends = []
+    for sample in range(16):
+        tree = raytree.trace_pixel(mirror_corridor(0.5, length=50), 0, 0, sample=sample,
+                                   settings=Settings(samples=4, min_contribution=0, roulette=0.1))
+        nodes = chain(tree)
+        assert all(node["cut"] != "other" for node in tree.nodes)
+        for node in nodes[:4]:
+            assert not node.get("rouletted")
+            np.testing.assert_allclose(node["throughput"], 0.5 ** node["depth"], rtol=1e-6)
+        for node in nodes[4:]:
+            assert node["rouletted"] == pytest.approx(1.6 if node["depth"] == 4 else 2.0, rel=1e-5)
+            np.testing.assert_allclose(node["throughput"], 0.1, rtol=1e-5)
+        last = nodes[-1]
+        assert last["cut"] == "roulette" and [ray["reason"] for ray in last["cut_rays"]] == ["roulette"]
+        np.testing.assert_allclose(last["cut_rays"][0]["throughput"], 0.0625 if last["depth"] == 3 else 0.05,
+                                   rtol=1e-5)
+        assert "roulette: went on" in tree.text() or last["depth"] == 3
+        ends.append(last["depth"])
+    # some chains end at the first draw, some go on past it
+    assert min(ends) == 3 and max(ends) >= 5
 
 
 # -- the tree adds up to the pixel ---------------------------------------------------------------------------

@@ -20,8 +20,10 @@ def close(actual, expected, **tolerance):
 
 
 def settings(**kwargs):
+    """Settings whose ray trees are whole and exact: no Min Contribution, no roulette."""
     kwargs.setdefault("samples", 1)
     kwargs.setdefault("min_contribution", 0.0)
+    kwargs.setdefault("roulette", 0.0)
     return Settings(**kwargs)
 
 
@@ -108,6 +110,23 @@ def test_min_contribution_prunes_the_ray_tree():
     # the first internal round trip carries (1 - r) r^2 = 0.0015 < 0.01: only the direct path is left
     assert pruned.combined[4, 4, 0] == pytest.approx((1 - r) ** 2, rel=1e-6)
     assert pruned.combined[4, 4, 0] < full
+
+
+def test_roulette_keeps_the_mean_of_the_rays_it_ends():
+    # The slab's rays inside it after one internal round trip carry (1 - r) r^2 = 0.0015 of their sample, below
+    # Roulette 0.01: each goes on with probability 0.15 carrying 0.01. So a sample is worth a little more or
+    # less than the infinite sum; over the 8 x 8 pixels' 64 x 16 samples the mean is the sum within 4 of the
+    # measured standard errors, and fewer rays were traced.
+    r = 0.04
+    exact = (1 - r) ** 2 / (1 - r**2)
+    whole = render(slab_scene(), settings(samples=4, max_depth=16))
+    close(whole.combined[..., 0], exact, rtol=1e-6)
+    rouletted = render(slab_scene(), settings(samples=4, max_depth=16, roulette=0.01))
+    values = rouletted.combined[..., 0].ravel()
+    assert np.std(values) > 1e-5, "roulette left every pixel as it was"
+    standard_error = np.std(values) / np.sqrt(values.size)
+    assert abs(np.mean(values) - exact) < 4 * standard_error + 1e-6
+    assert rouletted.stats["secondary_rays"] < 0.9 * whole.stats["secondary_rays"]
 
 
 def test_occluded_point_receives_only_the_ambient_term():
