@@ -56,3 +56,44 @@ def problem():
                     f"not the {name} {bundled[name]} Whitted bundles for Python {python} (another extension's copy "
                     f"in the shared site-packages?); disable that extension and restart Blender")
     return ""
+
+
+# The bundled packages whose modules write_bytecode() byte-compiles, besides the extension's own.
+BYTECODE_PACKAGES = ("numba", "llvmlite", "embreex")
+
+
+def write_bytecode():
+    """Write the bytecode (__pycache__) of every module of this extension and of its bundled packages that this
+    session has imported, where it is missing or older than its source. Returns how many files it wrote.
+
+    Python writes it itself as it imports, unless told not to: sys.dont_write_bytecode, set by
+    PYTHONDONTWRITEBYTECODE in Blender started with --python-use-system-env, or in the bpy module's Python.
+    Then every session compiled numba's ~270 modules from source again, about a second of its first render.
+    Called once after installing, with the kernels' compile. A folder that is not writable is left alone.
+    """
+    import importlib.util
+    import os
+    import py_compile
+    roots = [str(pathlib.Path(__file__).resolve().parents[1])]
+    for name in BYTECODE_PACKAGES:
+        module = sys.modules.get(name)
+        if getattr(module, "__file__", None):
+            roots.append(str(pathlib.Path(module.__file__).resolve().parent))
+    roots = tuple(os.path.join(root, "") for root in roots)
+    written = 0
+    for module in list(sys.modules.values()):
+        source = getattr(module, "__file__", None)
+        if not isinstance(source, str) or not source.endswith(".py"):
+            continue
+        source = os.path.realpath(source)
+        if not source.startswith(roots):
+            continue
+        try:
+            cached = importlib.util.cache_from_source(source)
+            if os.path.exists(cached) and os.path.getmtime(cached) >= os.path.getmtime(source):
+                continue
+            py_compile.compile(source, cfile=cached, doraise=True)
+            written += 1
+        except (OSError, ValueError, py_compile.PyCompileError):
+            continue
+    return written

@@ -166,7 +166,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
             self._viewport_stats(viewport_error)
             return
         if renderer.compiling:
-            self._viewport_stats("Whitted: compiling its ray tracing kernels, once after installing (about half a "
+            self._viewport_stats("Whitted: compiling its ray tracing kernels, once after installing (about a "
                                  "minute)")
             _poll_viewport(renderer)
             return
@@ -197,10 +197,11 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         in the status bar. Returns the seconds it took (0 when they were ready)."""
         if tracer.kernels_ready():
             return 0.0
-        self.update_stats("", "Whitted: compiling its ray tracing kernels, once after installing (about half a "
+        self.update_stats("", "Whitted: compiling its ray tracing kernels, once after installing (about a "
                               "minute)")
         started = time.perf_counter()
         tracer.warm_up()
+        dependencies.write_bytecode()
         seconds = time.perf_counter() - started
         print(f"Whitted: compiled its kernels in {seconds:.1f} s (cached for the next renders)")
         self.update_stats("", "Tracing")

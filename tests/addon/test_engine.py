@@ -384,9 +384,20 @@ def test_the_first_render_after_installing_compiles_the_kernels_and_says_so(whit
     for marker in folder.glob("ready-*"):
         marker.unlink()
     assert not tracer.kernels_ready()
+    # The same first render writes the bytecode of the modules it imported (numba's, the extension's), which
+    # Python does not where it is told not to (PYTHONDONTWRITEBYTECODE): removed here, written again.
+    import importlib.util
+    import numba
+    import numba.core.dispatcher
+    modules = (numba, numba.core.dispatcher, engine, tracer.shading)
+    for module in modules:
+        pathlib.Path(importlib.util.cache_from_source(module.__file__)).unlink(missing_ok=True)
     capfd.readouterr()
     render_passes(scene, tmp_path, "again")
     assert engine.last_render_stats["compile_seconds"] > 0 and tracer.kernels_ready()
     assert "compiled its kernels" in capfd.readouterr().out
+    for module in modules:
+        cached = pathlib.Path(importlib.util.cache_from_source(module.__file__))
+        assert cached.is_file() and cached.stat().st_mtime >= pathlib.Path(module.__file__).stat().st_mtime, cached
     render_passes(scene, tmp_path, "warm")
     assert engine.last_render_stats["compile_seconds"] == 0
