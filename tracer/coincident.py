@@ -14,17 +14,24 @@ from .hits import ray_offset
 from .jit import kernel
 
 
+# A probe reaches 2 ray offsets / max(cos, 0.05) from its hit (_probe_rays): at most 40 offsets, 10 margins
+PROBE_REACH_MARGINS = 10
+
+
 def opaque_near_glass(mesh, transmissive, triangle_offset, offset_relative):
-    """(triangle ids (k,) int32, their Accelerator) of the opaque triangles near glass ones, or (None, None).
+    """(triangle ids (k,) int32, their Accelerator, probed (T,) bool) for the opaque triangles near glass ones,
+    or (None, None, None). probed: the glass triangles whose hits are probed (prefer_opaque), those near
+    enough one of the k that a probe from them could reach it; the others' probes would find nothing.
 
     transmissive (M,) bool: which materials are glass; triangle_offset (T,): the fixed part of each triangle's
     ray offset (hits.triangle_offsets), offset_relative its share of the hit point's magnitude."""
     if not mesh.triangle_count:
-        return None, None
+        return None, None, None
     glass_triangles = transmissive[mesh.material_index]
     if not glass_triangles.any() or glass_triangles.all():
-        return None, None
+        return None, None, None
     glass, opaque = np.flatnonzero(glass_triangles), np.flatnonzero(~glass_triangles)
+    all_glass = glass
     glass_union = _vertex_bounds(mesh, glass)
     margin = np.float32(4 * (float(triangle_offset[glass].max())
                              + offset_relative * float(np.abs(glass_union).max())))
@@ -39,11 +46,19 @@ def opaque_near_glass(mesh, transmissive, triangle_offset, offset_relative):
         near = _boxes_touching((opaque_low, opaque_high), (glass_low - margin, glass_high + margin))
         ids = opaque[near].astype(np.int32)
     if not len(ids):
-        return None, None
+        return None, None, None
+    # the glass triangles within a probe's reach of them (every point of a probe lies within
+    # PROBE_REACH_MARGINS margins of its hit, on its glass triangle)
+    reach = np.float32(PROBE_REACH_MARGINS) * margin
+    ids_low, ids_high = _triangle_bounds(mesh, ids)
+    probed_rows = all_glass[_not_outside(mesh, all_glass, ids_low.min(axis=0) - reach, ids_high.max(axis=0) + reach)]
+    probed_low, probed_high = _triangle_bounds(mesh, probed_rows)
+    probed = np.zeros(mesh.triangle_count, bool)
+    probed[probed_rows[_boxes_touching((probed_low - reach, probed_high + reach), (ids_low, ids_high))]] = True
     # only the vertices these triangles use: embreex copies every vertex it is given, one by one (a few
     # opaque triangles under a million-triangle glass took 0.16 s to copy the glass's vertices too)
     used, corners = np.unique(mesh.triangles[ids], return_inverse=True)
-    return ids, Accelerator(_TriangleSet(mesh.vertices[used], corners.reshape(-1, 3).astype(np.int32)))
+    return ids, Accelerator(_TriangleSet(mesh.vertices[used], corners.reshape(-1, 3).astype(np.int32))), probed
 
 
 def _vertex_bounds(mesh, rows):
@@ -148,14 +163,15 @@ class _TriangleSet:
 
 
 @kernel
-def _probe_rays(transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle, t, raw_normal,
+def _probe_rays(probed, triangle_offset, offset_relative, origin, direction, triangle, t, raw_normal,
                 rows, start, toward, reach, first):
-    """The probes of the rays that hit glass: from a few ray offsets before the hit (never behind the ray's
-    origin) to as far beyond it. Fills rows, start, toward, reach, first [0, count) and returns count."""
+    """The probes of the rays that hit probed glass triangles (opaque_near_glass): from a few ray offsets before
+    the hit (never behind the ray's origin) to as far beyond it. Fills rows, start, toward, reach, first
+    [0, count) and returns count."""
     count = 0
     for r in range(len(triangle)):
         tri = triangle[r]
-        if tri < 0 or not transmissive_triangle[tri]:
+        if tri < 0 or not probed[tri]:
             continue
         d = vector.load(direction, r)
         o = vector.load(origin, r)
@@ -185,16 +201,15 @@ def _take_probe_hits(rows, first, count, found, found_t, found_u, found_v, found
         raw_normal[r, 0], raw_normal[r, 1], raw_normal[r, 2] = found_normal[i, 0], found_normal[i, 1], found_normal[i, 2]
 
 
-def prefer_opaque(ids, probe, transmissive_triangle, triangle_offset, offset_relative, origin, direction,
+def prefer_opaque(ids, probe, probed, triangle_offset, offset_relative, origin, direction,
                   triangle, t, u, v, raw_normal):
     """Where a ray (origin, direction (n, 3)) hit glass with an opaque surface coincident with it, the opaque
-    surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe:
-    opaque_near_glass's; transmissive_triangle (T,) bool: the triangles of glass materials; triangle_offset,
-    offset_relative: as for opaque_near_glass."""
+    surface becomes the hit (in place, on intersect's results triangle, t, u, v, raw_normal). ids, probe,
+    probed: opaque_near_glass's; triangle_offset, offset_relative: as for opaque_near_glass."""
     n = len(triangle)
     rows, first, reach = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32)
     start, toward = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    count = _probe_rays(transmissive_triangle, triangle_offset, offset_relative, origin, direction, triangle, t,
+    count = _probe_rays(probed, triangle_offset, offset_relative, origin, direction, triangle, t,
                         raw_normal, rows, start, toward, reach, first)
     if not count:
         return

@@ -233,8 +233,7 @@ class _Context:
         self.forward = tuple(float(c) for c in -scene.camera.matrix[:3, 2])
         transmissive = (materials.transmission_weight > 0) | ((channels & bits["transmission_weight"]) != 0)
         self.spawn_bound = _spawn_bound(materials, settings.glossy_samples, channels)
-        self.probe_ids, self.probe = opaque_near_glass(mesh, transmissive, offsets, self.offset_relative)
-        self.transmissive_triangle = transmissive[mesh.material_index] if self.probe is not None else None
+        self.probe_ids, self.probe, self.probed = opaque_near_glass(mesh, transmissive, offsets, self.offset_relative)
         self._workspaces = threading.local()
 
     def with_camera(self, camera):
@@ -489,7 +488,7 @@ def _trace(ctx, x, y, samples, salt, params, strata_tables, counts, passes, reco
             counts["secondary_rays"] += len(rays.sample)
         triangle, t, u, v, raw_normal = ctx.accel.intersect(rays.origin, rays.direction, rays.tmax)
         if ctx.probe is not None:
-            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.transmissive_triangle, tables.geometry.offset,
+            prefer_opaque(ctx.probe_ids, ctx.probe, ctx.probed, tables.geometry.offset,
                           ctx.offset_relative, rays.origin, rays.direction, triangle, t, u, v, raw_normal)
         if ctx.lamps_visible:
             # rays that meet a light with a size end there (triangle -2)

@@ -659,6 +659,14 @@ def test_the_glass_probe_of_a_scene_holds_every_opaque_triangle_near_glass():
         kept[context.probe_ids] = True
         assert np.all(kept[truth]), "an opaque triangle near glass is missing from the probe"
         assert not np.any(kept[glass]) and 10 < truth.sum() <= kept.sum() < opaque_count
+        # the glass triangles whose hits are probed: every one from which a probe (2 ray offsets / max(cos,
+        # 0.05) around its hit: 10 margins at most) could reach a triangle of the probe, and not all
+        reach = 10 * margin
+        needed = np.zeros(count, bool)
+        for g in np.flatnonzero(glass):
+            needed[g] = np.any(np.all((low[kept] - reach <= high[g]) & (high[kept] + reach >= low[g]), axis=1))
+        assert np.all(context.probed[needed]), "a glass triangle a probe could start from is not probed"
+        assert not np.any(context.probed[~glass]) and 0 < needed.sum() <= context.probed.sum() < glass.sum()
 
 
 def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample_spread():
