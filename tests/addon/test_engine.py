@@ -224,6 +224,8 @@ def test_settings_from_scene(whitted, fresh_file):
     scene, view_layer = fresh_file, fresh_file.view_layers[0]
     scene.whitted.samples, scene.whitted.max_depth, scene.whitted.fresnel = 3, 4, "SCHLICK"
     scene.whitted.shadows, scene.whitted.min_contribution, scene.whitted.filter_width = False, 0.01, 2.0
+    assert scene.whitted.roulette == pytest.approx(whitted.tracer.Settings().roulette)
+    scene.whitted.roulette = 0.05
     scene.whitted.threads, scene.whitted.tile_size = 2, 32
     scene.whitted.light_samples, scene.whitted.env_samples, scene.whitted.glossy_samples = 4, 0, 5
     scene.whitted.adaptive_threshold, scene.whitted.adaptive_samples = 0.05, 6
@@ -236,6 +238,7 @@ def test_settings_from_scene(whitted, fresh_file):
     assert isinstance(settings, whitted.tracer.Settings)
     assert (settings.samples, settings.max_depth, settings.fresnel, settings.shadows) == (3, 4, "SCHLICK", False)
     assert settings.min_contribution == pytest.approx(0.01) and settings.filter_width == pytest.approx(2.0)
+    assert settings.roulette == pytest.approx(0.05)
     assert (settings.threads, settings.tile_size) == (2, 32)
     assert (settings.light_samples, settings.env_samples, settings.glossy_samples) == (4, 0, 5)
     assert settings.adaptive_threshold == pytest.approx(0.05) and settings.adaptive_samples == 6

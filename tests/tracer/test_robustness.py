@@ -268,11 +268,14 @@ def test_command_line_renders_a_saved_scene(tmp_path):
     scene.save(path)
     out = tmp_path / "out.exr"
     run = subprocess.run([sys.executable, "-m", "tracer", "render", str(path), "-o", str(out), "--samples", "1",
-                          "--max-depth", "3", "--quiet"], capture_output=True, text=True, cwd=_root())
+                          "--max-depth", "3", "--roulette", "0.3", "--quiet"], capture_output=True, text=True,
+                         cwd=_root())
     assert run.returncode == 0, run.stderr
     image = read_image(out)
-    expected = render(scene, Settings(samples=1, max_depth=3)).combined
+    expected = render(scene, Settings(samples=1, max_depth=3, roulette=0.3)).combined
     np.testing.assert_array_equal(image, expected)
+    # (the flag is taken: at the default Roulette the image differs)
+    assert not np.array_equal(render(scene, Settings(samples=1, max_depth=3)).combined, expected)
     png = tmp_path / "out.png"
     run = subprocess.run([sys.executable, "-m", "tracer", "render", str(path), "-o", str(png), "--quiet"],
                          capture_output=True, text=True, cwd=_root())
