@@ -133,7 +133,7 @@ class Recorder:
             self.nodes[potential.sample[i]].setdefault("potential", []).append(dict(
                 queue_kind=int(potential.kind[i]), depth=int(potential.depth[i]),
                 sampled=float(potential.sampled[i]), direction=potential.direction[i].astype(np.float64),
-                throughput=potential.throughput[i].astype(np.float64)))
+                throughput=potential.throughput[i].astype(np.float64), escape=potential.escape[i].astype(np.float64)))
         if shadow_count:
             self._record_shadows(params, strata, rays, rows, hits, surfaces, count, shadows, shadow_count)
         if probe_count:
@@ -328,8 +328,8 @@ class RayTree:
     def _cut(self, record, node):
         """Why node's branch ends (node["cut"]), and the rays Max Depth, Min Contribution and Roulette kept
         from being traced (node["cut_rays"]): those its hit spawns with the limits lifted that it did not spawn.
-        A child that went on by roulette carries Roulette's weight in its strongest channel (node["rouletted"]:
-        the factor its weights were multiplied by)."""
+        A child that went on by roulette carries Roulette in the strongest channel of its weight or its escape
+        weight (node["rouletted"]: the factor both were multiplied by)."""
         if node["kind"] not in RAY_KINDS:
             return
         triangle = record.get("triangle")
@@ -343,13 +343,13 @@ class RayTree:
         actual = [child for child in self.children(node) if child["kind"] in RAY_KINDS]
         taken = 0
         for ray in record.get("potential", []):
+            strongest = max(np.max(ray["throughput"]), np.max(ray["escape"]))
             if taken < len(actual):
                 child = actual[taken]
                 same = child["depth"] == ray["depth"] and np.array_equal(child["direction"], ray["direction"])
                 if same and np.array_equal(child["throughput"], ray["throughput"]):
                     taken += 1
                     continue
-                strongest = np.max(ray["throughput"])
                 if same and 0.0 < strongest < settings.roulette and np.allclose(
                         child["throughput"], ray["throughput"] * (settings.roulette / strongest), rtol=1e-5):
                     child["rouletted"] = float(settings.roulette / strongest)
@@ -359,7 +359,7 @@ class RayTree:
                 reason = CUT_MAX_DEPTH
             elif np.max(ray["throughput"]) < settings.min_contribution:
                 reason = CUT_MIN_CONTRIBUTION
-            elif np.max(ray["throughput"]) < settings.roulette:
+            elif strongest < settings.roulette:
                 reason = CUT_ROULETTE
             else:
                 reason = "other"

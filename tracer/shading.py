@@ -166,10 +166,12 @@ def _light_ratio(params, first):
 
 @device
 def _roulette(params, weight, escape, key):
-    """Russian roulette for a ray about to be sent on with `weight` (and `escape`): below Params.roulette in
-    every channel it goes on with probability max3(weight) / roulette, its weights divided by that
-    probability (the mean is kept), decided by its own key. Returns (kept, weight, escape)."""
-    most = vector.max3(weight)
+    """Russian roulette for a ray about to be sent on with `weight` and `escape` (what the light it finds
+    directly is weighed by: more than `weight` where the closure cut lowered that): below Params.roulette in
+    every channel of both it goes on with probability (their largest) / roulette, both divided by that
+    probability (the mean is kept; a survivor carries at most 1 / roulette times what it carried), decided by
+    its own key. Returns (kept, weight, escape)."""
+    most = max(vector.max3(weight), vector.max3(escape))
     if most >= params.roulette:
         return True, weight, escape
     chance = most / params.roulette
