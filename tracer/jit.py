@@ -16,10 +16,65 @@ cannot allocate arrays; every array is made by the caller (numpy) and passed in.
 """
 import hashlib
 import os
+import platform
 import re
+import sys
 
 import numba
 from numba.core import caching
+
+# -- the CPU the kernels are compiled for -------------------------------------------------------------------
+# numba compiles for the host CPU by default, and the CPU's name and features are part of every cache entry's
+# key: kernels compiled on one machine would load on no other. On x86-64 the tracer compiles for the
+# x86-64-v3 level instead (AVX2, FMA, BMI2, MOVBE: Intel Haswell, 2013, AMD Excavator / Zen and later) whenever
+# the host has all of it, so that the kernels compiled once when the Linux zip is built
+# (scripts/kernel_cache.py) load on every such machine: the first render after installing loads them instead of
+# compiling for a minute. Measured on this Zen 2 (znver2) against its own code: the images bit-identical,
+# thin glassware and the glass sphere as fast, the glTF scene 12 % faster (best of two: 14.8 s / 17.0 s).
+# A CPU without the level, another architecture, or a
+# NUMBA_CPU_NAME of the user's own: numba's default (the host), compiled on the first render. numba reads the
+# choice from the environment (it reloads its configuration from there before each compile), so it is set
+# there, before any kernel is compiled or loaded; a numba another extension used first in the same Blender
+# keeps the CPU it started with (then the shipped kernels do not match and compile, as without them).
+
+PORTABLE_CPU = "x86-64-v3"
+PORTABLE_CPU_FEATURES = ("cmov", "cx8", "fxsr", "mmx", "sse", "sse2", "cx16", "popcnt", "sahf", "sse3",
+                         "ssse3", "sse4.1", "sse4.2", "avx", "avx2", "bmi", "bmi2", "f16c", "fma", "lzcnt",
+                         "movbe", "xsave")
+
+
+def portable_cpu(machine, features):
+    """The CPU name to compile for on a host of this architecture (platform.machine()) with these LLVM
+    features ({name: bool}): PORTABLE_CPU when it has every feature of that level, else None (the host's)."""
+    if machine.lower() not in ("x86_64", "amd64"):
+        return None
+    return PORTABLE_CPU if all(features.get(name, False) for name in PORTABLE_CPU_FEATURES) else None
+
+
+def _choose_cpu():
+    if "NUMBA_CPU_NAME" in os.environ:
+        return
+    try:
+        import llvmlite.binding
+        features = dict(llvmlite.binding.get_host_cpu_features())
+    except Exception:         # LLVM cannot tell on this host: numba's default
+        return
+    if portable_cpu(platform.machine(), features):
+        os.environ["NUMBA_CPU_NAME"] = PORTABLE_CPU
+        os.environ["NUMBA_CPU_FEATURES"] = ""       # the level's own features, not the host's
+        numba.config.reload_config()
+
+
+_choose_cpu()
+
+
+def codegen_key():
+    """A short digest of what the machine code depends on beyond the sources: Python, numba, the target triple,
+    the CPU name and features numba compiles for."""
+    from numba.core.registry import cpu_target
+    magic = cpu_target.target_context.codegen().magic_tuple()
+    return hashlib.sha1(repr((sys.version_info[:2], numba.__version__, magic)).encode()).hexdigest()[:12]
+
 
 kernel = numba.njit(nogil=True, cache=True, error_model="numpy", _nrt=False)
 

@@ -19,11 +19,14 @@ from .shapes import box, look_at, merge, quad, sphere
 
 
 def _marker(folder):
-    return os.path.join(folder, f"ready-{jit.SOURCE_STAMP}")
+    # per source stamp and per machine code (Python, numba, CPU): the Linux zip ships the kernels of both its
+    # Pythons for one CPU level (jit.py), and a machine they do not serve must see "not ready" and compile
+    return os.path.join(folder, f"ready-{jit.SOURCE_STAMP}-{jit.codegen_key()}")
 
 
 def kernels_ready():
-    """Whether warm_up() has run with these sources and this numba (its marker is in a cache folder)."""
+    """Whether warm_up() has run with these sources, this Python, numba and CPU target (its marker is in a
+    cache folder)."""
     return any(os.path.isfile(_marker(folder)) for folder in jit.cache_folders())
 
 

@@ -81,3 +81,34 @@ def test_warm_up_compiles_every_kernel_once_and_a_new_process_finds_them_in_the_
     assert user_cache.is_relative_to(home) and any(user_cache.glob("*.nbi")), "cached in the user's cache folder"
     warm = _run(root, home)
     assert warm["ready_before"] and warm["at_warm_up"] == 0 and warm["after_warm_up"] == []
+
+
+def test_the_kernels_compile_for_the_x86_64_v3_level_where_the_host_has_it():
+    """jit.py compiles for x86-64-v3 (AVX2, FMA, BMI2, ...) on every x86-64 host that has all of it, so that
+    kernels compiled elsewhere (the Linux zip's) load; any other host keeps numba's default, its own CPU."""
+    import platform
+    import llvmlite.binding
+    from numba.core.registry import cpu_target
+    from tracer import jit
+    full = {name: True for name in jit.PORTABLE_CPU_FEATURES}
+    assert jit.portable_cpu("x86_64", full) == jit.portable_cpu("AMD64", full) == "x86-64-v3"
+    assert jit.portable_cpu("x86_64", dict(full, avx2=False)) is None         # Sandy / Ivy Bridge
+    assert jit.portable_cpu("x86_64", dict(full, movbe=False)) is None
+    assert jit.portable_cpu("arm64", full) is None and jit.portable_cpu("aarch64", full) is None
+    # this machine (tests run without a NUMBA_CPU_NAME of their own): the choice reached numba's code generator,
+    # and so its cache keys
+    host = jit.portable_cpu(platform.machine(), dict(llvmlite.binding.get_host_cpu_features()))
+    _triple, cpu, features = cpu_target.target_context.codegen().magic_tuple()
+    if host:
+        assert (cpu, features) == ("x86-64-v3", "") and os.environ["NUMBA_CPU_NAME"] == "x86-64-v3"
+    else:
+        assert cpu == llvmlite.binding.get_host_cpu_name() and "NUMBA_CPU_NAME" not in os.environ
+
+
+def test_the_marker_names_the_sources_and_the_machine_code():
+    """kernels_ready() looks for a marker per tracer sources and per Python, numba and CPU target: the Linux
+    zip's markers for Python 3.11 and 3.13 sit side by side, and a machine they do not serve compiles."""
+    from tracer import jit, warmup
+    name = os.path.basename(warmup._marker("folder"))
+    assert name == f"ready-{jit.SOURCE_STAMP}-{jit.codegen_key()}"
+    assert len(jit.codegen_key()) == 12 and jit.codegen_key() == jit.codegen_key()
