@@ -54,10 +54,15 @@ wheels/.stamp: blender_manifest.toml scripts/download_wheels.py | setup
 	$(PY) scripts/download_wheels.py --manifest blender_manifest.toml --dest wheels
 	touch $@
 
-$(ZIPS) &: $(SOURCES) wheels/.stamp | setup
+# The Linux zip also carries the kernels, compiled by the bpy module of each Python line it has wheels for
+# (3.11: Blender 4.2-5.0, 3.13: 5.1 and later), so its first render after installing loads them
+# (scripts/kernel_cache.py; other platforms' zips compile on their first render).
+$(ZIPS) &: $(SOURCES) wheels/.stamp scripts/kernel_cache.py | setup $(VENV_5.3)/.setup-stamp
 	rm -f $(ZIPS)
 	mkdir -p dist
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist --split-platforms
+	$(PY) scripts/kernel_cache.py dist/whitted-$(VERSION)-linux_x64.zip --python $(PY) \
+	  --python $(VENV_5.3)/bin/python
 	for zip in $(ZIPS); do $(PY) $(BLENDER_EXT) validate $$zip || exit 1; done
 
 # The tracer tests once (.venv), then the add-on tests on each Blender, the extension installed from the linux

@@ -69,7 +69,7 @@ def write_bytecode():
     Python writes it itself as it imports, unless told not to: sys.dont_write_bytecode, set by
     PYTHONDONTWRITEBYTECODE in Blender started with --python-use-system-env, or in the bpy module's Python.
     Then every session compiled numba's ~270 modules from source again, about a second of its first render.
-    Called once after installing, with the kernels' compile. A folder that is not writable is left alone.
+    A folder that is not writable is left alone. Called through write_bytecode_once().
     """
     import importlib.util
     import os
@@ -97,3 +97,16 @@ def write_bytecode():
         except (OSError, ValueError, py_compile.PyCompileError):
             continue
     return written
+
+
+_bytecode_checked = False
+
+
+def write_bytecode_once():
+    """write_bytecode() after the first render of a session (F12 or the viewport), not again in it. The first
+    one after installing writes ~280 files (1.5 s); the later sessions only find them there (0.04 s), and
+    write what an update replaced. Not tied to the kernels' compile: the Linux zip ships them compiled."""
+    global _bytecode_checked
+    if not _bytecode_checked:
+        _bytecode_checked = True
+        write_bytecode()

@@ -201,7 +201,6 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
                               "minute)")
         started = time.perf_counter()
         tracer.warm_up()
-        dependencies.write_bytecode()
         seconds = time.perf_counter() - started
         print(f"Whitted: compiled its kernels in {seconds:.1f} s (cached for the next renders)")
         self.update_stats("", "Tracing")
@@ -300,6 +299,7 @@ class WhittedRenderEngine(bpy.types.RenderEngine):
         if stats.get("dropped_triangles"):
             self.report({"WARNING"}, f"Whitted: {stats['dropped_triangles']} degenerate triangles were skipped")
         self.update_progress(1.0)
+        dependencies.write_bytecode_once()      # the next session's start: after the image, once per session
 
     def _report_export(self, level, message):
         self.report({level}, message)

@@ -248,8 +248,8 @@ class ViewportRenderer:
             if not tracer.kernels_ready():
                 self.compiling = True
                 tracer.warm_up()
-                from . import dependencies
-                dependencies.write_bytecode()
+            from . import dependencies
+            dependencies.write_bytecode_once()
         except Exception as error:  # noqa: BLE001 - shown in the view
             traceback.print_exc()
             self.error = f"{type(error).__name__}: {error}"

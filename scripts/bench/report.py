@@ -136,11 +136,16 @@ def targets(records, startup=None):
                      + verdict(all(speedup(r) >= TARGET_SPEEDUP for r in compared)))
     if startup:
         cold, warm = startup["cold"], startup["warm"]
-        lines.append(f"kernels' start-up, the demo scene at 160 x 90 in a fresh process: cold (empty cache) first "
-                     f"render {cold['render_seconds']:.1f} s, of it compiling {cold['compile_seconds']:.1f} s "
-                     f"(target <= {TARGET_COLD_SECONDS:.0f} s): {verdict(cold['compile_seconds'] <= TARGET_COLD_SECONDS)}; "
-                     f"warm first render {warm['render_seconds']:.2f} s (target <= {TARGET_WARM_SECONDS:.0f} s): "
-                     f"{verdict(warm['render_seconds'] <= TARGET_WARM_SECONDS)}")
+        line = (f"kernels' start-up, the demo scene at 160 x 90 in a fresh process: cold (just installed) first "
+                f"render {cold['render_seconds']:.1f} s, of it compiling {cold['compile_seconds']:.1f} s "
+                f"(target <= {TARGET_COLD_SECONDS:.0f} s): {verdict(cold['compile_seconds'] <= TARGET_COLD_SECONDS)}; ")
+        if "compiling" in startup:
+            bare = startup["compiling"]
+            line += (f"without the zip's compiled kernels (other platforms, CPUs below x86-64-v3) first render "
+                     f"{bare['render_seconds']:.1f} s, of it compiling {bare['compile_seconds']:.1f} s: "
+                     f"{verdict(bare['compile_seconds'] <= TARGET_COLD_SECONDS)}; ")
+        lines.append(line + f"warm first render {warm['render_seconds']:.2f} s (target <= {TARGET_WARM_SECONDS:.0f} s): "
+                            f"{verdict(warm['render_seconds'] <= TARGET_WARM_SECONDS)}")
 
     raced = [r for r in records if r["cycles_seconds"]]
     if raced:

@@ -76,6 +76,13 @@ def main():
         startup = measure_startup(user_folder, runs=("cold",) if arguments.no_startup else ("cold", "warm"))
         if arguments.no_startup:
             startup = None
+        else:
+            # the first render where the zip's compiled kernels do not serve (other platforms, older CPUs)
+            bare_folder = install(arguments.zip, without_kernels=True)
+            try:
+                startup.update(measure_startup(bare_folder, runs=("compiling",)))
+            finally:
+                shutil.rmtree(bare_folder, ignore_errors=True)
         env = environment(user_folder)
         rounds = []
         for round_index in range(max(1, arguments.rounds)):
@@ -126,11 +133,15 @@ BASELINE_FIELDS = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "
                    "load_average")
 
 
-def install(zip_path):
-    """A throwaway Blender user folder with the extension of zip_path installed (its path)."""
+def install(zip_path, without_kernels=False):
+    """A throwaway Blender user folder with the extension of zip_path installed (its path). without_kernels:
+    the compiled kernels the Linux zip carries are removed, as on a machine they do not serve."""
     folder = tempfile.mkdtemp(prefix="whitted-bench-user-")
     subprocess.run([sys.executable, "-c", INSTALL, str(pathlib.Path(zip_path).resolve())], env=environment(folder),
                    check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if without_kernels:
+        for cache in pathlib.Path(folder).glob("extensions/*/whitted/tracer/__pycache__/numba-*"):
+            shutil.rmtree(cache)
     return folder
 
 
@@ -140,8 +151,8 @@ def environment(user_folder):
 
 
 def measure_startup(folder, runs=("cold", "warm")):
-    """startup.py in fresh processes on the fresh install in `folder`: the first finds no compiled kernels
-    (cold), the second those the first left (warm). {kind: record}."""
+    """startup.py in fresh processes on the fresh install in `folder`: the first finds the kernels the zip
+    carries, or none (cold), the second those the first left (warm). {kind: record}."""
     result = {}
     for kind in runs:
         finished = subprocess.run([sys.executable, str(HERE / "startup.py")], env=environment(folder),

@@ -236,7 +236,11 @@ def test_bench_judges_the_compiled_kernels_targets():
     assert "compiling 18.0 s (target <= 20 s): met" in start and start.endswith("(target <= 1 s): met"), start
     rows[1]["baseline_render_seconds"] = 3.0
     startup["warm"]["render_seconds"] = 1.2
+    startup["compiling"] = {"render_seconds": 52.0, "compile_seconds": 50.5}
     lines = report.targets(rows + [row("slow", 200_000, 1.6, 1.0, 3.0)], startup).splitlines()
+    [start] = [line for line in lines if line.startswith("kernels' start-up")]
+    assert "without the zip's compiled kernels (other platforms, CPUs below x86-64-v3) first render 52.0 s, of it " \
+           "compiling 50.5 s: MISSED; warm" in start, start
     assert "render/embree on 100,000 triangles or more: big 1.40, slow 1.60 (target <= 1.5): MISSED" in lines
     assert any(line.startswith("speed-up") and line.endswith("MISSED") for line in lines)
     assert any(line.startswith("kernels' start-up") and line.endswith("(target <= 1 s): MISSED") for line in lines)

@@ -372,11 +372,11 @@ def test_exported_scene_renders_the_same_pixels_outside_blender(whitted, default
     np.testing.assert_array_equal(outside, in_blender)
 
 
-def test_the_first_render_after_installing_compiles_the_kernels_and_says_so(whitted, default_file, tmp_path,
-                                                                           capfd):
-    # The installed tracer's kernels are compiled once (tracer.warm_up) and cached beside it: with the marker
-    # that says so removed, the next render compiles (here: loads from the cache), tells the console and the
-    # stats, and leaves the marker; the render after it compiles nothing.
+def test_a_render_without_the_kernels_ready_compiles_them_and_says_so(whitted, default_file, tmp_path, capfd):
+    # The installed tracer's kernels are compiled once (tracer.warm_up) and cached beside it (the Linux zip
+    # ships them: test_packaging): with the marker that says so removed, as on a machine the shipped ones do
+    # not serve, the next render compiles (here: loads from the cache), tells the console and the stats, and
+    # leaves the marker; the render after it compiles nothing.
     from bl_ext.user_default.whitted.addon import engine
     tracer = whitted.tracer
     scene = tiny(default_file)
@@ -387,14 +387,17 @@ def test_the_first_render_after_installing_compiles_the_kernels_and_says_so(whit
     for marker in folder.glob("ready-*"):
         marker.unlink()
     assert not tracer.kernels_ready()
-    # The same first render writes the bytecode of the modules it imported (numba's, the extension's), which
-    # Python does not where it is told not to (PYTHONDONTWRITEBYTECODE): removed here, written again.
+    # A session's first render writes the bytecode of the modules it imported (numba's, the extension's), which
+    # Python does not where it is told not to (PYTHONDONTWRITEBYTECODE): removed here, written again by the
+    # next render once this session counts as new.
     import importlib.util
     import numba
     import numba.core.dispatcher
+    from bl_ext.user_default.whitted.addon import dependencies
     modules = (numba, numba.core.dispatcher, engine, tracer.shading)
     for module in modules:
         pathlib.Path(importlib.util.cache_from_source(module.__file__)).unlink(missing_ok=True)
+    dependencies._bytecode_checked = False
     capfd.readouterr()
     render_passes(scene, tmp_path, "again")
     assert engine.last_render_stats["compile_seconds"] > 0 and tracer.kernels_ready()

@@ -1,5 +1,7 @@
 """The extension zips `make extension` builds: one per platform, exactly its wheels, no development files."""
 import importlib.metadata
+import json
+import os
 import importlib.util
 import pathlib
 import re
@@ -29,6 +31,40 @@ PLATFORMS = {
     # Blender 5.x has no Intel-mac build: Python 3.11 only
     "macos_x64": (("cp311",), r"macosx_\d+_\d+_x86_64"),
 }
+
+
+# Where the Linux zip carries the kernels: the installed tracer's first cache folder (tracer.jit.cache_folders)
+KERNELS = "tracer/__pycache__/numba-bl_ext_user_default_whitted_tracer/"
+
+# A fresh process, a fresh user folder: installs the Linux zip as Install from Disk does, then renders a frame
+# and the ray-tree inspector's scenes of every kind (tracer.warm_up's) while numba reports every compile.
+FIRST_RENDER = r"""
+import json, os, sys, time
+os.environ["BLENDER_USER_RESOURCES"] = sys.argv[2]
+import bpy
+from numba.core import event
+compiled = []
+class Count(event.Listener):
+    def on_start(self, ev): pass
+    def on_end(self, ev): compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+event.register("numba:compile", Count())
+assert bpy.ops.extensions.package_install_files(repo="user_default", filepath=sys.argv[1],
+                                                enable_on_install=True) == {"FINISHED"}
+import importlib
+engine = importlib.import_module("bl_ext.user_default.whitted.addon.engine")
+tracer = importlib.import_module("bl_ext.user_default.whitted.tracer")
+ready = tracer.kernels_ready()
+scene = bpy.context.scene
+scene.render.engine = "WHITTED"
+scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 64, 48, 100
+scene.whitted.samples = 1
+assert bpy.ops.render.render() == {"FINISHED"}
+stats = dict(engine.last_render_stats)
+tracer.warm_up()
+from numba.core.registry import cpu_target
+print(json.dumps({"ready": ready, "compile_seconds": stats["compile_seconds"], "rays": stats["rays"],
+                  "compiled": compiled, "cpu": cpu_target.target_context.codegen().magic_tuple()[1]}))
+"""
 
 
 def blender_ext():
@@ -91,11 +127,24 @@ def test_zip_has_the_add_on_and_no_development_files(manifest, platform):
     for required in ("blender_manifest.toml", "__init__.py", "addon/__init__.py", "addon/engine.py",
                      "addon/dependencies.py", "tracer/__init__.py", "tracer/scene.py"):
         assert required in names, f"{required} not in {path.name}"
+    kernels = [name for name in names if name.startswith(KERNELS)]
     development = [name for name in names
                    if re.match(r"(tests|scripts|\.venv.*|\.ci|\.git|dist|out|wheels/.*\.stamp|build)(/|$)", name)
                    or name in ("Makefile", "README.md") or name.startswith("requirements")
-                   or "__pycache__" in name or name.endswith((".pyc", ".blend", ".npz", ".exr"))]
+                   or ("__pycache__" in name and name not in kernels) or name.endswith((".pyc", ".blend", ".npz", ".exr"))]
     assert not development, f"development files in {path.name}: {development}"
+    # The Linux zip alone carries the compiled kernels (scripts/kernel_cache.py): per Python it has wheels for,
+    # numba's index files, their machine code and warm_up()'s marker; nothing else in that folder.
+    if platform != "linux_x64":
+        assert not kernels, f"{path.name} carries kernels compiled on Linux"
+        return
+    for python in ("py311", "py313"):
+        indexes = [name for name in kernels if name.endswith(f".{python}.nbi")]
+        code = {name.rsplit(".", 2)[0] for name in kernels if name.endswith(".nbc")}     # base.pyXY.N.nbc
+        assert len(indexes) > 50 and all(name[:-4] in code for name in indexes), (python, len(indexes))
+    markers = [name for name in kernels if "/ready-" in name]
+    assert len(markers) == 2, markers
+    assert all(name.endswith((".nbi", ".nbc")) for name in set(kernels) - set(markers))
 
 
 @pytest.mark.parametrize("platform", sorted(PLATFORMS))
@@ -111,3 +160,22 @@ def test_this_environment_pins_what_the_zip_bundles_for_its_python():
     assert python in BUNDLED, f"no Blender runs Python {sys.version.split()[0]}"
     installed = {name: importlib.metadata.version(name.replace("_", "-")) for name in BUNDLED[python]}
     assert installed == BUNDLED[python]
+
+
+def test_the_linux_zips_first_render_loads_its_kernels_and_compiles_none(manifest, whitted, tmp_path):
+    """On this machine (x86-64 with AVX2, FMA and BMI2: the level jit.py compiles for), the first render after
+    installing finds this Python's kernels in the zip: ready at once, nothing compiled by it or by warm_up."""
+    import platform
+    import llvmlite.binding
+    jit = whitted.tracer.jit
+    if not jit.portable_cpu(platform.machine(), dict(llvmlite.binding.get_host_cpu_features())):
+        pytest.fail(f"this machine ({platform.machine()}) lacks the x86-64-v3 level the Linux zip's kernels need")
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    environment["HOME"] = str(tmp_path)
+    finished = subprocess.run([sys.executable, "-c", FIRST_RENDER, str(zip_path()), str(tmp_path / "user")],
+                              capture_output=True, text=True, timeout=600, env=environment, cwd=tmp_path)
+    assert finished.returncode == 0, finished.stdout[-3000:] + finished.stderr[-3000:]
+    report = json.loads(finished.stdout.strip().splitlines()[-1])
+    assert report["cpu"] == jit.PORTABLE_CPU
+    assert report["ready"] and report["compile_seconds"] == 0 and report["rays"] > 0, report
+    assert report["compiled"] == [], f"compiled on the first render: {sorted(set(report['compiled']))}"
