@@ -18,7 +18,9 @@ import hashlib
 import os
 import platform
 import re
+import shutil
 import sys
+import tempfile
 
 import numba
 from numba.core import caching
@@ -26,16 +28,17 @@ from numba.core import caching
 # -- the CPU the kernels are compiled for -------------------------------------------------------------------
 # numba compiles for the host CPU by default, and the CPU's name and features are part of every cache entry's
 # key: kernels compiled on one machine would load on no other. On x86-64 the tracer compiles for the
-# x86-64-v3 level instead (AVX2, FMA, BMI2, MOVBE: Intel Haswell, 2013, AMD Excavator / Zen and later) whenever
-# the host has all of it, so that the kernels compiled once when the Linux zip is built
-# (scripts/kernel_cache.py) load on every such machine: the first render after installing loads them instead of
-# compiling for a minute. Measured on this Zen 2 (znver2) against its own code: the images bit-identical,
+# x86-64-v3 level instead (AVX2, FMA, BMI2, MOVBE: Intel Haswell, 2013, AMD Excavator / Zen and later)
+# whenever the host has all of it, so that the kernels compiled once when the Linux zip is built
+# (scripts/kernel_cache.py) load on every such machine: the first render after installing loads them instead
+# of compiling for a minute. Measured on this Zen 2 (znver2) against its own code: the images bit-identical,
 # thin glassware and the glass sphere as fast, the glTF scene 12 % faster (best of two: 14.8 s / 17.0 s).
-# A CPU without the level, another architecture, or a
-# NUMBA_CPU_NAME of the user's own: numba's default (the host), compiled on the first render. numba reads the
-# choice from the environment (it reloads its configuration from there before each compile), so it is set
-# there, before any kernel is compiled or loaded; a numba another extension used first in the same Blender
-# keeps the CPU it started with (then the shipped kernels do not match and compile, as without them).
+# A CPU without the level, another architecture, or a NUMBA_CPU_NAME of the user's own: numba's default (the
+# host), compiled on the first render. numba reads the choice from the environment (it reloads its
+# configuration from there before each compile), so it is set there, before any kernel is compiled or
+# loaded. It is the process's: another extension's numba code in the same Blender compiles for the level too
+# (its cache entries made for the host then miss once); a numba another extension used first keeps the CPU it
+# started with (then the shipped kernels do not match and compile, as without them).
 
 PORTABLE_CPU = "x86-64-v3"
 PORTABLE_CPU_FEATURES = ("cmov", "cx8", "fxsr", "mmx", "sse", "sse2", "cx16", "popcnt", "sahf", "sse3",
@@ -145,6 +148,36 @@ class TracerCacheLocator(caching._CacheLocator):
             return locator
         return None
 
+
+def _writable(folder):
+    """Whether a file can be made in folder, as numba's locator tests it (ensure_cache_path)."""
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+        return True
+    except OSError:
+        return False
+
+
+def seed_user_cache():
+    """Where the folder next to the sources holds kernels (the Linux zip's) but cannot be written, as in an
+    extension installed read-only for every user (Blender's system extensions, a farm's shared install),
+    the locator passes it over for the user's cache folder: copy the kernels there first, once, so that
+    they load instead of compiling. The entries are keyed by the sources' digest, not their path, so the
+    copies are valid. Returns whether it copied."""
+    shipped, user = cache_folders()
+    if not os.path.isdir(shipped) or os.path.isdir(user) or _writable(shipped):
+        return False
+    partial = f"{user}.partial-{os.getpid()}"
+    try:
+        shutil.copytree(shipped, partial)
+        os.replace(partial, user)       # whole or not at all: a half copy would never be completed
+        return True
+    except OSError:
+        shutil.rmtree(partial, ignore_errors=True)
+        return False
+
+
+seed_user_cache()
 
 _IMPL = getattr(caching, "CacheImpl", None) or caching._CacheImpl
 if not any(getattr(locator, "__module__", None) == __name__ for locator in _IMPL._locator_classes):

@@ -57,9 +57,24 @@ print(json.dumps({"ready_before": ready_before, "ready_after": tracer.kernels_re
 """
 
 
-def _run(root, home):
+# Prepended to SCRIPT: the tracer's own __pycache__ folders refuse new files, as a read-only install's do
+# (the tests run as root, whom permissions do not stop): numba's locator and jit._writable both test a folder
+# with tempfile.TemporaryFile.
+READ_ONLY = r"""
+import tempfile
+_made = tempfile.TemporaryFile
+def _refuse(*args, dir=None, **kwargs):
+    if dir is not None and "__pycache__" in str(dir) and str(dir).startswith(sys.argv[1]):
+        raise PermissionError(13, "read-only", dir)
+    return _made(*args, dir=dir, **kwargs)
+tempfile.TemporaryFile = _refuse
+"""
+
+
+def _run(root, home, read_only=False):
     env = dict(os.environ, HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"))
-    finished = subprocess.run([sys.executable, "-c", SCRIPT, str(root)], env=env, capture_output=True, text=True,
+    code = "import sys\n" + READ_ONLY + SCRIPT if read_only else SCRIPT
+    finished = subprocess.run([sys.executable, "-c", code, str(root)], env=env, capture_output=True, text=True,
                               timeout=600)
     assert finished.returncode == 0, finished.stderr[-3000:]
     return json.loads(finished.stdout.strip().splitlines()[-1])
@@ -81,6 +96,15 @@ def test_warm_up_compiles_every_kernel_once_and_a_new_process_finds_them_in_the_
     assert user_cache.is_relative_to(home) and any(user_cache.glob("*.nbi")), "cached in the user's cache folder"
     warm = _run(root, home)
     assert warm["ready_before"] and warm["at_warm_up"] == 0 and warm["after_warm_up"] == []
+    # Those kernels shipped next to the sources (as the Linux zip's are), in a folder that cannot be written,
+    # and a new user: jit.seed_user_cache copies them to that user's cache, where they load; nothing compiles.
+    (root / "tracer" / "__pycache__").unlink()
+    shutil.copytree(user_cache, root / "tracer" / "__pycache__" / user_cache.name)
+    other = tmp_path / "other-user"
+    shipped = _run(root, other, read_only=True)
+    assert shipped["ready_before"] and shipped["at_warm_up"] == 0 and shipped["after_warm_up"] == [], shipped
+    seeded = pathlib.Path(shipped["cache"][1])
+    assert seeded.is_relative_to(other) and len(list(seeded.glob("*.nbi"))) == len(list(user_cache.glob("*.nbi")))
 
 
 def test_the_kernels_compile_for_the_x86_64_v3_level_where_the_host_has_it():
