@@ -186,15 +186,12 @@ def checker(coordinates, scale, color1, color2):
 # -- the world ---------------------------------------------------------------------------------------------
 
 WorldTable = namedtuple("WorldTable", "color image width height srgb strength rotation rotated row_cdf column_cdf "
-                                      "row_guide column_guide sampled")
+                                      "row_guide column_guide texel_density sampled")
 WorldTable.__doc__ = """What rays that miss everything see, as the kernels take it: color (3,) float32 x strength
-for a plain world; image (H * W, 4) float32: each texel's colour as stored (sRGB-encoded when srgb) and
-world_pdf's density there (EnvironmentSampler.texel_density, 0 when not sampled); its width and height (0 = no
+for a plain world; image (H * W, 3) float32 as stored (sRGB-encoded when srgb), its width and height (0 = no
 image), strength, rotation (3, 3) float32 world-to-map (rotated: not the identity); and the importance
 sampling tables of EnvironmentSampler (sampled: they are filled in), with the guide tables of its CDFs
-(cdf_guide). The density rides with the colour because a world ray looks up both at the same texel: the
-density's texel is one of the four the bilinear colour reads, so one 16-byte record serves both (measured:
-under an HDRI the world's lookups miss the caches, the image and density being past L2 together)."""
+(cdf_guide)."""
 
 
 def cdf_guide(cdf):
@@ -216,24 +213,21 @@ def cdf_guide(cdf):
 
 
 def world_table(world, sampler=None):
-    colors = world.image.reshape(-1, 3)
-    image = np.empty((len(colors), 4), np.float32)
-    image[:, :3] = colors
+    image = np.ascontiguousarray(world.image.reshape(-1, 3), np.float32)
     height, width = world.image.shape[:2] if world.has_image else (0, 0)
     rotation = np.ascontiguousarray(world.rotation, np.float32)
     if sampler is None:
-        row_cdf, column_cdf = np.zeros(1), np.zeros((1, 1))
+        row_cdf, column_cdf, density = np.zeros(1), np.zeros((1, 1)), np.zeros(1, np.float32)
         row_guide, column_guide = np.zeros(1, np.int32), np.zeros((1, 1), np.int32)
-        image[:, 3] = 0.0
     else:
-        row_cdf, column_cdf = sampler.row_cdf, sampler.column_cdf
+        row_cdf, column_cdf, density = sampler.row_cdf, sampler.column_cdf, sampler.texel_density
         row_guide, column_guide = sampler.row_guide, sampler.column_guide
-        image[:, 3] = sampler.texel_density
     return WorldTable(np.ascontiguousarray(world.color * np.float32(world.strength), np.float32), image, width,
                       height, bool(world.image_srgb), float(world.strength), rotation,
                       not np.array_equal(rotation, np.eye(3)), np.ascontiguousarray(row_cdf, np.float64),
                       np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(row_guide, np.int32),
-                      np.ascontiguousarray(column_guide, np.int32), sampler is not None)
+                      np.ascontiguousarray(column_guide, np.int32), np.ascontiguousarray(density, np.float32),
+                      sampler is not None)
 
 
 @device
@@ -355,7 +349,7 @@ def world_pdf(world, u, v):
     column = min(max(np.int64(u * world.width), 0), world.width - 1)
     row = min(max(np.int64(v * world.height), 0), world.height - 1)
     cos_elevation = vector.turn((v - 0.5) * 0.5 % 1.0)[0]
-    return world.image[row * world.width + column, 3] / max(cos_elevation, 1e-8)
+    return world.texel_density[row * world.width + column] / max(cos_elevation, 1e-8)
 
 
 @kernel
