@@ -87,8 +87,9 @@ def main():
                 print(f"kernel_cache: Python {report['python']} (Blender {report['blender']}): {report['files']} "
                       f"files for {report['cpu']}")
                 for path in sorted(out.iterdir()):
+                    # each Python's files are its own (py311 / py313 in their names, a marker per codegen key)
                     if path.name in names:
-                        continue          # nothing is shared between the Pythons but a folder's name
+                        sys.exit(f"kernel_cache: two Pythons both wrote {path.name}")
                     names.add(path.name)
                     package.write(path, IN_ZIP + path.name)
                     added += 1
