@@ -112,26 +112,32 @@ def to_world(normal, x, y, z):
             tangent[2] * x + bitangent[2] * y + normal[2] * z)
 
 
+# Taylor coefficients of sin a / a and cos a in a^2, to a^9 and a^10 (error below 1e-9 for |a| <= pi / 4)
+_SIN = (-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0)
+_COS = (-1.0 / 2.0, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0)
+_HALF_SQRT2 = math.sqrt(0.5)
+
+
 @device
 def turn(t):
     """(cos 2 pi t, sin 2 pi t) for t in [0, 1), by quadrant and polynomials (error below 1e-9): libm's sincos
-    took 20 ns a call, a third of a world ray's shading."""
+    took 20 ns a call, a third of a world ray's shading. The polynomials multiply by their coefficients (a
+    division by a constant stays a division: nine of them made this half of a world ray's shading), and the
+    quadrant is chosen by selects, not branches (it is random from call to call)."""
     quarter = t * 4.0
     q = np.int64(quarter)
     a = (quarter - q - 0.5) * (math.pi / 2.0)       # in [-pi / 4, pi / 4): the angle from the quadrant's middle
     a2 = a * a
-    s = a * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0 * (1.0 - a2 / 72.0))))
-    c = 1.0 - a2 / 2.0 * (1.0 - a2 / 12.0 * (1.0 - a2 / 30.0 * (1.0 - a2 / 56.0 * (1.0 - a2 / 90.0))))
-    # the middle of the quadrant is at pi / 4: rotate by it, then by the quadrant
-    x, y = (c - s) * math.sqrt(0.5), (c + s) * math.sqrt(0.5)
-    q &= 3
-    if q == 0:
-        return x, y
-    if q == 1:
-        return -y, x
-    if q == 2:
-        return -x, -y
-    return y, -x
+    s = a * (1.0 + a2 * (_SIN[0] + a2 * (_SIN[1] + a2 * (_SIN[2] + a2 * _SIN[3]))))
+    c = 1.0 + a2 * (_COS[0] + a2 * (_COS[1] + a2 * (_COS[2] + a2 * (_COS[3] + a2 * _COS[4]))))
+    # the middle of the quadrant is at pi / 4: rotate by it, then by the quadrant (odd ones turn a quarter,
+    # the upper two a half)
+    x, y = (c - s) * _HALF_SQRT2, (c + s) * _HALF_SQRT2
+    odd = (q & 1) != 0
+    u = -y if odd else x
+    w = x if odd else y
+    sign = np.float64(1 - (q & 2))
+    return sign * u, sign * w
 
 
 # atan(t) = t P(t^2) for |t| <= tan(pi / 8): a least-squares fit reweighted towards equal ripple (error 1.2e-10)

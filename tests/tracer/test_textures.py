@@ -248,6 +248,23 @@ def test_the_kernels_srgb_decode_and_atan2_follow_the_exact_functions():
 
 
 @numba.njit
+def _turn_each(t, out):
+    for i in range(len(t)):
+        out[i, 0], out[i, 1] = vector.turn(t[i])
+
+
+def test_turn_is_the_cosine_and_sine_of_a_whole_turns_fraction():
+    # vector.turn, the sampling's sincos (2 pi t): within 2e-9 over [0, 1), every quadrant's ends included
+    ends = np.array([0.0, 0.25, 0.5, 0.75, np.nextafter(0.25, 0), np.nextafter(0.5, 0), np.nextafter(0.75, 0),
+                     np.nextafter(1.0, 0)])
+    t = np.concatenate([np.random.default_rng(5).random(400_000), ends])
+    turned = np.empty((len(t), 2))
+    _turn_each(t, turned)
+    assert np.abs(turned[:, 0] - np.cos(2 * np.pi * t)).max() < 2e-9
+    assert np.abs(turned[:, 1] - np.sin(2 * np.pi * t)).max() < 2e-9
+
+
+@numba.njit
 def _searches(cdf, guide, x, out):
     for i in range(len(x)):
         out[i, 0] = textures._search_guided(cdf, guide, x[i])
