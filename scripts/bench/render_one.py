@@ -69,6 +69,19 @@ def bench_reference(bpy, engines, bench_scenes, folder, name, resolution, sample
     return pathlib.Path(folder) / f"{name}-cycles{samples}-{digest.hexdigest()[:16]}.exr"
 
 
+# The settings whose defaults changed since the numpy tracer (the baseline zip, scripts/bench/baseline_zip.py):
+# Max Depth 8 -> 64 and Roulette, which it did not have. With these its image and this version's are the same
+# ray tree: the speed-up column compares them at the same image, as issue 16 asks.
+NUMPY_LIMITS = {"max_depth": (64, 8), "roulette": (None, 0.0)}
+
+
+def numpy_limits(settings):
+    """Set scene.whitted's NUMPY_LIMITS where the scene keeps this version's default (None: always)."""
+    for name, (default, value) in NUMPY_LIMITS.items():
+        if default is None or getattr(settings, name) == default:
+            setattr(settings, name, value)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scene")
@@ -78,6 +91,9 @@ def main():
     parser.add_argument("--cycles-samples", type=int, default=64)
     parser.add_argument("--no-images", action="store_true", help="do not write the rendered images")
     parser.add_argument("--resolution", help="WxH instead of the scene's own frame size (for quick checks)")
+    parser.add_argument("--numpy-limits", action="store_true",
+                        help="render at the numpy tracer's ray-tree limits (NUMPY_LIMITS), the image the baseline "
+                             "zip renders, for the speed-up at the same image")
     parser.add_argument("--make-reference", action="store_true",
                         help="after the Whitted render, render this scene's high-sample Cycles reference when "
                              "it is not cached (slow: about 32 x the Cycles 64 time)")
@@ -103,6 +119,8 @@ def main():
     scene = bench_scenes.build(arguments.scene)
     if arguments.resolution:
         scene.render.resolution_x, scene.render.resolution_y = map(int, arguments.resolution.lower().split("x"))
+    if arguments.numpy_limits:
+        numpy_limits(scene.whitted)
     bpy.context.view_layer.update()
     build_seconds = time.perf_counter() - started
 
@@ -122,6 +140,8 @@ def main():
         "height": scene.render.resolution_y,
         "pixels": scene.render.resolution_x * scene.render.resolution_y,
         "samples": scene.whitted.samples ** 2,      # camera rays per pixel (N x N)
+        "max_depth": scene.whitted.max_depth,       # the ray tree's limits (--numpy-limits sets them)
+        "roulette": scene.whitted.roulette,
         "rays": stats["rays"],
         "primary_rays": stats["primary_rays"],
         "shadow_rays": stats["shadow_rays"],

@@ -56,9 +56,14 @@ def ratio(record):
     return record["render_seconds"] / max(record["embree_seconds"], 1e-9)
 
 
-def speedup(record):
-    """How many times faster the tracer rendered the scene than the baseline version (its render_seconds)."""
-    return record["baseline_render_seconds"] / max(record["render_seconds"], 1e-9)
+def speedup(record, defaults=False):
+    """How many times faster the tracer rendered the scene than the baseline version (its render_seconds): at
+    the baseline's ray-tree limits (the same image, limits_render_seconds) where the record has that render,
+    else (or with defaults) at this version's own defaults."""
+    seconds = record.get("limits_render_seconds")
+    if defaults or seconds is None:
+        seconds = record["render_seconds"]
+    return record["baseline_render_seconds"] / max(seconds, 1e-9)
 
 
 def startup_path(json_path):
@@ -130,10 +135,17 @@ def targets(records, startup=None):
         lines.extend(f"    {r['scene']}: {_pass_split(r)}" for r in split)
     compared = [r for r in records if r.get("baseline_render_seconds") is not None]
     if compared:
-        lines.append("speed-up over the numpy tracer (its render of the same scene in the same round): "
+        same = all(r.get("limits_render_seconds") is not None for r in compared)
+        lines.append("speed-up over the numpy tracer (its render of the same scene in the same round"
+                     + (", this version at its ray-tree limits, Max Depth 8 and no Roulette: the same image): "
+                        if same else "): ")
                      + ", ".join(f"{r['scene']} {speedup(r):.1f}x" for r in compared)
                      + f" (target >= {TARGET_SPEEDUP}x on every scene): "
                      + verdict(all(speedup(r) >= TARGET_SPEEDUP for r in compared)))
+        if same:
+            lines.append("  at each version's own defaults (this one's deeper tree, Max Depth 64 with Roulette, "
+                         "is more work): " + ", ".join(f"{r['scene']} {speedup(r, defaults=True):.1f}x"
+                                                      for r in compared))
     if startup:
         cold, warm = startup["cold"], startup["warm"]
         line = (f"kernels' start-up, the demo scene at 160 x 90 in a fresh process: cold (just installed) first "

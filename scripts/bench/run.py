@@ -9,6 +9,8 @@ a fresh process, then write out/bench.json and print the table and the issue's t
 --baseline-zip renders every scene again with an earlier version's zip (scripts/bench/baseline_zip.py builds
 it; make bench: the numpy tracer's), right after the current one's in the same round and before it in the
 next, so that both see the same machine: the records get baseline_* times and the table a speed-up column.
+The current zip renders the scene a second time beside it at the numpy tracer's ray-tree limits (Max Depth 8,
+no Roulette: render_one.py NUMPY_LIMITS), so that the speed-up compares the same image (limits_* fields).
 Before the scenes, the kernels' start-up is measured (startup.py): the first render after installing (an
 empty kernel cache, a fresh process: compile and render) and the one after it (a fresh process, warm cache);
 the scenes then render with the kernels compiled (--no-startup: compiled, not measured).
@@ -89,16 +91,19 @@ def main():
             rounds.append([])
             for name in arguments.scenes:
                 # alternate which version renders first, round by round
-                baseline = None
+                baseline = limits = None
                 if baseline_folder and round_index % 2:
                     baseline = run_scene(name, environment(baseline_folder), images, baseline_folder, arguments,
                                          baseline=True)
+                    limits = run_scene(name, env, images, user_folder, arguments, baseline=True, numpy_limits=True)
                 record = run_scene(name, env, images, user_folder, arguments)
                 if baseline_folder and not round_index % 2:
+                    limits = run_scene(name, env, images, user_folder, arguments, baseline=True, numpy_limits=True)
                     baseline = run_scene(name, environment(baseline_folder), images, baseline_folder, arguments,
                                          baseline=True)
                 if baseline is not None:
                     record.update({f"baseline_{key}": baseline[key] for key in BASELINE_FIELDS})
+                    record.update({f"limits_{key}": limits[key] for key in BASELINE_FIELDS})
                 rounds[-1].append(record)
                 print(f"bench: {name}: whitted {record['whitted_wall_seconds']:.1f} s"
                       + (f" (baseline {record['baseline_whitted_wall_seconds']:.1f} s)" if baseline else "")
@@ -127,8 +132,9 @@ def main():
 
 # times measured in each round; a merged record keeps the best of each and lists them all as <name>_rounds
 ROUND_TIMES = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "cycles_seconds",
-               "baseline_render_seconds")
-# what a record keeps of the baseline version's render of its scene, as baseline_<field>
+               "baseline_render_seconds", "limits_render_seconds")
+# what a record keeps of the baseline version's render of its scene, as baseline_<field>, and of this version's
+# at the baseline's ray-tree limits, as limits_<field>
 BASELINE_FIELDS = ("render_seconds", "whitted_wall_seconds", "embree_seconds", "rays", "peak_rss_mb",
                    "load_average")
 
@@ -182,9 +188,9 @@ def merge_rounds(rounds):
     return merged
 
 
-def run_scene(name, env, images, user_folder, arguments, baseline=False):
-    """One scene in a fresh process (its own peak RSS); returns its record. baseline: the other version's
-    render of it, Whitted alone, no images kept."""
+def run_scene(name, env, images, user_folder, arguments, baseline=False, numpy_limits=False):
+    """One scene in a fresh process (its own peak RSS); returns its record. baseline: a render for the speed-up
+    column (the other version's, or this one's with numpy_limits), Whitted alone, no images kept."""
     record_path = pathlib.Path(user_folder) / f"{name}.json"
     command = [sys.executable, str(HERE / "render_one.py"), name, "--out", str(images), "--record", str(record_path),
                "--cycles-samples", str(arguments.cycles_samples)]
@@ -195,6 +201,8 @@ def run_scene(name, env, images, user_folder, arguments, baseline=False):
         command.append("--no-images")
     if arguments.references and with_cycles and with_images and not baseline:
         command.append("--make-reference")
+    if numpy_limits:
+        command.append("--numpy-limits")
     finished = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
     if finished.returncode != 0 or not record_path.is_file():
         sys.exit(f"bench: {name} failed (exit {finished.returncode}):\n{finished.stdout[-3000:]}\n{finished.stderr[-3000:]}")

@@ -6,6 +6,7 @@ import pathlib
 import subprocess
 import sys
 import tempfile
+import types
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 BENCH = REPO / "scripts" / "bench"
@@ -31,6 +32,7 @@ def test_bench_record_of_a_small_scene(whitted, user_resources, tmp_path):
     assert abs(record["triangles"] - (10_000 + 3_968 + 2)) <= 100, record["triangles"]
     assert (record["width"], record["height"], record["pixels"]) == (64, 36, 64 * 36)
     assert record["samples"] == 16                                  # the default Samples 4: 4 x 4 camera rays
+    assert record["max_depth"] == 64 and abs(record["roulette"] - 0.01) < 1e-6    # the defaults' ray tree
     assert record["primary_rays"] >= record["pixels"]                # adaptive sampling may add camera rays
     assert record["rays"] == record["primary_rays"] + record["shadow_rays"] + record["secondary_rays"]
     for field in ("render_seconds", "embree_seconds", "export_seconds", "whitted_wall_seconds", "cycles_seconds"):
@@ -204,7 +206,7 @@ def test_bench_memory_row_traces_one_sample_without_refinement(whitted, user_res
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_resources), WHITTED_SKIP_BUILD="1")
     finished = subprocess.run(
         [sys.executable, str(BENCH / "render_one.py"), "memory_sphere_10k", "--resolution", "64x36",
-         "--out", str(tmp_path), "--record", str(record_path), "--no-images"],
+         "--out", str(tmp_path), "--record", str(record_path), "--no-images", "--numpy-limits"],
         env=env, capture_output=True, text=True, timeout=300, cwd=tempfile.gettempdir())
     assert finished.returncode == 0, finished.stdout[-2000:] + finished.stderr[-2000:]
     record = json.loads(record_path.read_text())
@@ -212,6 +214,7 @@ def test_bench_memory_row_traces_one_sample_without_refinement(whitted, user_res
     assert record["samples"] == 1 and record["primary_rays"] == 64 * 36
     assert record["adaptive_primary_rays"] == 0 and record["adaptive_thread_seconds"] == 0
     assert record["whitted_image"] is None and record["cycles_seconds"] is None
+    assert record["max_depth"] == 8 and record["roulette"] == 0.0    # --numpy-limits
 
 
 def test_bench_judges_the_compiled_kernels_targets():
@@ -245,3 +248,25 @@ def test_bench_judges_the_compiled_kernels_targets():
     assert any(line.startswith("speed-up") and line.endswith("MISSED") for line in lines)
     assert any(line.startswith("kernels' start-up") and line.endswith("(target <= 1 s): MISSED") for line in lines)
     assert "x numpy" in report.table([dict(r, width=10, height=10, samples=1, rays=1, peak_rss_mb=1) for r in rows])
+    # with this version's render at the numpy tracer's ray-tree limits, the speed-up is the same image's; the
+    # speed-up at each version's defaults is listed after it
+    rows = [dict(row("big", 1_000_000, 2.0, 1.0, 3.0), limits_render_seconds=1.5),
+            dict(row("small", 1_000, 2.9, 1.0, 6.0), limits_render_seconds=2.0)]
+    lines = report.targets(rows, None).splitlines()
+    [speed] = [line for line in lines if line.startswith("speed-up")]
+    assert "Max Depth 8 and no Roulette: the same image): big 2.0x, small 3.0x (target >= 1.5x on every " \
+           "scene): met" in speed, speed
+    assert any(line.endswith("is more work): big 1.5x, small 2.1x") for line in lines), lines
+
+
+def test_bench_numpy_limits_set_what_the_scene_leaves_at_the_default():
+    """render_one.py --numpy-limits: Max Depth 8 where the scene keeps 64 (a scene's own depth stays), Roulette
+    off always: the numpy tracer's ray tree, which had no Roulette and Max Depth 8 by default."""
+    sys.path.insert(0, str(BENCH))
+    import render_one
+    default, shallow = types.SimpleNamespace(max_depth=64, roulette=0.01), types.SimpleNamespace(max_depth=0,
+                                                                                                roulette=0.01)
+    render_one.numpy_limits(default)
+    render_one.numpy_limits(shallow)
+    assert (default.max_depth, default.roulette) == (8, 0.0)
+    assert (shallow.max_depth, shallow.roulette) == (0, 0.0)
