@@ -140,8 +140,8 @@ def main():
         "height": scene.render.resolution_y,
         "pixels": scene.render.resolution_x * scene.render.resolution_y,
         "samples": scene.whitted.samples ** 2,      # camera rays per pixel (N x N)
-        "max_depth": scene.whitted.max_depth,       # the ray tree's limits (--numpy-limits sets them)
-        "roulette": scene.whitted.roulette,
+        "max_depth": scene.whitted.max_depth,       # the ray tree's limits (--numpy-limits sets them); the
+        "roulette": getattr(scene.whitted, "roulette", None),   # baseline zip's version has no Roulette
         "rays": stats["rays"],
         "primary_rays": stats["primary_rays"],
         "shadow_rays": stats["shadow_rays"],
