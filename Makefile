@@ -95,7 +95,8 @@ compare: setup extension
 # BENCH_ROUNDS=2 renders the list twice over and keeps each scene's fastest renders (the machine drifts).
 # BENCH_ARGS passes more flags to scripts/bench/run.py, e.g. "--references --scenes glass_suzanne_1m".
 # Each scene is also rendered with the zip of git commit BENCH_BASELINE (default: the last numpy tracer, before
-# the compiled kernels) for the speed-up column; BENCH_BASELINE= (empty) leaves that out.
+# the compiled kernels), and with this zip at that tracer's ray-tree limits (the same image), for the speed-up
+# column; BENCH_BASELINE= (empty) leaves both out.
 BENCH_ROUNDS ?= 1
 BENCH_ARGS ?=
 BENCH_BASELINE ?= cd87ae5
