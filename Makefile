@@ -86,8 +86,8 @@ $(addprefix test-blender-,$(BLENDERS)): test-blender-%: $$(VENV_$$*)/.setup-stam
 demo: setup extension
 	$(PY) scripts/demo.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out
 
-# Parity scenes rendered by Cycles (Whitted's light paths, 2048 and 64 samples, cached in out/compare/cache)
-# and by WHITTED; writes out/compare/index.html, report.md and a strip per scene.
+# Parity scenes rendered by Cycles (Whitted's light paths: 2048 samples, cached in out/compare/cache; 64 samples,
+# rendered again each run to race Whitted) and by WHITTED; writes out/compare/index.html, report.md and strips.
 compare: setup extension
 	$(PY) scripts/compare/run.py --zip dist/whitted-$(VERSION)-linux_x64.zip --out out/compare
 

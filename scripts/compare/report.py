@@ -70,6 +70,20 @@ def _markdown_table(columns, rows):
     return "\n".join(lines)
 
 
+def speed_summary(parity, settings):
+    """One line: on how many parity scenes Whitted took less wall-clock time than Cycles' low-sample render, and
+    whether that render was timed in this run (a cached time comes from another day: this machine's speed drifts)."""
+    low = settings["low_samples"]
+    faster = [result for result in parity if result["seconds_whitted"] < result["seconds_low"]]
+    cached = sum(result["low_cached"] for result in parity)
+    timing = ("both timed in this run" if not cached else
+              f"{cached} of the Cycles {low} times cached from an earlier run (--cached-low)")
+    slower = ", ".join(f"{r['name']} {r['seconds_whitted'] / r['seconds_low']:.2f} x"
+                       for r in parity if r not in faster)
+    return (f"Whitted faster than Cycles {low} on {len(faster)} of {len(parity)} scenes ({timing})"
+            + (f"; slower on {slower}" if slower else ""))
+
+
 def uncached_seconds(results):
     """The render seconds of a run that finds no cached Cycles image."""
     return sum(result["seconds_whitted"] + result["seconds_reference"] + result.get("seconds_low", 0.0)
@@ -97,12 +111,13 @@ def write_markdown(path, parity, limits, settings, total_seconds):
         f"Target: FLIP(Whitted, Cycles {settings['samples']}) <= FLIP(Cycles {settings['low_samples']}, "
         f"Cycles {settings['samples']}) on every parity scene (the columns named 2048 and 64 hold these two "
         "sample counts).",
-        f"**Target met on {passed} of {len(parity)} scenes.**",
+        f"**Target met on {passed} of {len(parity)} scenes.** {speed_summary(parity, settings)}.",
         "",
         _markdown_table(PARITY_COLUMNS, [_parity_row(result) for result in parity]),
         "",
         "Seconds are wall-clock for bpy.ops.render.render (scene sync, BVH, rendering, writing the EXR) on this "
-        f"machine; cached Cycles renders show the time measured when they were made. This run took "
+        f"machine. The Cycles {settings['low_samples']}-sample render is made again in every run, beside Whitted's, "
+        "unless --cached-low; cached Cycles renders show the time measured when they were made. This run took "
         f"{total_seconds:.0f} s; without the cache it takes about {uncached_seconds(parity + limits):.0f} s "
         "plus scene building (the sum of every render's seconds).",
         "",
@@ -143,7 +158,7 @@ img{{max-width:100%}}</style></head><body>
 <p>{settings['width']} x {settings['height']} pixels; reference Cycles {settings['samples']} samples set to Whitted's
 light paths; Cycles {settings['low_samples']} samples with another seed; Whitted at its defaults{overridden}. FLIP (LDR) and PSNR
 on both images clipped and sRGB-encoded the same way. Target: FLIP(Whitted) &lt;= FLIP(Cycles {settings['low_samples']}).
-<b>Met on {passed} of {len(parity)} scenes.</b> This run took {total_seconds:.0f} s (about
+<b>Met on {passed} of {len(parity)} scenes.</b> {html.escape(speed_summary(parity, settings))}. This run took {total_seconds:.0f} s (about
 {uncached_seconds(parity + limits):.0f} s of rendering without the cache). Details: <a href="report.md">report.md</a>.</p>
 {_html_table(PARITY_COLUMNS, [_parity_row(r) for r in parity])}
 {figures}

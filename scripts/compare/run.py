@@ -4,8 +4,10 @@ and write out/compare/ (a strip per scene, report.md, index.html, results.json).
     .venv/bin/python scripts/compare/run.py --zip dist/whitted-0.1.0-linux_x64.zip --out out/compare
 
 Cycles renders are cached under <out>/cache/, keyed by a hash of the code that builds that scene (scenes.py's
-shared helpers and the scene's own builder), of engines.py and addon/cycles_paths.py and of the render settings, so a second run only
-renders Whitted, and a new scene renders only its own references.
+shared helpers and the scene's own builder), of engines.py and addon/cycles_paths.py and of the render settings, so a
+second run renders the 2048-sample references only for new or changed scenes. The 64-sample render Whitted must beat
+is rendered again in every run (unless --cached-low), so that its time and Whitted's are measured on the same machine
+in the same state: this machine's speed drifts by 10-50 % between days, for Cycles as for Whitted.
 """
 import argparse
 import hashlib
@@ -32,6 +34,9 @@ def main():
     parser.add_argument("--samples", type=int, default=2048, help="Cycles reference samples per pixel")
     parser.add_argument("--low-samples", type=int, default=64, help="the Cycles render Whitted must beat")
     parser.add_argument("--scenes", nargs="*", help="only these scenes (default: all)")
+    parser.add_argument("--cached-low", action="store_true",
+                        help="reuse a cached --low-samples render and the time it took then, instead of rendering it "
+                             "again beside Whitted (quicker; the speed comparison is then against another run)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a Whitted setting (scene.whitted.NAME) other than its default, e.g. --set env_samples=4; "
                              "repeatable. The report then no longer shows the defaults.")
@@ -42,7 +47,7 @@ def main():
         overrides[name] = value
     out = pathlib.Path(arguments.out).resolve()
     settings = {"width": arguments.width, "height": arguments.height, "samples": arguments.samples,
-                "low_samples": arguments.low_samples, "whitted": overrides}
+                "low_samples": arguments.low_samples, "whitted": overrides, "cached_low": arguments.cached_low}
     import engines
     settings["reference_depth"] = engines.REFERENCE_DEPTH
     started = time.perf_counter()
@@ -68,7 +73,7 @@ def main():
               + (f"Cycles {settings['low_samples']} {result['flip_low']:.4f}  "
                  f"{'pass' if result['passed'] else 'FAIL'}" if result["parity"] else "(limits, not counted)"))
     print(f"compare: target met on {passed} of {len(parity)} scenes in {total_seconds:.0f} s; "
-          f"see {out / 'index.html'} and {out / 'report.md'}")
+          f"{report.speed_summary(parity, settings)}; see {out / 'index.html'} and {out / 'report.md'}")
 
 
 def scene_code(name):
@@ -99,13 +104,14 @@ def cache_key(name, settings, samples, seed, paths):
     return digest.hexdigest()[:16]
 
 
-def cycles_render(bpy, scene, name, out, settings, samples, seed, paths):
-    """(EXR path, seconds, cached) of the Cycles render, from the cache when the key matches."""
+def cycles_render(bpy, scene, name, out, settings, samples, seed, paths, reuse=True):
+    """(EXR path, seconds, cached) of the Cycles render, from the cache when the key matches and reuse; else
+    rendered (again) and cached."""
     import engines
     key = cache_key(name, settings, samples, seed, paths)
     image_path = out / "cache" / f"{name}-cycles{samples}-{key}.exr"
     meta_path = image_path.with_suffix(".json")
-    cached = image_path.is_file() and meta_path.is_file()
+    cached = reuse and image_path.is_file() and meta_path.is_file()
     if cached:
         seconds = json.loads(meta_path.read_text())["seconds"]
     else:
@@ -135,7 +141,7 @@ def compare_scene(bpy, name, out, settings):
               "seconds_reference": seconds_reference, "reference_cached": reference_cached}
     if parity:
         low_path, seconds_low, low_cached = cycles_render(
-            bpy, scene, name, out, settings, settings["low_samples"], 1, paths)
+            bpy, scene, name, out, settings, settings["low_samples"], 1, paths, reuse=settings["cached_low"])
         low = engines.read_exr(low_path)
         flip_low, low_heatmap = metrics.flip(reference, low)
         result.update(seconds_low=seconds_low, low_cached=low_cached,
@@ -152,6 +158,8 @@ def compare_scene(bpy, name, out, settings):
     result.update(flip_whitted=flip_whitted, psnr_whitted=metrics.psnr(reference, whitted),
                   brightness_ratio=metrics.mean_ratio(reference, whitted))
     result["passed"] = bool(parity and result["flip_whitted"] <= result["flip_low"])
+    if parity:
+        result["faster"] = bool(result["seconds_whitted"] < result["seconds_low"])
     reference_label = f"Cycles {settings['samples']}" + ("" if parity else " (full GI)")
     strip = folder / "strip.png"
     panels = [whitted, reference, (heatmap, True)]

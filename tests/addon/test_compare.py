@@ -457,3 +457,37 @@ def test_the_modal_path_renders_as_jobs_and_leaves_the_scene_as_it_was(whitted, 
     assert slots.active_index == active_slot
     np.testing.assert_array_equal(_user_render_pixels(tmp_path, "after"), user_render)
     assert not any("_RenderSignals" in repr(handler) for handler in bpy.app.handlers.render_complete)
+
+
+def _compare_report():
+    """scripts/compare/report.py by its path (scripts/bench has a report module of the same name)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("compare_report", REPO / "scripts" / "compare" / "report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_make_compares_report_races_cycles_64_and_says_whether_it_was_timed_in_the_same_run(tmp_path):
+    """make compare renders Cycles 64 again beside Whitted (its speed drifts between days); the report counts
+    the scenes where Whitted was faster, names the slower ones with their ratio, and says when a time was
+    cached (--cached-low)."""
+    report = _compare_report()
+    settings = {"width": 8, "height": 8, "samples": 2048, "low_samples": 64, "reference_depth": 128, "whitted": {}}
+
+    def result(name, whitted, low, cached=False):
+        return {"name": name, "parity": True, "description": name, "flip_whitted": 0.01, "flip_low": 0.02,
+                "psnr_whitted": 40.0, "psnr_low": 38.0, "brightness_ratio": 1.0, "seconds_whitted": whitted,
+                "seconds_low": low, "low_cached": cached, "seconds_reference": 100.0, "reference_cached": True,
+                "passed": True, "strip": f"{name}/strip.png"}
+
+    parity = [result("quick", 2.0, 4.0), result("slow", 15.0, 10.0)]
+    summary = report.speed_summary(parity, settings)
+    assert summary == ("Whitted faster than Cycles 64 on 1 of 2 scenes (both timed in this run); "
+                       "slower on slow 1.50 x"), summary
+    parity[1]["low_cached"] = True
+    assert "1 of the Cycles 64 times cached from an earlier run (--cached-low)" in report.speed_summary(parity, settings)
+    report.write_markdown(tmp_path / "report.md", parity, [], settings, 30.0)
+    report.write_html(tmp_path / "index.html", parity, [], settings, 30.0)
+    for page in ("report.md", "index.html"):
+        assert "Whitted faster than Cycles 64 on 1 of 2 scenes" in (tmp_path / page).read_text(), page
