@@ -148,6 +148,26 @@ def first_budget(depth, sharp, throughput):
     return depth == 0 or (sharp and vector.max3(throughput) >= FIRST_BUDGET_WEIGHT)
 
 
+# A uniform world's rays at a hit with the first budget: all of World Samples where the world brings at least
+# this share of the hit's unoccluded light (the world's and the lamps' and emitters' shadow rays' together), a
+# quarter of them (the deep hits' count and table) where the lamps outshine it.
+WORLD_FULL_SHARE = 0.25
+
+
+@device
+def world_counts(params, albedo, radiance, lamp_light):
+    """Whether a hit with the first budget takes all of World Samples (else the deep hits' quarter): always
+    under an HDRI (its light depends on the direction); under a uniform world of radiance L, where albedo x L
+    (the world's light at the hit were nothing in the way, channels summed) is at least WORLD_FULL_SHARE of it
+    plus lamp_light, what the hit's shadow rays to lamps and emitters would bring unblocked. A dim world
+    beside bright lamps adds little to the pixel, and so does its noise: its rays are spent where it lights
+    the hit (a lamp's share counts unblocked, so the world keeps at least the quarter in the lamps' shadows)."""
+    if params.image_world:
+        return True
+    world = albedo[0] * radiance[0] + albedo[1] * radiance[1] + albedo[2] * radiance[2]
+    return world >= WORLD_FULL_SHARE * (world + lamp_light)
+
+
 @device
 def light_points(params, first):
     """Shadow rays per hit to each light with a size, and emitter points (and probes): Light Samples^2 at hits
@@ -287,6 +307,8 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         points = light_points(params, first)
         light_table = strata.light if first else strata.light_deep
 
+        # the light the hit's shadow rays to lamps and emitters would bring if none were blocked (channel sum)
+        lamp_light = 0.0
         if not params.env_sampling:
             _add(film, sample, vector.mul(vector.mul(diffuse, params.ambient), throughput))
         if params.has_emission:
@@ -355,6 +377,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                             response = vector.add(response, highlight)
                         light_in = vector.scale(vector.mul(vector.mul(throughput, response), irradiance),
                                                 cos_s * share)
+                    lamp_light += light_in[0] + light_in[1] + light_in[2]
                     if not params.shadows:
                         _add(film, sample, light_in)
                         continue
@@ -420,6 +443,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
                 # a programmed emission is evaluated at the drawn point after this kernel (apply_emitted)
                 radiance = (1.0, 1.0, 1.0) if programmed else vector.load(emitters.radiance, chosen)
                 light_in = vector.scale(vector.mul(vector.mul(throughput, response), radiance), point_weight)
+                lamp_light += light_in[0] + light_in[1] + light_in[2]
                 if programmed:
                     queues.push_emitted(emitted, n_emitted, n_shadows if params.shadows else -1, light_in, sample,
                                         emitters.triangle[chosen], (1.0 - s, s * (1.0 - t), s * t), toward)
@@ -437,12 +461,13 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
 
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
         if params.env_sampling and diffusing:
-            samples = params.env_samples if first else params.deep_env_samples
+            albedo = vector.mul(throughput, diffuse)
+            full = first and world_counts(params, albedo, world_radiance1(scene.world, smooth), lamp_light)
+            samples = params.env_samples if full else params.deep_env_samples
             by_image = samples // 2 if params.image_world else 0
             by_cosine = samples - by_image
-            cosine_table = strata.world if first else strata.world_deep
-            image_table = strata.world_image if first else strata.world_image_deep
-            albedo = vector.mul(throughput, diffuse)
+            cosine_table = strata.world if full else strata.world_deep
+            image_table = strata.world_image if full else strata.world_image_deep
             # each technique stratifies its own set of points over the whole square, jointly for the pixel
             cosine_at = _strata_rows(cosine_table, group, stratum, sampling.WORLD, params.strata)
             image_at = _strata_rows(image_table, group, stratum, sampling.WORLD_IMAGE, params.strata)

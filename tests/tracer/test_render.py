@@ -729,6 +729,32 @@ def test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_p
 
 
 
+@pytest.mark.parametrize("power", [100.0, 1000.0, 3000.0])
+def test_a_uniform_world_outshone_by_the_lamps_takes_a_quarter_of_its_rays(power):
+    """The foot of the wall of test_world_light_is_occluded_like_cycles (the world brings L / 2) lit also by a
+    point light beyond it: the lamp's Lambert term adds to the world's half. At a camera hit the world takes
+    World Samples rays (256) where it brings at least a quarter of the hit's light were nothing in the way
+    (shading.WORLD_FULL_SHARE: world albedo x L = 1 against the lamp's 0.22 and 2.2), and a quarter of them
+    (64) where the lamp outshines it (6.7): either way stratified over the pixel's 16 camera samples, and the
+    mean the same."""
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0))])
+    point = np.array([1e-3, 0, 0])
+    lamp = np.array([2.0, 0, 2.0])
+    camera = ortho_down(tuple(point), 1.0, 1e-4, pixels=1)
+    scene = Scene(merge(floor, wall), materials, camera, Lights.make([light_row(position=tuple(lamp), strength=power)]),
+                  World(color=(1, 1, 1)))
+    result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
+    distance2 = float(np.sum((lamp - point) ** 2))
+    lamp_term = 1.0 / np.pi * power / (4 * np.pi * distance2) * (lamp[2] / np.sqrt(distance2))
+    assert result.combined[0, 0, 0] == pytest.approx(0.5 + lamp_term, abs=0.02)
+    world_rays = 256 if 1.0 >= 0.25 * (1.0 + lamp_term) else 256 // 4
+    assert world_rays == (64 if power == 3000.0 else 256)
+    # the camera's 16 samples hit the floor: one shadow ray to the lamp (no size) and the world's rays each
+    assert result.stats["shadow_rays"] == 16 * (1 + world_rays)
+
+
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
 def test_an_area_light_seen_in_a_mirror_takes_light_samples_where_the_mirror_passes_half(reflectance):
     """A floor point lit by a 0.5 x 0.5 m area light 2 m above it, seen in the 45-degree mirror of the test
