@@ -87,8 +87,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
     env_samples: IntProperty(
         name="World Samples",
         description="Rays per diffuse hit that gather the world's light, blocked by geometry as in Cycles "
-                    "(a quarter of them on surfaces seen through mirrors and glass, and where lamps bring over "
-                    "3x the light of a uniform world). "
+                    "(a quarter of them on surfaces seen through mirrors and glass; a quarter of that where lamps "
+                    "bring over 3x the light of a uniform world). "
                     "0 = the classic Whitted ambient term: the world's mean colour, never occluded",
         default=16, min=0, soft_max=64, max=1024)
     glossy_samples: IntProperty(

@@ -148,20 +148,20 @@ def first_budget(depth, sharp, throughput):
     return depth == 0 or (sharp and vector.max3(throughput) >= FIRST_BUDGET_WEIGHT)
 
 
-# A uniform world's rays at a hit with the first budget: all of World Samples where the world brings at least
-# this share of the hit's unoccluded light (the world's and the lamps' and emitters' shadow rays' together), a
-# quarter of them (the deep hits' count and table) where the lamps outshine it.
+# A uniform world's rays at a hit: where the world brings at least this share of the hit's unoccluded light (the
+# world's and the lamps' and emitters' shadow rays' together), World Samples at hits with the first budget and a
+# quarter of them at the others; where the lamps outshine it, a quarter (the deep hits' count and table) and one.
 WORLD_FULL_SHARE = 0.25
 
 
 @device
 def world_counts(params, albedo, radiance, lamp_light):
-    """Whether a hit with the first budget takes all of World Samples (else the deep hits' quarter): always
-    under an HDRI (its light depends on the direction); under a uniform world of radiance L, where albedo x L
+    """Whether the world keeps a hit's count of rays (World Samples with the first budget, a quarter without),
+    else it takes the next fewer (a quarter, one): always under an HDRI (its light depends on the direction); under a uniform world of radiance L, where albedo x L
     (the world's light at the hit were nothing in the way, channels summed) is at least WORLD_FULL_SHARE of it
     plus lamp_light, what the hit's shadow rays to lamps and emitters would bring unblocked. A dim world
     beside bright lamps adds little to the pixel, and so does its noise: its rays are spent where it lights
-    the hit (a lamp's share counts unblocked, so the world keeps at least the quarter in the lamps' shadows)."""
+    the hit (a lamp's share counts unblocked: in the lamps' shadows the world keeps the fewer count, not none)."""
     if params.image_world:
         return True
     world = albedo[0] * radiance[0] + albedo[1] * radiance[1] + albedo[2] * radiance[2]
@@ -462,12 +462,15 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
         if params.env_sampling and diffusing:
             albedo = vector.mul(throughput, diffuse)
-            full = first and world_counts(params, albedo, world_radiance1(scene.world, smooth), lamp_light)
-            samples = params.env_samples if full else params.deep_env_samples
+            lit = world_counts(params, albedo, world_radiance1(scene.world, smooth), lamp_light)
+            samples = params.env_samples if first and lit else params.deep_env_samples
+            cosine_table = strata.world if first and lit else strata.world_deep
+            image_table = strata.world_image if first and lit else strata.world_image_deep
+            if not (first or lit):
+                # below a bounce, outshone too: one ray (a uniform world's; the one-point table)
+                samples, cosine_table = 1, strata.light_deep
             by_image = samples // 2 if params.image_world else 0
             by_cosine = samples - by_image
-            cosine_table = strata.world if full else strata.world_deep
-            image_table = strata.world_image if full else strata.world_image_deep
             # each technique stratifies its own set of points over the whole square, jointly for the pixel
             cosine_at = _strata_rows(cosine_table, group, stratum, sampling.WORLD, params.strata)
             image_at = _strata_rows(image_table, group, stratum, sampling.WORLD_IMAGE, params.strata)

@@ -756,6 +756,31 @@ def test_a_uniform_world_outshone_by_the_lamps_takes_a_quarter_of_its_rays(power
 
 
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
+def test_a_uniform_world_outshone_below_a_bounce_takes_one_ray(reflectance):
+    """The scene of the test above (a point light 3x brighter than the world's light at the wall's foot) seen in
+    the 45-degree mirror of test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_passes_half:
+    behind a mirror passing half the light the floor takes the camera hit's outshone count (a quarter of 256);
+    behind a darker one, one ray instead of the deep hits' quarter. The value: the reflectance times the direct
+    one (the world's half within the error of 16 stratified rays)."""
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
+    size = 2e-3
+    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=2)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0)),
+                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
+    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
+                     width=1, height=1, clip_start=0.01, clip_end=100)
+    point, lamp, power = np.array([1e-3, 0, 0]), np.array([2.0, 0, 2.0]), 3000.0
+    scene = Scene(merge(floor, wall, mirror), materials, camera,
+                  Lights.make([light_row(position=tuple(lamp), strength=power)]), World(color=(1, 1, 1)))
+    result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
+    distance2 = float(np.sum((lamp - point) ** 2))
+    lamp_term = 1.0 / np.pi * power / (4 * np.pi * distance2) * (lamp[2] / np.sqrt(distance2))
+    assert result.combined[0, 0, 0] / reflectance - lamp_term == pytest.approx(0.5, abs=0.07)
+    assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if reflectance >= 0.5 else 1))
+
+
+@pytest.mark.parametrize("reflectance", [1.0, 0.4])
 def test_an_area_light_seen_in_a_mirror_takes_light_samples_where_the_mirror_passes_half(reflectance):
     """A floor point lit by a 0.5 x 0.5 m area light 2 m above it, seen in the 45-degree mirror of the test
     above: its irradiance as seen directly (16 x 16 points), times the reflectance. Behind a mirror that passes
