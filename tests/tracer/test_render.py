@@ -704,6 +704,31 @@ def test_adaptive_supersampling_refines_uncertain_estimates_and_edges_not_sample
     np.testing.assert_array_equal(sides, [[False] * 4, [True] * 4])
 
 
+def _wall_foot_in_a_mirror(reflectance, lights=None):
+    """The foot of the wall of test_world_light_is_occluded_like_cycles under a white world, seen in a small
+    45-degree mirror 1 m above it, facing the camera (+x) and the floor (it hides 1e-5 of the floor point's
+    cosine-weighted sky)."""
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
+    size = 2e-3
+    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=2)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0)),
+                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
+    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
+                     width=1, height=1, clip_start=0.01, clip_end=100)
+    return Scene(merge(floor, wall, mirror), materials, camera, lights, World(color=(1, 1, 1)))
+
+
+# the wall's foot and a point light beyond it, where the wall does not hide it
+WALL_FOOT, LAMP = np.array([1e-3, 0, 0]), np.array([2.0, 0, 2.0])
+
+
+def _lamp_term(power):
+    """Lambert's term of a white floor at WALL_FOOT under a point light of `power` at LAMP."""
+    distance2 = float(np.sum((LAMP - WALL_FOOT) ** 2))
+    return 1.0 / np.pi * power / (4 * np.pi * distance2) * (LAMP[2] / np.sqrt(distance2))
+
+
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
 def test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_passes_half(reflectance):
     """The foot of the wall of test_world_light_is_occluded_like_cycles seen in a 45-degree mirror: E = L / 2
@@ -711,18 +736,7 @@ def test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_p
     (shading.FIRST_BUDGET_WEIGHT) shows the floor as the camera's own hits would: World Samples rays per hit
     (256); a darker one, a quarter of them (64), as below any other bounce; both stratified over the pixel's
     16 camera samples together."""
-    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
-    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
-    # a small mirror 1 m above the foot of the wall, facing the camera (+x) and the floor: it hides 1e-5 of
-    # the floor point's cosine-weighted sky
-    size = 2e-3
-    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=2)
-    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0)),
-                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
-    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
-                     width=1, height=1, clip_start=0.01, clip_end=100)
-    scene = Scene(merge(floor, wall, mirror), materials, camera, world=World(color=(1, 1, 1)))
-    result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
+    result = render(_wall_foot_in_a_mirror(reflectance), settings(samples=4, env_samples=256, adaptive_threshold=0))
     assert result.combined[0, 0, 0] == pytest.approx(0.5 * reflectance, abs=0.02 * reflectance)
     # the camera's 16 samples hit the mirror (no world rays: it is not diffuse), their reflections the floor
     assert result.stats["shadow_rays"] == 16 * (256 if reflectance >= 0.5 else 256 // 4)
@@ -740,19 +754,14 @@ def test_a_uniform_world_outshone_by_the_lamps_takes_a_quarter_of_its_rays(power
     floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
     wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
     materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0))])
-    point = np.array([1e-3, 0, 0])
-    lamp = np.array([2.0, 0, 2.0])
-    camera = ortho_down(tuple(point), 1.0, 1e-4, pixels=1)
-    scene = Scene(merge(floor, wall), materials, camera, Lights.make([light_row(position=tuple(lamp), strength=power)]),
-                  World(color=(1, 1, 1)))
+    scene = Scene(merge(floor, wall), materials, ortho_down(tuple(WALL_FOOT), 1.0, 1e-4, pixels=1),
+                  Lights.make([light_row(position=tuple(LAMP), strength=power)]), World(color=(1, 1, 1)))
     result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
-    distance2 = float(np.sum((lamp - point) ** 2))
-    lamp_term = 1.0 / np.pi * power / (4 * np.pi * distance2) * (lamp[2] / np.sqrt(distance2))
-    assert result.combined[0, 0, 0] == pytest.approx(0.5 + lamp_term, abs=0.02)
-    world_rays = 256 if 1.0 >= 0.25 * (1.0 + lamp_term) else 256 // 4
-    assert world_rays == (64 if power == 3000.0 else 256)
+    assert result.combined[0, 0, 0] == pytest.approx(0.5 + _lamp_term(power), abs=0.02)
+    outshone = 1.0 < 0.25 * (1.0 + _lamp_term(power))
+    assert outshone == (power == 3000.0)
     # the camera's 16 samples hit the floor: one shadow ray to the lamp (no size) and the world's rays each
-    assert result.stats["shadow_rays"] == 16 * (1 + world_rays)
+    assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if outshone else 256))
 
 
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
@@ -762,21 +771,9 @@ def test_a_uniform_world_outshone_below_a_bounce_takes_one_ray(reflectance):
     behind a mirror passing half the light the floor takes the camera hit's outshone count (a quarter of 256);
     behind a darker one, one ray instead of the deep hits' quarter. The value: the reflectance times the direct
     one (the world's half within the error of 16 stratified rays)."""
-    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
-    wall = quad((0.0, 0, 25), (0, 50, 0), (0, 0, 25), material=1)
-    size = 2e-3
-    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=2)
-    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0)),
-                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
-    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
-                     width=1, height=1, clip_start=0.01, clip_end=100)
-    point, lamp, power = np.array([1e-3, 0, 0]), np.array([2.0, 0, 2.0]), 3000.0
-    scene = Scene(merge(floor, wall, mirror), materials, camera,
-                  Lights.make([light_row(position=tuple(lamp), strength=power)]), World(color=(1, 1, 1)))
+    scene = _wall_foot_in_a_mirror(reflectance, Lights.make([light_row(position=tuple(LAMP), strength=3000.0)]))
     result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
-    distance2 = float(np.sum((lamp - point) ** 2))
-    lamp_term = 1.0 / np.pi * power / (4 * np.pi * distance2) * (lamp[2] / np.sqrt(distance2))
-    assert result.combined[0, 0, 0] / reflectance - lamp_term == pytest.approx(0.5, abs=0.07)
+    assert result.combined[0, 0, 0] / reflectance - _lamp_term(3000.0) == pytest.approx(0.5, abs=0.07)
     assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if reflectance >= 0.5 else 1))
 
 
