@@ -462,7 +462,9 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
         # -- the world on diffuse surfaces, occluded as in Cycles ---------------------------------------------
         if params.env_sampling and diffusing:
             albedo = vector.mul(throughput, diffuse)
-            lit = world_counts(params, albedo, world_radiance1(scene.world, smooth), lamp_light)
+            # a uniform world's radiance (an HDRI's rays look theirs up, each along its own direction)
+            uniform = (0.0, 0.0, 0.0) if params.image_world else world_radiance1(scene.world, smooth)
+            lit = world_counts(params, albedo, uniform, lamp_light)
             samples = params.env_samples if first and lit else params.deep_env_samples
             cosine_table = strata.world if first and lit else strata.world_deep
             image_table = strata.world_image if first and lit else strata.world_image_deep
@@ -477,7 +479,7 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
             tangent, bitangent = vector.frame(smooth)
             # a uniform world, sampled by the cosine alone: every ray brings albedo x L / rays, only whether it
             # gets through differs
-            uniform_light = vector.scale(vector.mul(world_radiance1(scene.world, smooth), albedo), 1.0 / samples)
+            uniform_light = vector.scale(vector.mul(uniform, albedo), 1.0 / samples)
             if not params.image_world and vector.max3(uniform_light) <= 0.0:
                 samples = 0
             for k in range(samples):
