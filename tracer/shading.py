@@ -157,9 +157,10 @@ WORLD_FULL_SHARE = 0.25
 @device
 def world_counts(params, albedo, radiance, lamp_light):
     """Whether the world keeps a hit's count of rays (World Samples with the first budget, a quarter without),
-    else it takes the next fewer (a quarter, one): always under an HDRI (its light depends on the direction); under a uniform world of radiance L, where albedo x L
-    (the world's light at the hit were nothing in the way, channels summed) is at least WORLD_FULL_SHARE of it
-    plus lamp_light, what the hit's shadow rays to lamps and emitters would bring unblocked. A dim world
+    else it takes the next fewer (a quarter, one): always under an HDRI (its light depends on the direction);
+    under a uniform world of radiance L, where albedo x L (the world's light at the hit were nothing in the
+    way, channels summed) is at least WORLD_FULL_SHARE of it plus lamp_light, what the hit's shadow rays to
+    lamps and emitters would bring unblocked. A dim world
     beside bright lamps adds little to the pixel, and so does its noise: its rays are spent where it lights
     the hit (a lamp's share counts unblocked: in the lamps' shadows the world keeps the fewer count, not none)."""
     if params.image_world:

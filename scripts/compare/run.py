@@ -158,8 +158,6 @@ def compare_scene(bpy, name, out, settings):
     result.update(flip_whitted=flip_whitted, psnr_whitted=metrics.psnr(reference, whitted),
                   brightness_ratio=metrics.mean_ratio(reference, whitted))
     result["passed"] = bool(parity and result["flip_whitted"] <= result["flip_low"])
-    if parity:
-        result["faster"] = bool(result["seconds_whitted"] < result["seconds_low"])
     reference_label = f"Cycles {settings['samples']}" + ("" if parity else " (full GI)")
     strip = folder / "strip.png"
     panels = [whitted, reference, (heatmap, True)]
