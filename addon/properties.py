@@ -81,8 +81,9 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         description="Soft shadows: N gives N x N shadow rays per camera sample towards each light with a size "
                     "(point/spot radius, sun angle, area lights), stratified over the pixel's samples together, "
                     "and N x N towards the scene's emissive surfaces, at camera hits and behind mirrors and "
-                    "clear glass passing half the light (one each deeper). Lights of radius or angle 0 cast "
-                    "hard shadows with one ray",
+                    "clear glass passing half the light (one each deeper; one also towards a light bringing under "
+                    "a tenth of the lights' light to a diffuse surface that sends no glossy rays). Lights of "
+                    "radius or angle 0 cast hard shadows with one ray",
         default=3, min=1, soft_max=8, max=32)
     env_samples: IntProperty(
         name="World Samples",

@@ -148,6 +148,25 @@ def first_budget(depth, sharp, throughput):
     return depth == 0 or (sharp and vector.max3(throughput) >= FIRST_BUDGET_WEIGHT)
 
 
+# A lamp with a size at a diffuse hit that sends no glossy rays: where its light (from its centre, unblocked) is at
+# least this share of all the lamps' there, Light Samples^2 shadow rays at hits with the first budget; below, one,
+# from the table the deep hits use. One ray instead of nine triples that lamp's noise: under a tenth of the light,
+# it stays under a third of the other lamps' (+5 % in quadrature). Where glossy rays leave the hit, they weigh
+# the lamps they find against Light Samples^2 shadow rays (multiple importance sampling): every lamp keeps them.
+LAMP_FULL_SHARE = 0.1
+
+
+@device
+def lamp_centre_light(lights, light, position, smooth, diffuse):
+    """What light `light` brings a diffuse hit (its albedo `diffuse`) at position, smooth normal `smooth`, from
+    its centre and unblocked (channels summed): the measure of its share, not a sample of it."""
+    to_light, _, irradiance = illuminate(lights, light, position, False, 0.0, 0.0)
+    cos_s = vector.dot(smooth, to_light)
+    if not cos_s > 0.0:
+        return 0.0
+    return cos_s / math.pi * (diffuse[0] * irradiance[0] + diffuse[1] * irradiance[1] + diffuse[2] * irradiance[2])
+
+
 # A uniform world's rays at a hit: where the world brings at least this share of the hit's unoccluded light (the
 # world's and the lamps' and emitters' shadow rays' together), World Samples at hits with the first budget and a
 # quarter of them at the others; where the lamps outshine it, a quarter (the deep hits' count and table) and one.
@@ -328,16 +347,27 @@ def shade(scene, params, strata, rays, rows, hits, surfaces, count, film, covera
 
         # -- lamps: Lambert and the GGX highlight, behind shadow rays (N x N for lights with a size) --------
         if rough or diffusing or rough_glass:
+            # a diffuse hit that sends no glossy ray (none weighs its light against the shadow rays'): the lamps'
+            # light there from their centres, each lamp's share of which decides its count of shadow rays
+            by_share = first and points > 1 and len(lights.kind) > 1 and diffusing and not rough and not rough_glass
+            all_lamps = 0.0
+            if by_share:
+                for light in range(len(lights.kind)):
+                    all_lamps += lamp_centre_light(lights, light, position, smooth, diffuse)
             for light in range(len(lights.kind)):
                 soft = lights.soft[light] and per_light * params.strata > 1
                 repeat = points if soft else 1
+                table = light_table
+                if soft and by_share and lamp_centre_light(lights, light, position, smooth, diffuse) \
+                        < LAMP_FULL_SHARE * all_lamps:
+                    repeat, table = 1, strata.light_deep
                 share = 1.0 / repeat
                 purpose = sampling.LIGHT + 16 * light
-                at = _strata_rows(light_table, group, stratum, purpose, params.strata)
+                at = _strata_rows(table, group, stratum, purpose, params.strata)
                 for k in range(repeat):
                     u, v = 0.0, 0.0
                     if soft:
-                        u, v = _point(light_table, at, purpose, key, k)
+                        u, v = _point(table, at, purpose, key, k)
                     to_light, distance, irradiance = illuminate(lights, light, position, soft, u, v)
                     # like Cycles, only the shading normal decides what faces the light; the shadow ray (from
                     # the smooth surface) decides what reaches it

@@ -764,6 +764,75 @@ def test_a_uniform_world_outshone_by_the_lamps_takes_a_quarter_of_its_rays(power
     assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if outshone else 256))
 
 
+# Two sphere lights (radius 0.3) above a white floor point at the origin: a bright one straight above it, and
+# another 1 m aside whose strength the tests choose.
+BRIGHT_LAMP, SIDE_LAMP = np.array([0.0, 0, 2]), np.array([1.0, 0, 2])
+
+
+def _sphere_term(position, power):
+    """Lambert's term of a white floor at the origin under a sphere light of `power` at position, wholly above
+    its horizon: as a point light's there."""
+    distance2 = float(np.sum(position ** 2))
+    return 1.0 / np.pi * power / (4 * np.pi * distance2) * (position[2] / np.sqrt(distance2))
+
+
+@pytest.mark.parametrize("power", [30.0, 300.0])
+def test_a_lamp_outshone_at_a_diffuse_hit_takes_one_shadow_ray(power):
+    """A lamp with a size whose light at a diffuse camera hit (from its centre, unblocked) is under a tenth of
+    all the lamps' there (shading.LAMP_FULL_SHARE) takes one shadow ray per camera sample instead of Light
+    Samples^2 (9), from the deep hits' table: the pixel's 16 camera samples stratify them together. The side
+    lamp brings 2 % of the light at power 30 (one ray), 18 % at 300 (nine); the mean is the two terms' sum
+    either way."""
+    lamps = [light_row(position=tuple(BRIGHT_LAMP), strength=1000.0, radius=0.3),
+             light_row(position=tuple(SIDE_LAMP), strength=power, radius=0.3)]
+    result = render(floor_scene(lamps), settings(samples=4, light_samples=3, adaptive_threshold=0))
+    bright, side = _sphere_term(BRIGHT_LAMP, 1000.0), _sphere_term(SIDE_LAMP, power)
+    assert result.combined[0, 0, 0] == pytest.approx(bright + side, rel=0.01)
+    outshone = side < 0.1 * (bright + side)
+    assert outshone == (power == 30.0)
+    assert result.stats["shadow_rays"] == 16 * (9 + (1 if outshone else 9))
+
+
+def test_an_outshone_lamp_half_hidden_keeps_its_mean():
+    """The side lamp of the test above at power 30 (one shadow ray per camera sample), with a wall hiding about
+    half of it from the floor point: the two lamps' light together is what each one gives alone (9 x 9 rays
+    per camera sample, where no share is compared), within 3 % of the side lamp's term (its 16 rays stratified
+    over its half-hidden disc)."""
+    # a vertical wall at x = 0.7 from z = 1.4 up: the line to the side lamp's centre meets its lower edge
+    wall = quad((0.7, 0, 2.9), (0, 1, 0), (0, 0, 1.5), material=1)
+    mesh = merge(quad((0, 0, 0), (50, 0, 0), (0, 50, 0)), wall)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)), material_row(diffuse_color=(0, 0, 0))])
+
+    def lit(lamps, light_samples):
+        scene = Scene(mesh, materials, ortho_down((0, 0, 0), 0.3, 1e-4, pixels=1), Lights.make(lamps),
+                      World(color=(0, 0, 0)))
+        return render(scene, settings(samples=4, light_samples=light_samples, adaptive_threshold=0))
+
+    bright = light_row(position=tuple(BRIGHT_LAMP), strength=1000.0, radius=0.3)
+    side = light_row(position=tuple(SIDE_LAMP), strength=30.0, radius=0.3)
+    alone = [lit([lamp], 9).combined[0, 0, 0] for lamp in (bright, side)]
+    both = lit([bright, side], 3)
+    assert both.stats["shadow_rays"] == 16 * (9 + 1)
+    # the wall hides part of the side lamp, none of the bright one
+    assert 0.2 < alone[1] / _sphere_term(SIDE_LAMP, 30.0) < 0.8
+    assert alone[0] == pytest.approx(_sphere_term(BRIGHT_LAMP, 1000.0), rel=0.01)
+    assert both.combined[0, 0, 0] == pytest.approx(sum(alone), abs=0.03 * alone[1])
+
+
+def test_a_glossy_hit_keeps_light_samples_for_every_lamp():
+    """A floor with a rough coat sends glossy rays, which find the lamps too and weigh their light against the
+    shadow rays' (multiple importance sampling by each lamp's count of them): every lamp keeps Light
+    Samples^2 shadow rays there, however little light it brings."""
+    lamps = [light_row(position=tuple(BRIGHT_LAMP), strength=1000.0, radius=0.3),
+             light_row(position=tuple(SIDE_LAMP), strength=30.0, radius=0.3)]
+    coated = material_row(diffuse_color=(0.8,) * 3, coat_weight=1.0, coat_ior=1.5, specular_color=(1, 1, 1),
+                          roughness=0.5)
+    scene = floor_scene(lamps)
+    scene = Scene(scene.mesh, Materials.make([coated]), scene.camera, scene.lights, scene.world)
+    result = render(scene, settings(samples=4, light_samples=3, glossy_samples=4, adaptive_threshold=0))
+    assert result.stats["shadow_rays"] == 16 * (9 + 9)
+
+
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
 def test_a_uniform_world_outshone_below_a_bounce_takes_one_ray(reflectance):
     """The scene of the test above (a point light 3x brighter than the world's light at the wall's foot) seen in
