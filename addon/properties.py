@@ -59,7 +59,8 @@ class WhittedRenderSettings(bpy.types.PropertyGroup):
         description="A reflected or refracted ray that can change the pixel by less than this fraction goes on "
                     "with probability fraction / Roulette, carrying Roulette (Russian roulette: the image's mean "
                     "is kept, the faintest reflections get a little noise; 0 = off, every ray above Min "
-                    "Contribution is traced)",
+                    "Contribution is traced). In pixels adaptive supersampling refines, the fraction is of the "
+                    "whole pixel's samples: Roulette grows with them",
         default=0.01, min=0.0, max=1.0, precision=3, step=0.1)
     fresnel: EnumProperty(
         name="Fresnel",

@@ -695,6 +695,7 @@ def _adaptive_pass(ctx, partial, region, edges):
     # The extra camera rays already spread light, world and glossy sampling over the pixel: each carries one
     # sample of each, keeping the rays per pixel in proportion.
     world = _fewest_world_samples(settings.env_samples, ctx.image_world)
+    spp = settings.samples * settings.samples
     for chosen, per_axis, count in ((partial.refined, settings.adaptive_samples, "refined_pixels"),
                                     (near, _ring_samples(settings.adaptive_samples), "edge_neighbour_pixels")):
         refine = np.flatnonzero(chosen)
@@ -703,6 +704,7 @@ def _adaptive_pass(ctx, partial, region, edges):
             continue
         counts[count] += len(refine)
         refined_params, refined_strata = ctx.pass_params(1, world, min(settings.glossy_samples, 1), per_pixel)
+        refined_params = refined_params._replace(roulette=_refined_roulette(settings.roulette, spp, per_pixel))
         # In batches of at most ADAPTIVE_BATCH camera rays, so that a large tile's refined pixels do not hold
         # all their ray trees at once (samples are keyed by pixel: batching changes nothing else).
         per_batch = max(1, ADAPTIVE_BATCH // per_pixel)
@@ -721,6 +723,14 @@ def _adaptive_pass(ctx, partial, region, edges):
             weight[batch] += per_pixel
     return _tile_result(x0, y0, width, height, region, total, total_coverage, weight, partial.depth, partial.normal,
                         counts)
+
+
+def _refined_roulette(roulette, spp, extra):
+    """Russian roulette's threshold for the `extra` samples adaptive supersampling adds to a pixel of `spp`:
+    Roulette judges a ray by its share of the pixel, so in a pixel of spp + extra samples it ends the rays whose
+    share is below what it ends among an unrefined pixel's spp, Roulette x (spp + extra) / spp (at most 1). A
+    survivor then changes the pixel by no more than one among an unrefined pixel's samples does."""
+    return min(roulette * (spp + extra) / spp, 1.0)
 
 
 def _tile_result(x0, y0, width, height, region, total, total_coverage, weight, depth, normal, counts):

@@ -129,6 +129,41 @@ def test_roulette_keeps_the_mean_of_the_rays_it_ends():
     assert rouletted.stats["secondary_rays"] < 0.9 * whole.stats["secondary_rays"]
 
 
+def test_roulette_in_refined_pixels_judges_a_ray_by_its_share_of_the_pixel(monkeypatch):
+    """Adaptive supersampling adds 8 x 8 camera samples to a refined pixel's 4 x 4 (6 x 6 beside an edge): there
+    Roulette grows by the pixel's samples over the 16 (0.01 -> 0.05, 0.0325), so a survivor changes the pixel by
+    at most as much as one among an unrefined pixel's samples does. The slab of the test above, nearly every
+    pixel refined (their samples differ by roulette alone): the mean is the infinite sum within 4 standard
+    errors, and the extra samples' ray trees are smaller than with the camera samples' Roulette."""
+    from tracer import integrator
+    seen = []
+    trace = integrator._trace
+
+    def recording(ctx, x, y, samples, salt, params, *args, **kwargs):
+        seen.append((samples, params.roulette))
+        return trace(ctx, x, y, samples, salt, params, *args, **kwargs)
+
+    monkeypatch.setattr(integrator, "_trace", recording)
+    r = 0.04
+    exact = (1 - r) ** 2 / (1 - r**2)
+    result = render(slab_scene(), settings(samples=4, max_depth=16, roulette=0.01, adaptive_threshold=1e-6))
+    stats = result.stats
+    assert stats["refined_pixels"] > 48      # (a few pixels' halves may agree exactly)
+    assert {roulette for samples, roulette in seen if samples == 4} == {0.01}
+    refined = [roulette for samples, roulette in seen if samples == 8]
+    assert refined and refined == pytest.approx([0.01 * (16 + 64) / 16] * len(refined))
+    values = result.combined[..., 0].ravel()
+    assert abs(np.mean(values) - exact) < 4 * np.std(values) / np.sqrt(values.size) + 1e-6
+    # beside an edge (6 x 6 more), and never above 1
+    assert integrator._refined_roulette(0.01, 16, 36) == pytest.approx(0.0325)
+    assert integrator._refined_roulette(0.5, 16, 64) == 1.0
+    # the same pixels refined with the camera samples' Roulette trace more rays
+    monkeypatch.setattr(integrator, "_refined_roulette", lambda roulette, spp, extra: roulette)
+    unscaled = render(slab_scene(), settings(samples=4, max_depth=16, roulette=0.01, adaptive_threshold=1e-6)).stats
+    assert unscaled["refined_pixels"] == stats["refined_pixels"]
+    assert stats["adaptive_rays"] < 0.9 * unscaled["adaptive_rays"]
+
+
 def test_occluded_point_receives_only_the_ambient_term():
     """With env_samples 0 the world is the classic unoccluded ambient term."""
     albedo, world = 0.5, 0.3
