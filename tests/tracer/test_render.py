@@ -799,6 +799,43 @@ def test_a_uniform_world_outshone_by_the_lamps_takes_a_quarter_of_its_rays(power
     assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if outshone else 256))
 
 
+@pytest.mark.parametrize("reflectance", [1.0, 0.4])
+def test_a_uniform_world_outshone_below_a_bounce_takes_one_ray(reflectance):
+    """The scene of the test above (a point light 3x brighter than the world's light at the wall's foot) seen in
+    the 45-degree mirror of test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_passes_half:
+    behind a mirror passing half the light the floor takes the camera hit's outshone count (a quarter of 256);
+    behind a darker one, one ray instead of the deep hits' quarter. The value: the reflectance times the direct
+    one (the world's half within the error of 16 stratified rays)."""
+    scene = _wall_foot_in_a_mirror(reflectance, Lights.make([light_row(position=tuple(LAMP), strength=3000.0)]))
+    result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
+    assert result.combined[0, 0, 0] / reflectance - _lamp_term(3000.0) == pytest.approx(0.5, abs=0.07)
+    assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if reflectance >= 0.5 else 1))
+
+
+@pytest.mark.parametrize("reflectance", [1.0, 0.4])
+def test_an_area_light_seen_in_a_mirror_takes_light_samples_where_the_mirror_passes_half(reflectance):
+    """A floor point lit by a 0.5 x 0.5 m area light 2 m above it, seen in the 45-degree mirror of the test
+    above: its irradiance as seen directly (16 x 16 points), times the reflectance. Behind a mirror that passes
+    at least half of the light the hit takes Light Samples^2 (9) shadow rays to the lamp, as a camera hit does;
+    behind a darker one, one (shading.light_points), the pixel's 16 camera samples stratifying them together."""
+    lamp = light_row(kind="AREA", position=(1e-3, 0, 2), direction=(0, 0, -1), strength=100.0, size_u=0.5,
+                     size_v=0.5)
+    direct = render(floor_scene([lamp], center=(1e-3, 0, 0)),
+                    settings(samples=2, light_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
+    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
+    size = 2e-3
+    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=1)
+    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
+                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
+    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
+                     width=1, height=1, clip_start=0.01, clip_end=100)
+    scene = Scene(merge(floor, mirror), materials, camera, Lights.make([lamp]), World(color=(0, 0, 0)))
+    result = render(scene, settings(samples=4, light_samples=3, adaptive_threshold=0))
+    assert direct > 0.1
+    assert result.combined[0, 0, 0] == pytest.approx(reflectance * direct, rel=0.01)
+    assert result.stats["shadow_rays"] == 16 * (9 if reflectance >= 0.5 else 1)
+
+
 # Two sphere lights (radius 0.3) above a white floor point at the origin: a bright one straight above it, and
 # another 1 m aside whose strength the tests choose.
 BRIGHT_LAMP, SIDE_LAMP = np.array([0.0, 0, 2]), np.array([1.0, 0, 2])
@@ -866,40 +903,3 @@ def test_a_glossy_hit_keeps_light_samples_for_every_lamp():
     scene = Scene(scene.mesh, Materials.make([coated]), scene.camera, scene.lights, scene.world)
     result = render(scene, settings(samples=4, light_samples=3, glossy_samples=4, adaptive_threshold=0))
     assert result.stats["shadow_rays"] == 16 * (9 + 9)
-
-
-@pytest.mark.parametrize("reflectance", [1.0, 0.4])
-def test_a_uniform_world_outshone_below_a_bounce_takes_one_ray(reflectance):
-    """The scene of the test above (a point light 3x brighter than the world's light at the wall's foot) seen in
-    the 45-degree mirror of test_world_light_seen_in_a_mirror_takes_the_camera_budget_while_the_mirror_passes_half:
-    behind a mirror passing half the light the floor takes the camera hit's outshone count (a quarter of 256);
-    behind a darker one, one ray instead of the deep hits' quarter. The value: the reflectance times the direct
-    one (the world's half within the error of 16 stratified rays)."""
-    scene = _wall_foot_in_a_mirror(reflectance, Lights.make([light_row(position=tuple(LAMP), strength=3000.0)]))
-    result = render(scene, settings(samples=4, env_samples=256, adaptive_threshold=0))
-    assert result.combined[0, 0, 0] / reflectance - _lamp_term(3000.0) == pytest.approx(0.5, abs=0.07)
-    assert result.stats["shadow_rays"] == 16 * (1 + (256 // 4 if reflectance >= 0.5 else 1))
-
-
-@pytest.mark.parametrize("reflectance", [1.0, 0.4])
-def test_an_area_light_seen_in_a_mirror_takes_light_samples_where_the_mirror_passes_half(reflectance):
-    """A floor point lit by a 0.5 x 0.5 m area light 2 m above it, seen in the 45-degree mirror of the test
-    above: its irradiance as seen directly (16 x 16 points), times the reflectance. Behind a mirror that passes
-    at least half of the light the hit takes Light Samples^2 (9) shadow rays to the lamp, as a camera hit does;
-    behind a darker one, one (shading.light_points), the pixel's 16 camera samples stratifying them together."""
-    lamp = light_row(kind="AREA", position=(1e-3, 0, 2), direction=(0, 0, -1), strength=100.0, size_u=0.5,
-                     size_v=0.5)
-    direct = render(floor_scene([lamp], center=(1e-3, 0, 0)),
-                    settings(samples=2, light_samples=16, adaptive_threshold=0)).combined[0, 0, 0]
-    floor = quad((0, 0, 0), (50, 0, 0), (0, 50, 0), material=0)
-    size = 2e-3
-    mirror = quad((1e-3, 0, 1), np.array((1, 0, 1)) * size / 2, (0, size, 0), material=1)
-    materials = Materials.make([material_row(diffuse_color=(1, 1, 1)),
-                                material_row(diffuse_color=(0, 0, 0), mirror_color=(reflectance,) * 3, roughness=0)])
-    camera = look_at((5, 0, 1), (1e-3, 0, 1), up=(0, 0, 1), projection=ORTHOGRAPHIC, ortho_scale=1e-4,
-                     width=1, height=1, clip_start=0.01, clip_end=100)
-    scene = Scene(merge(floor, mirror), materials, camera, Lights.make([lamp]), World(color=(0, 0, 0)))
-    result = render(scene, settings(samples=4, light_samples=3, adaptive_threshold=0))
-    assert direct > 0.1
-    assert result.combined[0, 0, 0] == pytest.approx(reflectance * direct, rel=0.01)
-    assert result.stats["shadow_rays"] == 16 * (9 if reflectance >= 0.5 else 1)
