@@ -758,10 +758,11 @@ def _wall_foot_in_a_mirror(reflectance, lights=None):
 WALL_FOOT, LAMP = np.array([1e-3, 0, 0]), np.array([2.0, 0, 2.0])
 
 
-def _lamp_term(power):
-    """Lambert's term of a white floor at WALL_FOOT under a point light of `power` at LAMP."""
-    distance2 = float(np.sum((LAMP - WALL_FOOT) ** 2))
-    return 1.0 / np.pi * power / (4 * np.pi * distance2) * (LAMP[2] / np.sqrt(distance2))
+def _lamp_term(power, lamp=LAMP, point=WALL_FOOT):
+    """Lambert's term of a white floor (z = 0) at `point` under a point light of `power` at `lamp` (also a
+    sphere light's there, wholly above the floor's horizon)."""
+    distance2 = float(np.sum((lamp - point) ** 2))
+    return 1.0 / np.pi * power / (4 * np.pi * distance2) * (lamp[2] / np.sqrt(distance2))
 
 
 @pytest.mark.parametrize("reflectance", [1.0, 0.4])
@@ -838,14 +839,7 @@ def test_an_area_light_seen_in_a_mirror_takes_light_samples_where_the_mirror_pas
 
 # Two sphere lights (radius 0.3) above a white floor point at the origin: a bright one straight above it, and
 # another 1 m aside whose strength the tests choose.
-BRIGHT_LAMP, SIDE_LAMP = np.array([0.0, 0, 2]), np.array([1.0, 0, 2])
-
-
-def _sphere_term(position, power):
-    """Lambert's term of a white floor at the origin under a sphere light of `power` at position, wholly above
-    its horizon: as a point light's there."""
-    distance2 = float(np.sum(position ** 2))
-    return 1.0 / np.pi * power / (4 * np.pi * distance2) * (position[2] / np.sqrt(distance2))
+BRIGHT_LAMP, SIDE_LAMP, ORIGIN = np.array([0.0, 0, 2]), np.array([1.0, 0, 2]), np.zeros(3)
 
 
 @pytest.mark.parametrize("power", [30.0, 300.0])
@@ -858,7 +852,7 @@ def test_a_lamp_outshone_at_a_diffuse_hit_takes_one_shadow_ray(power):
     lamps = [light_row(position=tuple(BRIGHT_LAMP), strength=1000.0, radius=0.3),
              light_row(position=tuple(SIDE_LAMP), strength=power, radius=0.3)]
     result = render(floor_scene(lamps), settings(samples=4, light_samples=3, adaptive_threshold=0))
-    bright, side = _sphere_term(BRIGHT_LAMP, 1000.0), _sphere_term(SIDE_LAMP, power)
+    bright, side = _lamp_term(1000.0, BRIGHT_LAMP, ORIGIN), _lamp_term(power, SIDE_LAMP, ORIGIN)
     assert result.combined[0, 0, 0] == pytest.approx(bright + side, rel=0.01)
     outshone = side < 0.1 * (bright + side)
     assert outshone == (power == 30.0)
@@ -886,8 +880,8 @@ def test_an_outshone_lamp_half_hidden_keeps_its_mean():
     both = lit([bright, side], 3)
     assert both.stats["shadow_rays"] == 16 * (9 + 1)
     # the wall hides part of the side lamp, none of the bright one
-    assert 0.2 < alone[1] / _sphere_term(SIDE_LAMP, 30.0) < 0.8
-    assert alone[0] == pytest.approx(_sphere_term(BRIGHT_LAMP, 1000.0), rel=0.01)
+    assert 0.2 < alone[1] / _lamp_term(30.0, SIDE_LAMP, ORIGIN) < 0.8
+    assert alone[0] == pytest.approx(_lamp_term(1000.0, BRIGHT_LAMP, ORIGIN), rel=0.01)
     assert both.combined[0, 0, 0] == pytest.approx(sum(alone), abs=0.03 * alone[1])
 
 
