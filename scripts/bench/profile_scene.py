@@ -3,6 +3,9 @@ operator, as File > Export does), then run tracer.render under cProfile in this 
 
     .venv/bin/python scripts/bench/profile_scene.py glass_sphere_1m --zip dist/whitted-0.1.0-linux_x64.zip
 
+With --depths it counts instead of profiling: each pass's hits, and the shadow rays and rays they send, by
+the hits' specular depth (how deep the ray trees go, and where their rays are).
+
 cProfile only sees the thread that enables it, and the tracer renders tiles on a thread pool, so every
 tile runs under its own profiler here and the statistics are merged at the end.
 """
@@ -42,6 +45,8 @@ def main():
     parser.add_argument("--stats", help="write the merged pstats here")
     parser.add_argument("--lines", action="store_true",
                         help="sample the tracer's source lines every millisecond instead of cProfile")
+    parser.add_argument("--depths", action="store_true",
+                        help="count hits, shadow rays and the rays sent on by pass and specular depth instead")
     arguments = parser.parse_args()
 
     npz = pathlib.Path(arguments.npz or tempfile.gettempdir() + f"/whitted-{arguments.scene}.npz").resolve()
@@ -71,7 +76,9 @@ def main():
                     profiles.append(profile)
         return run
 
-    if arguments.lines:
+    if arguments.depths:
+        counter = DepthCounter(integrator)
+    elif arguments.lines:
         sampler = LineSampler(REPO / "tracer")
         sampler.start()
     else:
@@ -81,6 +88,9 @@ def main():
     started = time.perf_counter()
     result = tracer.render(scene)
     wall = time.perf_counter() - started
+    if arguments.depths:
+        counter.report(result.stats)
+        return
     if arguments.lines:
         sampler.stop()
         sampler.report(arguments.top)
@@ -100,6 +110,61 @@ def main():
     merged.sort_stats("tottime").print_stats(arguments.top)
     print("\nby cumulative time:")
     merged.sort_stats("cumulative").print_stats(arguments.top)
+
+
+class DepthCounter:
+    """Wraps the shading kernel as the integrator calls it (one chunk of hits at a time, all of one bounce)
+    and a tile's two passes, to count per pass and specular depth (RayQueue.depth: the mirror and glass
+    bounces above the hit) the hits, the shadow rays and emitter probes they add and the rays they send on.
+    A chunk counts at its first hit's depth: exact but where rays through alpha surfaces (which keep their
+    depth) share a bounce with rays that reflected."""
+
+    DEPTHS = (1, 2, 4, 8, 16, 32, 64)
+
+    def __init__(self, integrator):
+        from tracer import shading
+        self.counts, self.lock, self.local = {}, threading.Lock(), threading.local()
+        shade = shading.shade
+
+        def counted(*args):
+            rays, rows, count, cursor = args[3], args[4], args[7], args[-1]
+            spawned = int(cursor[2])
+            shade(*args)
+            key = (getattr(self.local, "name", "?"), int(rays.depth[rows[0]]))
+            with self.lock:
+                row = self.counts.setdefault(key, [0, 0, 0])
+                row[0] += count
+                row[1] += int(cursor[0]) + int(cursor[1])
+                row[2] += int(cursor[2]) - spawned
+        integrator.shading.shade = counted
+        for name, attribute in (("first pass", "_render_tile"), ("adaptive pass", "_adaptive_pass")):
+            setattr(integrator, attribute, self._named(name, getattr(integrator, attribute)))
+
+    def _named(self, name, step):
+        def run(*args, **kwargs):
+            self.local.name = name
+            return step(*args, **kwargs)
+        return run
+
+    def report(self, stats):
+        print(f"{stats['rays']:,} rays ({stats['primary_rays']:,} camera, {stats['secondary_rays']:,} "
+              f"secondary, {stats['shadow_rays']:,} shadow), {stats['refined_pixels']:,} pixels refined")
+        for name in ("first pass", "adaptive pass"):
+            rows = {depth: row for (kind, depth), row in self.counts.items() if kind == name}
+            if not rows:
+                continue
+            total = sum(row[0] + row[1] for row in rows.values())
+            print(f"\n{name}: hits and shadow rays {total:,}; at specular depth >= d, their share:")
+            print("  " + "  ".join(f">={d}: {sum(r[0] + r[1] for k, r in rows.items() if k >= d) / total:5.1%}"
+                                   for d in self.DEPTHS))
+            print("  depth        hits  shadow rays   rays sent")
+            bands = [(d, d) for d in range(8)] + [(lo, 2 * lo - 1) for lo in self.DEPTHS[3:]]
+            for lo, hi in bands + [(2 * self.DEPTHS[-1], max(max(rows), 2 * self.DEPTHS[-1]))]:
+                band = [row for depth, row in rows.items() if lo <= depth <= hi]
+                if band:
+                    hits, shadows, sent = (sum(column) for column in zip(*band))
+                    label = str(lo) if lo == hi else f"{lo}-{hi}"
+                    print(f"  {label:>7} {hits:11,} {shadows:12,} {sent:11,}")
 
 
 class LineSampler(threading.Thread):
