@@ -136,7 +136,7 @@ class DepthCounter:
                 row[0] += count
                 row[1] += int(cursor[0]) + int(cursor[1])
                 row[2] += int(cursor[2]) - spawned
-        integrator.shading.shade = counted
+        shading.shade = counted
         for name, attribute in (("first pass", "_render_tile"), ("adaptive pass", "_adaptive_pass")):
             setattr(integrator, attribute, self._named(name, getattr(integrator, attribute)))
 
@@ -153,12 +153,16 @@ class DepthCounter:
             rows = {depth: row for (kind, depth), row in self.counts.items() if kind == name}
             if not rows:
                 continue
+            hits = sum(row[0] for row in rows.values())
             total = sum(row[0] + row[1] for row in rows.values())
-            print(f"\n{name}: hits and shadow rays {total:,}; at specular depth >= d, their share:")
-            print("  " + "  ".join(f">={d}: {sum(r[0] + r[1] for k, r in rows.items() if k >= d) / total:5.1%}"
-                                   for d in self.DEPTHS))
+            print(f"\n{name}: {hits:,} hits, {total - hits:,} shadow rays; the share at specular depth >= d")
+            print("  of the hits:              " + "  ".join(
+                f">={d}: {sum(r[0] for k, r in rows.items() if k >= d) / hits:5.1%}" for d in self.DEPTHS))
+            print("  of hits and shadow rays:  " + "  ".join(
+                f">={d}: {sum(r[0] + r[1] for k, r in rows.items() if k >= d) / total:5.1%}" for d in self.DEPTHS))
             print("  depth        hits  shadow rays   rays sent")
-            bands = [(d, d) for d in range(8)] + [(lo, 2 * lo - 1) for lo in self.DEPTHS[3:]]
+            # depths 0-7 one by one, then doubling bands 8-15, 16-31, ... and whatever lies beyond the last
+            bands = [(d, d) for d in range(8)] + [(lo, 2 * lo - 1) for lo in self.DEPTHS if lo >= 8]
             for lo, hi in bands + [(2 * self.DEPTHS[-1], max(max(rows), 2 * self.DEPTHS[-1]))]:
                 band = [row for depth, row in rows.items() if lo <= depth <= hi]
                 if band:
