@@ -186,12 +186,12 @@ def checker(coordinates, scale, color1, color2):
 # -- the world ---------------------------------------------------------------------------------------------
 
 WorldTable = namedtuple("WorldTable", "color image width height srgb strength rotation rotated row_cdf column_cdf "
-                                      "row_guide column_guide texel_density sampled")
+                                      "row_guide column_guide texel_density sampled map_width map_height map_step")
 WorldTable.__doc__ = """What rays that miss everything see, as the kernels take it: color (3,) float32 x strength
 for a plain world; image (H * W, 3) float32 as stored (sRGB-encoded when srgb), its width and height (0 = no
 image), strength, rotation (3, 3) float32 world-to-map (rotated: not the identity); and the importance
 sampling tables of EnvironmentSampler (sampled: they are filled in), with the guide tables of its CDFs
-(cdf_guide)."""
+(cdf_guide), over its map of map_width x map_height cells of map_step x map_step texels."""
 
 
 def cdf_guide(cdf):
@@ -219,15 +219,17 @@ def world_table(world, sampler=None):
     if sampler is None:
         row_cdf, column_cdf, density = np.zeros(1), np.zeros((1, 1)), np.zeros(1, np.float32)
         row_guide, column_guide = np.zeros(1, np.int32), np.zeros((1, 1), np.int32)
+        map_shape = (1, 1, 1)
     else:
         row_cdf, column_cdf, density = sampler.row_cdf, sampler.column_cdf, sampler.texel_density
         row_guide, column_guide = sampler.row_guide, sampler.column_guide
+        map_shape = (sampler.map_width, sampler.map_height, sampler.step)
     return WorldTable(np.ascontiguousarray(world.color * np.float32(world.strength), np.float32), image, width,
                       height, bool(world.image_srgb), float(world.strength), rotation,
                       not np.array_equal(rotation, np.eye(3)), np.ascontiguousarray(row_cdf, np.float64),
                       np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(row_guide, np.int32),
                       np.ascontiguousarray(column_guide, np.int32), np.ascontiguousarray(density, np.float32),
-                      sampler is not None)
+                      sampler is not None, *map_shape)
 
 
 @device
@@ -321,17 +323,19 @@ def _search_guided(cdf, guide, x):
 def world_sample(world, s0, s1):
     """A direction drawn from the world image by its importance (EnvironmentSampler's tables) for uniform
     numbers s0, s1: (direction 3-tuple, u, v) with the image coordinates it was drawn at."""
-    height, width = world.height, world.width
-    row = min(max(_search_guided(world.row_cdf, world.row_guide, s0), 0), height - 1)
+    height, width, step = world.height, world.width, world.map_step
+    row = min(max(_search_guided(world.row_cdf, world.row_guide, s0), 0), world.map_height - 1)
     column_cdf = world.column_cdf[row]
-    column = min(max(_search_guided(column_cdf, world.column_guide[row], s1), 0), width - 1)
-    # a uniform point inside the chosen texel (the leftover precision of the numbers)
+    column = min(max(_search_guided(column_cdf, world.column_guide[row], s1), 0), world.map_width - 1)
+    # a uniform point inside the chosen cell (the leftover precision of the numbers): its step x step texels,
+    # fewer in the last row and column
     low, high = column_cdf[column], column_cdf[column + 1]
     inside_u = min(max((s1 - low) / max(high - low, 1e-30), 0.0), 1.0)
     low, high = world.row_cdf[row], world.row_cdf[row + 1]
     inside_v = min(max((s0 - low) / max(high - low, 1e-30), 0.0), 1.0)
-    u = (column + inside_u) / width
-    v = (row + inside_v) / height
+    first_u, first_v = column * step, row * step
+    u = (first_u + inside_u * (min(first_u + step, width) - first_u)) / width
+    v = (first_v + inside_v * (min(first_v + step, height) - first_v)) / height
     # azimuth (0.5 - u) turns, elevation (v - 0.5) half turns
     cos_phi, sin_phi = vector.turn((1.5 - u) % 1.0)
     cos_elevation, sin_elevation = vector.turn((v - 0.5) * 0.5 % 1.0)
@@ -346,10 +350,10 @@ def world_sample(world, s0, s1):
 @device
 def world_pdf(world, u, v):
     """Solid-angle density of world_sample for the direction at image coordinates (u, v)."""
-    column = min(max(np.int64(u * world.width), 0), world.width - 1)
-    row = min(max(np.int64(v * world.height), 0), world.height - 1)
+    column = min(max(np.int64(u * world.width) // world.map_step, 0), world.map_width - 1)
+    row = min(max(np.int64(v * world.height) // world.map_step, 0), world.map_height - 1)
     cos_elevation = vector.turn((v - 0.5) * 0.5 % 1.0)[0]
-    return world.texel_density[row * world.width + column] / max(cos_elevation, 1e-8)
+    return world.texel_density[row * world.map_width + column] / max(cos_elevation, 1e-8)
 
 
 @kernel
@@ -412,42 +416,81 @@ def world_average(world, linear_image=None):
     height = image.shape[0]
     latitude = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
     weights = np.cos(latitude)
-    rows = image.astype(np.float64).mean(axis=1)
+    rows = image.mean(axis=1, dtype=np.float64)     # (no float64 copy of the whole image)
     return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
+
+
+# The widest importance map EnvironmentSampler builds (Cycles' default world Map Resolution): a wider image is
+# sampled by cells of step x step texels, drawn by their light and uniformly inside.
+MAP_RESOLUTION = 1024
+# Texels whose luminance a cell sum handles at a time (a band of the image's rows: its temporaries stay near
+# 60 MB however large the image).
+MAP_BAND_TEXELS = 1 << 20
 
 
 class EnvironmentSampler:
     """Importance sampling of an equirectangular world by texel luminance times solid angle.
 
     The luminance is that of the scene-linear texels; linear_image: linear_world_image(world) when the
-    caller has it already (it is decoded otherwise).
+    caller has it already (it is decoded otherwise). An image wider than MAP_RESOLUTION texels is sampled on
+    a map of cells of step x step texels (step the least that makes the map at most that wide; the last row
+    and column of cells may hold fewer): a cell is drawn by the sum of its texels' weights, a direction inside
+    it uniformly in image coordinates, as Cycles samples a world through its importance map.
     """
 
     def __init__(self, world, linear_image=None):
-        image = (linear_world_image(world) if linear_image is None else linear_image).astype(np.float64)
+        image = linear_world_image(world) if linear_image is None else linear_image
         self.height, self.width = image.shape[:2]
         self.rotation = world.rotation.astype(np.float64)
-        luminance = np.maximum(image[..., 0] * 0.2126 + image[..., 1] * 0.7152 + image[..., 2] * 0.0722, 0)
-        # Bilinear lookups spread a bright texel into its neighbours: sample by the 3 x 3 maximum so that
-        # every direction the filtered image lights up gets a fair share of samples.
-        spread = np.maximum(luminance, np.maximum(np.roll(luminance, 1, axis=1), np.roll(luminance, -1, axis=1)))
-        luminance = spread.copy()
-        luminance[1:] = np.maximum(luminance[1:], spread[:-1])
-        luminance[:-1] = np.maximum(luminance[:-1], spread[1:])
-        elevation = ((np.arange(self.height) + 0.5) / self.height - 0.5) * np.pi
-        weight = luminance * np.cos(elevation)[:, None]
+        self.step = -(-self.width // MAP_RESOLUTION)
+        self.map_height, self.map_width = -(-self.height // self.step), -(-self.width // self.step)
+        weight = self._cell_weights(image)
         # a floor keeps every direction possible, so the estimate stays unbiased where the image is black
         weight += max(weight.mean(), 1e-12) * 1e-3
         rows = weight.sum(axis=1)
         self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
-        self.column_cdf = np.concatenate([np.zeros((self.height, 1)), np.cumsum(weight, axis=1)], axis=1)
+        self.column_cdf = np.concatenate([np.zeros((self.map_height, 1)), np.cumsum(weight, axis=1)], axis=1)
         self.column_cdf /= self.column_cdf[:, -1:]
         self.row_guide, self.column_guide = cdf_guide(self.row_cdf), cdf_guide(self.column_cdf)
         self.texel_probability = weight / weight.sum()
-        # world_pdf per texel before the cos(elevation) of the direction: probability / (its solid angle / cos)
+        # world_pdf per cell before the cos(elevation) of the direction: probability / (its solid angle / cos)
+        firsts = (np.arange(self.map_height) * self.step, np.arange(self.map_width) * self.step)
+        cell_rows, cell_columns = (np.minimum(first + self.step, size) - first
+                                   for first, size in zip(firsts, (self.height, self.width)))
         self.texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
-                              ).astype(np.float32).ravel()
+                              / (cell_rows[:, None] * cell_columns[None, :])).astype(np.float32).ravel()
         self._world = world
+
+    def _cell_weights(self, image):
+        """(map_height, map_width) float64: each cell's sum of its texels' luminance x cos(elevation), the
+        luminance the 3 x 3 maximum around each texel (bilinear lookups spread a bright texel into its
+        neighbours: every direction the filtered image lights up gets a fair share of samples). In bands of
+        whole cell rows, each read with the image rows around it."""
+        height, width, step = self.height, self.width, self.step
+        elevation = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
+        cos = np.cos(elevation)
+        weight = np.empty((self.map_height, self.map_width))
+        band = max(MAP_BAND_TEXELS // (width * step), 1) * step
+        for top in range(0, height, band):
+            bottom = min(top + band, height)
+            above, below = max(top - 1, 0), min(bottom + 1, height)
+            rows = image[above:below].astype(np.float64)
+            luminance = np.maximum(rows[..., 0] * 0.2126 + rows[..., 1] * 0.7152 + rows[..., 2] * 0.0722, 0)
+            spread = np.maximum(luminance, np.maximum(np.roll(luminance, 1, axis=1), np.roll(luminance, -1, axis=1)))
+            # rows top..bottom - 1 with the rows next to them (none beyond the poles)
+            own = spread[top - above:bottom - above].copy()
+            first = max(top, 1)
+            own[first - top:] = np.maximum(own[first - top:], spread[first - 1 - above:bottom - 1 - above])
+            last = min(bottom, height - 1)
+            own[:last - top] = np.maximum(own[:last - top], spread[top + 1 - above:last + 1 - above])
+            own *= cos[top:bottom, None]
+            if step > 1:
+                cells = -(-(bottom - top) // step)
+                padded = np.zeros((cells * step, self.map_width * step))
+                padded[:bottom - top, :width] = own
+                own = padded.reshape(cells, step, self.map_width, step).sum(axis=(1, 3))
+            weight[top // step:top // step + len(own)] = own
+        return weight
 
     def sample(self, samples, with_pdf=True):
         """Directions (n, 3) in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""

@@ -509,7 +509,12 @@ def test_environment_sampler_density_matches_its_samples():
     assert np.mean(upper / pdf) == pytest.approx(2 * np.pi, rel=0.01)
 
 
-def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature():
+@pytest.mark.parametrize("map_resolution", [1024, 48])
+def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature(monkeypatch, map_resolution):
+    """Also sampled through an importance map of cells of 3 x 3 texels (128 texels wide: 43 cells, the last of 2
+    columns), as a world image wider than textures.MAP_RESOLUTION is."""
+    from tracer import textures
+    monkeypatch.setattr(textures, "MAP_RESOLUTION", map_resolution)
     image = sun_sky_image()
     expected = hemisphere_irradiance(image) / np.pi
     mesh = merge(quad((0, 0, 0), (10, 0, 0), (0, 10, 0)))

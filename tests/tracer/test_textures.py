@@ -168,6 +168,62 @@ def test_world_average_and_environment_sampler_see_linear_values():
     np.testing.assert_allclose(sampled.sample(samples)[1], reference.sample(samples)[1], rtol=1e-5)
 
 
+def _map_sampler(monkeypatch, image, map_resolution, band_texels=None):
+    monkeypatch.setattr(textures, "MAP_RESOLUTION", map_resolution)
+    if band_texels:
+        monkeypatch.setattr(textures, "MAP_BAND_TEXELS", band_texels)
+    return EnvironmentSampler(World(image=image))
+
+
+def test_a_wide_world_image_is_sampled_through_cells_of_its_texels(monkeypatch):
+    """An image wider than MAP_RESOLUTION: 40 x 20 texels on a map at most 16 wide is 14 x 7 cells of 3 x 3
+    (the last column of cells 1 texel wide, the last row 2 high). A cell is drawn by the sum of its texels'
+    weights and a direction inside it uniformly: the density integrates to one over the sphere, the samples'
+    own densities are the sampler's pdf, and each cell gets its share of the samples."""
+    rng = np.random.default_rng(11)
+    image = (0.5 + rng.random((20, 40, 3))).astype(np.float32)
+    image[12, 7] = 60.0
+    sampler = _map_sampler(monkeypatch, image, 16)
+    assert (sampler.step, sampler.map_width, sampler.map_height) == (3, 14, 7)
+    assert sampler.column_cdf.shape == (7, 15) and sampler.texel_density.shape == (98,)
+    # the density over a fine grid of directions (20 x 20 points per texel) sums to one: Omega = 2 pi^2 cos du dv
+    u, v = np.meshgrid((np.arange(800) + 0.5) / 800, (np.arange(400) + 0.5) / 400)
+    elevation = (v - 0.5) * np.pi
+    directions = np.stack([np.cos(elevation) * np.cos((0.5 - u) * 2 * np.pi),
+                           np.cos(elevation) * np.sin((0.5 - u) * 2 * np.pi), np.sin(elevation)], axis=-1)
+    density = sampler.pdf(directions.reshape(-1, 3), (u.ravel(), v.ravel())).reshape(u.shape)
+    total = np.sum(density * 2 * np.pi ** 2 * np.cos(elevation)) / (800 * 400)
+    assert total == pytest.approx(1.0, abs=1e-4)
+    # the samples: their pdf is the sampler's, and they fall into cells as often as the cells' probabilities say
+    directions, u, v = sampler.sample_uv(rng.random((400_000, 2)))
+    pdf = sampler.pdf(directions, (u, v))
+    assert np.mean(np.abs(pdf / sampler.pdf(directions) - 1) < 1e-4) > 0.9999
+    column = np.minimum((u * 40).astype(int) // 3, 13)
+    row = np.minimum((v * 20).astype(int) // 3, 6)
+    counts = np.bincount(row * 14 + column, minlength=98) / len(u)
+    probability = sampler.texel_probability.ravel()
+    assert np.abs(counts - probability).max() < 4 * np.sqrt(probability.max() / len(u))
+    # inside a cell, uniform: the cell of the bright texel (columns 6-8, rows 12-14) is drawn all over
+    inside = (column == 2) & (row == 4)
+    texels = np.bincount(((v[inside] * 20).astype(int) - 12) * 3 + (u[inside] * 40).astype(int) - 6, minlength=9)
+    assert texels.min() > 0.9 * texels.mean() and texels.max() < 1.1 * texels.mean()
+    # the cells' probabilities are the sums of their texels' at full resolution (up to the floor that keeps
+    # every direction possible: 1e-3 of the mean, per texel there and per cell here)
+    full = _map_sampler(monkeypatch, image, 1024)
+    cells = np.pad(full.texel_probability, ((0, 1), (0, 2))).reshape(7, 3, 14, 3).sum(axis=(1, 3))
+    np.testing.assert_allclose(sampler.texel_probability, cells, rtol=1e-3, atol=1e-3 / cells.size)
+
+
+def test_the_world_map_is_the_same_built_in_bands(monkeypatch):
+    rng = np.random.default_rng(12)
+    image = (rng.random((50, 96, 3)) ** 4 * 9).astype(np.float32)
+    for resolution in (1024, 20):
+        whole = _map_sampler(monkeypatch, image, resolution, band_texels=1 << 30)
+        banded = _map_sampler(monkeypatch, image, resolution, band_texels=96 * 3)
+        for name in ("row_cdf", "column_cdf", "row_guide", "column_guide", "texel_density"):
+            np.testing.assert_array_equal(getattr(banded, name), getattr(whole, name))
+
+
 def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
     mesh = Mesh(np.zeros((3, 3)), [[0, 1, 2]], np.tile(np.eye(3)[2], (1, 3, 1)), [0],
                 uvs=np.zeros((1, 3, 2)))
