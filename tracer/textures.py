@@ -454,9 +454,9 @@ class EnvironmentSampler:
         self.row_guide, self.column_guide = cdf_guide(self.row_cdf), cdf_guide(self.column_cdf)
         self.texel_probability = weight / weight.sum()
         # world_pdf per cell before the cos(elevation) of the direction: probability / (its solid angle / cos)
-        firsts = (np.arange(self.map_height) * self.step, np.arange(self.map_width) * self.step)
-        cell_rows, cell_columns = (np.minimum(first + self.step, size) - first
-                                   for first, size in zip(firsts, (self.height, self.width)))
+        # (the texels a cell holds: step x step, fewer in the last row and column)
+        cell_rows = np.diff(np.minimum(np.arange(self.map_height + 1) * self.step, self.height))
+        cell_columns = np.diff(np.minimum(np.arange(self.map_width + 1) * self.step, self.width))
         self.texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
                               / (cell_rows[:, None] * cell_columns[None, :])).astype(np.float32).ravel()
         self._world = world

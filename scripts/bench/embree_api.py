@@ -228,5 +228,6 @@ def query(kind, way, embree, handle, origins, directions, tfar, record):
     trace_occluded(handle, origins, directions, tfar, blocked, record)
     return blocked
 
+
 if __name__ == "__main__":
     main()
