@@ -977,4 +977,15 @@ def _environment_world(world, node, stack, strength, report):
         elif not (vector_node.type == "TEX_COORD" and vector.output.name == "Generated"):
             report("WARNING", f"{where}: Vector from '{vector_node.name}' is not supported; using the default")
     return tracer.World(color=(0, 0, 0), strength=strength, image=pixels[:, :, :3], rotation=rotation,
-                        image_srgb=srgb)
+                        image_srgb=srgb, map_resolution=world_map_resolution(world))
+
+
+def world_map_resolution(world):
+    """The width of the image's importance map as Cycles' World > Settings give it: Manual, its Map
+    Resolution; Automatic (the default) and None, 0 (a cell per texel, as Cycles' Automatic sizes its map by
+    the image; an image world is always importance-sampled here). 0 as well without the Cycles add-on."""
+    # the original's: add-on properties need not reach the evaluated copy before the depsgraph updates it
+    settings = getattr(getattr(world, "original", None) or world, "cycles", None)
+    if settings is None or getattr(settings, "sampling_method", "AUTOMATIC") != "MANUAL":
+        return 0
+    return max(int(getattr(settings, "sample_map_resolution", 0)), 0)

@@ -138,6 +138,29 @@ class WHITTED_MATERIAL_PT_settings(WhittedPanel, bpy.types.Panel):
         layout.prop(context.material.whitted, "abbe_number")
 
 
+class WHITTED_WORLD_PT_settings(WhittedPanel, bpy.types.Panel):
+    """Cycles' world importance-map settings, which Whitted reads (addon/export.py world_map_resolution)."""
+    bl_label = "Settings"
+    bl_context = "world"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and context.world is not None
+
+    def draw(self, context):
+        layout = self.split_layout()
+        settings = getattr(context.world, "cycles", None)
+        if settings is None or not hasattr(settings, "sampling_method"):
+            layout.label(text="Importance map: a cell per texel (enable Cycles to set it)")
+            return
+        column = layout.column()
+        column.prop(settings, "sampling_method", text="Sampling Method")
+        row = column.row()
+        row.active = settings.sampling_method == "MANUAL"
+        row.prop(settings, "sample_map_resolution", text="Map Resolution")
+
+
 def borrowed_panels():
     """The standard panel classes that get WHITTED added to their COMPAT_ENGINES."""
     panels = []
@@ -197,4 +220,4 @@ def unregister():
 
 
 classes = (WHITTED_RENDER_PT_settings, WHITTED_RENDER_PT_sampling, WHITTED_RENDER_PT_film, WHITTED_RENDER_PT_performance,
-           WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings)
+           WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings, WHITTED_WORLD_PT_settings)

@@ -658,6 +658,8 @@ class World:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) float32, world-to-map rotation
     image_srgb: bool = False        # the image is sRGB-encoded and decoded after interpolation (as Cycles
     #                                 does for images in an sRGB colour space)
+    map_resolution: int = 0         # the image's importance map: 0 = a cell per texel (Cycles' Automatic), N = at
+    #                                 most N cells across (Cycles' Manual Map Resolution), each step x step texels
 
     def __post_init__(self):
         if self.image is None:
@@ -667,6 +669,9 @@ class World:
         self.rotation = _array("World.rotation", self.rotation, np.float32, (3, 3))
         self.strength = float(self.strength)
         self.image_srgb = bool(self.image_srgb)
+        self.map_resolution = int(self.map_resolution)
+        if self.map_resolution < 0:
+            raise SceneError(f"World.map_resolution: {self.map_resolution} (0 = the image's own, or a positive width)")
         if not np.all(np.isfinite(self.image)) or not np.isfinite(self.strength) or not np.all(np.isfinite(self.color)):
             raise SceneError("World: colour, strength and image must be finite")
 

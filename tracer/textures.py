@@ -194,22 +194,32 @@ sampling tables of EnvironmentSampler (sampled: they are filled in), with the gu
 (cdf_guide), over its map of map_width x map_height cells of map_step x map_step texels."""
 
 
+@kernel
+def _guide_rows(rows, guide):
+    """cdf_guide over rows (n, G + 1) into guide (n, G + 1) int32: one walk along each row, its index moving
+    on while the next value is <= k / G."""
+    count = rows.shape[1] - 1
+    for r in range(rows.shape[0]):
+        i = 0
+        for k in range(count + 1):
+            x = k / count
+            while i < count and rows[r, i + 1] <= x:
+                i += 1
+            guide[r, k] = i
+
+
 def cdf_guide(cdf):
     """(..., G + 1) int32 for non-decreasing CDFs cdf (..., G + 1): entry k is the last index whose value is
     <= k / G (0 if none). The last entry <= x then lies between guide[floor(x G)] and guide[floor(x G) + 1],
     so a search for it starts there (Chen and Asau's guide table, _search_guided): a step or two instead of
     log2(G) mispredicted branches (measured: the world's two searches were the hottest lines of shade
     under an HDRI)."""
-    cdf = np.asarray(cdf, np.float64)
+    cdf = np.ascontiguousarray(cdf, np.float64)
     count = cdf.shape[-1] - 1
     rows = cdf.reshape(-1, count + 1)
-    # index i is <= k / G from k = first[i] on; the guide is the running maximum of the indices so placed
-    first = np.searchsorted(np.arange(count + 1) / count, rows, side="left")
-    placed = np.full((len(rows), count + 2), -1, np.int64)
-    np.maximum.at(placed, (np.repeat(np.arange(len(rows)), count + 1), first.ravel()),
-                  np.tile(np.arange(count + 1), len(rows)))
-    guide = np.maximum.accumulate(placed[:, :count + 1], axis=1)
-    return np.clip(guide, 0, count).astype(np.int32).reshape(cdf.shape)
+    guide = np.empty(rows.shape, np.int32)
+    _guide_rows(rows, guide)
+    return guide.reshape(cdf.shape)
 
 
 def world_table(world, sampler=None):
@@ -405,6 +415,19 @@ def world_radiance(world, directions, uv=None):
     return _world_array(world, directions, uv, 1 if uv is None else 2, 3).astype(np.float32)
 
 
+@kernel
+def _row_means(image, out):
+    """out (H, 3) float64: each image row's mean texel (image (H, W, 3) float32), summed in float64."""
+    height, width = image.shape[0], image.shape[1]
+    for y in range(height):
+        r = g = b = 0.0
+        for x in range(width):
+            r += image[y, x, 0]
+            g += image[y, x, 1]
+            b += image[y, x, 2]
+        out[y, 0], out[y, 1], out[y, 2] = r / width, g / width, b / width
+
+
 def world_average(world, linear_image=None):
     """Mean radiance of the world over the sphere (3,): the classic ambient term's light.
 
@@ -412,85 +435,116 @@ def world_average(world, linear_image=None):
     """
     if not world.has_image:
         return (world.color * np.float32(world.strength)).astype(np.float32)
-    image = linear_world_image(world) if linear_image is None else linear_image
+    image = np.ascontiguousarray(linear_world_image(world) if linear_image is None else linear_image, np.float32)
     height = image.shape[0]
     latitude = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
     weights = np.cos(latitude)
-    rows = image.mean(axis=1, dtype=np.float64)     # (no float64 copy of the whole image)
+    rows = np.empty((height, 3))
+    _row_means(image, rows)
     return (np.sum(rows * weights[:, None], axis=0) / np.sum(weights) * world.strength).astype(np.float32)
 
 
-# The widest importance map EnvironmentSampler builds (Cycles' default world Map Resolution): a wider image is
-# sampled by cells of step x step texels, drawn by their light and uniformly inside.
-MAP_RESOLUTION = 1024
-# Texels whose luminance a cell sum handles at a time (a band of the image's rows: its temporaries stay near
-# 60 MB however large the image).
-MAP_BAND_TEXELS = 1 << 20
+@device
+def _spread_row(image, y, rows, slot):
+    """rows[slot] = image row y's luminance, each texel the largest of its own and its two neighbours'
+    (wrapping around), at least 0; rows[3] is scratch."""
+    width = image.shape[1]
+    for x in range(width):
+        rows[3, x] = max(np.float64(image[y, x, 0]) * 0.2126 + np.float64(image[y, x, 1]) * 0.7152
+                         + np.float64(image[y, x, 2]) * 0.0722, 0.0)
+    for x in range(width):
+        rows[slot, x] = max(rows[3, x], max(rows[3, x - 1 if x > 0 else width - 1], rows[3, x + 1 if x + 1 < width else 0]))
+
+
+@kernel
+def _cell_weights(image, cos, step, rows, weight):
+    """weight (map_height, map_width) float64: each cell's sum of its step x step texels' luminance x
+    cos(elevation) (cos (H,): of each image row), the luminance the 3 x 3 maximum around each texel (bilinear
+    lookups spread a bright texel into its neighbours: every direction the filtered image lights up gets a
+    fair share of samples), wrapping around horizontally, no rows beyond the poles. rows: (4, W) scratch."""
+    height, width = image.shape[0], image.shape[1]
+    weight[:] = 0.0
+    _spread_row(image, 0, rows, 0)
+    for y in range(height):
+        if y + 1 < height:
+            _spread_row(image, y + 1, rows, (y + 1) % 3)
+        own, above, below = y % 3, (y + 2) % 3, (y + 1) % 3
+        for x in range(width):
+            spread = rows[own, x]
+            if y > 0:
+                spread = max(spread, rows[above, x])
+            if y + 1 < height:
+                spread = max(spread, rows[below, x])
+            weight[y // step, x // step] += spread * cos[y]
+
+
+@kernel
+def _map_rows(weight, total, texel_solid_angle, cell_rows, cell_columns, column_cdf, column_guide, density):
+    """Per row of cells: the column CDF (a running sum, normalised by its last value), its guide (as
+    cdf_guide) and each cell's density weight / total / its solid angle (before the cos(elevation)), the cell
+    cell_rows[r] x cell_columns[c] texels."""
+    rows, width = weight.shape
+    for r in range(rows):
+        running = 0.0
+        column_cdf[r, 0] = 0.0
+        for c in range(width):
+            running += weight[r, c]
+            column_cdf[r, c + 1] = running
+        last = column_cdf[r, width]
+        for c in range(width + 1):
+            column_cdf[r, c] /= last
+        for c in range(width):
+            texels = np.float64(cell_rows[r] * cell_columns[c])
+            density[r * width + c] = np.float32(weight[r, c] / total / texel_solid_angle / texels)
+    _guide_rows(column_cdf, column_guide)
 
 
 class EnvironmentSampler:
     """Importance sampling of an equirectangular world by texel luminance times solid angle.
 
     The luminance is that of the scene-linear texels; linear_image: linear_world_image(world) when the
-    caller has it already (it is decoded otherwise). An image wider than MAP_RESOLUTION texels is sampled on
-    a map of cells of step x step texels (step the least that makes the map at most that wide; the last row
-    and column of cells may hold fewer): a cell is drawn by the sum of its texels' weights, a direction inside
-    it uniformly in image coordinates, as Cycles samples a world through its importance map.
+    caller has it already (it is decoded otherwise). The map has a cell per texel (world.map_resolution 0:
+    Cycles' Automatic world sampling, which sizes its map by the image), or for world.map_resolution N
+    (Cycles' Manual, its Map Resolution) cells of step x step texels, step the least that makes the map at
+    most N wide (the last row and column of cells may hold fewer): a cell is drawn by the sum of its texels'
+    weights, a direction inside it uniformly in image coordinates.
     """
 
     def __init__(self, world, linear_image=None):
         image = linear_world_image(world) if linear_image is None else linear_image
         self.height, self.width = image.shape[:2]
         self.rotation = world.rotation.astype(np.float64)
-        self.step = -(-self.width // MAP_RESOLUTION)
+        resolution = world.map_resolution if world.map_resolution > 0 else self.width
+        self.step = -(-self.width // resolution)
         self.map_height, self.map_width = -(-self.height // self.step), -(-self.width // self.step)
-        weight = self._cell_weights(image)
+        elevation = ((np.arange(self.height) + 0.5) / self.height - 0.5) * np.pi
+        weight = np.empty((self.map_height, self.map_width))
+        _cell_weights(np.ascontiguousarray(image, np.float32), np.cos(elevation), self.step, np.empty((4, self.width)),
+                      weight)
         # a floor keeps every direction possible, so the estimate stays unbiased where the image is black
         weight += max(weight.mean(), 1e-12) * 1e-3
+        total = weight.sum()
         rows = weight.sum(axis=1)
         self.row_cdf = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
-        self.column_cdf = np.concatenate([np.zeros((self.map_height, 1)), np.cumsum(weight, axis=1)], axis=1)
-        self.column_cdf /= self.column_cdf[:, -1:]
-        self.row_guide, self.column_guide = cdf_guide(self.row_cdf), cdf_guide(self.column_cdf)
-        self.texel_probability = weight / weight.sum()
+        self.row_guide = cdf_guide(self.row_cdf)
         # world_pdf per cell before the cos(elevation) of the direction: probability / (its solid angle / cos)
         # (the texels a cell holds: step x step, fewer in the last row and column)
         cell_rows = np.diff(np.minimum(np.arange(self.map_height + 1) * self.step, self.height))
         cell_columns = np.diff(np.minimum(np.arange(self.map_width + 1) * self.step, self.width))
-        self.texel_density = (self.texel_probability / ((2 * np.pi / self.width) * (np.pi / self.height))
-                              / (cell_rows[:, None] * cell_columns[None, :])).astype(np.float32).ravel()
+        self._texel_solid_angle = (2 * np.pi / self.width) * (np.pi / self.height)
+        self._cell_rows, self._cell_columns = cell_rows, cell_columns
+        self.column_cdf = np.empty((self.map_height, self.map_width + 1))
+        self.column_guide = np.empty((self.map_height, self.map_width + 1), np.int32)
+        self.texel_density = np.empty(self.map_height * self.map_width, np.float32)
+        _map_rows(weight, total, self._texel_solid_angle, cell_rows, cell_columns, self.column_cdf, self.column_guide,
+                  self.texel_density)
         self._world = world
 
-    def _cell_weights(self, image):
-        """(map_height, map_width) float64: each cell's sum of its texels' luminance x cos(elevation), the
-        luminance the 3 x 3 maximum around each texel (bilinear lookups spread a bright texel into its
-        neighbours: every direction the filtered image lights up gets a fair share of samples). In bands of
-        whole cell rows, each read with the image rows around it."""
-        height, width, step = self.height, self.width, self.step
-        elevation = ((np.arange(height) + 0.5) / height - 0.5) * np.pi
-        cos = np.cos(elevation)
-        weight = np.empty((self.map_height, self.map_width))
-        band = max(MAP_BAND_TEXELS // (width * step), 1) * step
-        for top in range(0, height, band):
-            bottom = min(top + band, height)
-            above, below = max(top - 1, 0), min(bottom + 1, height)
-            rows = image[above:below].astype(np.float64)
-            luminance = np.maximum(rows[..., 0] * 0.2126 + rows[..., 1] * 0.7152 + rows[..., 2] * 0.0722, 0)
-            spread = np.maximum(luminance, np.maximum(np.roll(luminance, 1, axis=1), np.roll(luminance, -1, axis=1)))
-            # rows top..bottom - 1 with the rows next to them (none beyond the poles)
-            own = spread[top - above:bottom - above].copy()
-            first = max(top, 1)
-            own[first - top:] = np.maximum(own[first - top:], spread[first - 1 - above:bottom - 1 - above])
-            last = min(bottom, height - 1)
-            own[:last - top] = np.maximum(own[:last - top], spread[top + 1 - above:last + 1 - above])
-            own *= cos[top:bottom, None]
-            if step > 1:
-                cells = -(-(bottom - top) // step)
-                padded = np.zeros((cells * step, self.map_width * step))
-                padded[:bottom - top, :width] = own
-                own = padded.reshape(cells, step, self.map_width, step).sum(axis=(1, 3))
-            weight[top // step:top // step + len(own)] = own
-        return weight
+    @property
+    def texel_probability(self):
+        """(map_height, map_width) float64: each cell's probability of being drawn (from texel_density)."""
+        density = self.texel_density.reshape(self.map_height, self.map_width).astype(np.float64)
+        return density * self._texel_solid_angle * (self._cell_rows[:, None] * self._cell_columns[None, :])
 
     def sample(self, samples, with_pdf=True):
         """Directions (n, 3) in world space and their solid-angle pdf (n,) for uniform samples (n, 2)."""

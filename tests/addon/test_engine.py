@@ -5,6 +5,7 @@ so what is checked is what a user gets on disk.
 """
 import pathlib
 import textwrap
+import types
 
 import bpy
 import numpy as np
@@ -269,8 +270,41 @@ def test_standard_panels_are_shown_for_whitted(whitted):
                  "MATERIAL_PT_preview", "WORLD_PT_context_world", "DATA_PT_camera_dof",
                  "DATA_PT_camera_dof_aperture"):
         assert "WHITTED" in getattr(bpy.types, name).COMPAT_ENGINES, name
-    for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings"):
+    for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings", "WHITTED_WORLD_PT_settings"):
         assert getattr(bpy.types, name).COMPAT_ENGINES == {"WHITTED"}
+
+
+def test_world_settings_panel_shows_the_cycles_map_settings_whitted_reads(whitted, fresh_file):
+    """World > Settings under Whitted: Cycles' Sampling Method, and its Map Resolution, active when Manual."""
+    class Layout:
+        def __init__(self):
+            self.__dict__.update(props=[], active=[])
+
+        def column(self):
+            return self
+
+        def row(self):
+            return self
+
+        def prop(self, data, name, **kwargs):
+            self.props.append((data, name))
+
+        def __setattr__(self, name, value):
+            if name == "active":
+                self.__dict__["active"].append(value)
+            else:
+                self.__dict__[name] = value
+
+    world = bpy.data.worlds.new("World")
+    fresh_file.world = world
+    panel_class = bpy.types.WHITTED_WORLD_PT_settings
+    for method, active in (("AUTOMATIC", False), ("MANUAL", True)):
+        world.cycles.sampling_method = method
+        layout = Layout()
+        panel = type("Panel", (), {"layout": layout, "split_layout": lambda self: self.layout})()
+        panel_class.draw(panel, types.SimpleNamespace(world=world))
+        assert layout.props == [(world.cycles, "sampling_method"), (world.cycles, "sample_map_resolution")]
+        assert layout.active == [active]
 
 
 def test_export_operator_writes_the_scene_the_engine_renders(whitted, default_file, tmp_path):

@@ -778,6 +778,12 @@ def test_world_environment_mapping_and_missing_image(export, fresh_file):
     environment.image = image
     result = export.export_world(depsgraph(), Reports())
     assert np.allclose(result.rotation, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6)
+    # Cycles' World > Settings: Automatic (the default) maps every texel, Manual its Map Resolution, None as Automatic
+    assert world.cycles.sampling_method == "AUTOMATIC" and result.map_resolution == 0
+    world.cycles.sampling_method, world.cycles.sample_map_resolution = "MANUAL", 256
+    assert export.export_world(depsgraph(), Reports()).map_resolution == 256
+    world.cycles.sampling_method = "NONE"
+    assert export.export_world(depsgraph(), Reports()).map_resolution == 0
     image.filepath, image.source = "/nonexistent/sky.exr", "FILE"
     image.reload()
     reports = Reports()

@@ -509,17 +509,15 @@ def test_environment_sampler_density_matches_its_samples():
     assert np.mean(upper / pdf) == pytest.approx(2 * np.pi, rel=0.01)
 
 
-@pytest.mark.parametrize("map_resolution", [1024, 48])
-def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature(monkeypatch, map_resolution):
+@pytest.mark.parametrize("map_resolution", [0, 48])
+def test_hdri_world_light_on_a_diffuse_plane_matches_quadrature(map_resolution):
     """Also sampled through an importance map of cells of 3 x 3 texels (128 texels wide: 43 cells, the last of 2
-    columns), as a world image wider than textures.MAP_RESOLUTION is."""
-    from tracer import textures
-    monkeypatch.setattr(textures, "MAP_RESOLUTION", map_resolution)
+    columns), as a world image wider than its Map Resolution is."""
     image = sun_sky_image()
     expected = hemisphere_irradiance(image) / np.pi
     mesh = merge(quad((0, 0, 0), (10, 0, 0), (0, 10, 0)))
     scene = Scene(mesh, Materials.make([material_row(diffuse_color=(1, 1, 1))]), ortho_down((0, 0, 0), 2, 1e-3, 8),
-                  world=World(image=image))
+                  world=World(image=image, map_resolution=map_resolution))
     value = render(scene, settings(samples=4, env_samples=16, adaptive_threshold=0)).combined[..., :3].mean(axis=(0, 1))
     # 16k world rays in all: Monte Carlo noise well under 2 %
     np.testing.assert_allclose(value, expected, rtol=0.02)

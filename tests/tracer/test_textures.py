@@ -168,22 +168,19 @@ def test_world_average_and_environment_sampler_see_linear_values():
     np.testing.assert_allclose(sampled.sample(samples)[1], reference.sample(samples)[1], rtol=1e-5)
 
 
-def _map_sampler(monkeypatch, image, map_resolution, band_texels=None):
-    monkeypatch.setattr(textures, "MAP_RESOLUTION", map_resolution)
-    if band_texels:
-        monkeypatch.setattr(textures, "MAP_BAND_TEXELS", band_texels)
-    return EnvironmentSampler(World(image=image))
+def _map_sampler(image, map_resolution):
+    return EnvironmentSampler(World(image=image, map_resolution=map_resolution))
 
 
-def test_a_wide_world_image_is_sampled_through_cells_of_its_texels(monkeypatch):
-    """An image wider than MAP_RESOLUTION: 40 x 20 texels on a map at most 16 wide is 14 x 7 cells of 3 x 3
+def test_a_wide_world_image_is_sampled_through_cells_of_its_texels():
+    """An image wider than its Map Resolution: 40 x 20 texels on a map at most 16 wide is 14 x 7 cells of 3 x 3
     (the last column of cells 1 texel wide, the last row 2 high). A cell is drawn by the sum of its texels'
     weights and a direction inside it uniformly: the density integrates to one over the sphere, the samples'
     own densities are the sampler's pdf, and each cell gets its share of the samples."""
     rng = np.random.default_rng(11)
     image = (0.5 + rng.random((20, 40, 3))).astype(np.float32)
     image[12, 7] = 60.0
-    sampler = _map_sampler(monkeypatch, image, 16)
+    sampler = _map_sampler(image, 16)
     assert (sampler.step, sampler.map_width, sampler.map_height) == (3, 14, 7)
     assert sampler.column_cdf.shape == (7, 15) and sampler.texel_density.shape == (98,)
     # the density over a fine grid of directions (20 x 20 points per texel) sums to one: Omega = 2 pi^2 cos du dv
@@ -209,19 +206,63 @@ def test_a_wide_world_image_is_sampled_through_cells_of_its_texels(monkeypatch):
     assert texels.min() > 0.9 * texels.mean() and texels.max() < 1.1 * texels.mean()
     # the cells' probabilities are the sums of their texels' at full resolution (up to the floor that keeps
     # every direction possible: 1e-3 of the mean, per texel there and per cell here)
-    full = _map_sampler(monkeypatch, image, 1024)
+    full = _map_sampler(image, 0)
+    assert (full.step, full.map_width, full.map_height) == (1, 40, 20)
     cells = np.pad(full.texel_probability, ((0, 1), (0, 2))).reshape(7, 3, 14, 3).sum(axis=(1, 3))
     np.testing.assert_allclose(sampler.texel_probability, cells, rtol=1e-3, atol=1e-3 / cells.size)
 
 
-def test_the_world_map_is_the_same_built_in_bands(monkeypatch):
+def test_the_world_maps_cell_weights_are_the_spread_luminance_times_cos_summed_over_each_cell():
+    """textures._cell_weights (a kernel) against the definition in numpy: each texel's luminance, the largest
+    of the 3 x 3 around it (wrapping around horizontally, nothing beyond the poles, at least 0), times the
+    cosine of its row's elevation, summed over each cell of step x step texels."""
     rng = np.random.default_rng(12)
-    image = (rng.random((50, 96, 3)) ** 4 * 9).astype(np.float32)
-    for resolution in (1024, 20):
-        whole = _map_sampler(monkeypatch, image, resolution, band_texels=1 << 30)
-        banded = _map_sampler(monkeypatch, image, resolution, band_texels=96 * 3)
-        for name in ("row_cdf", "column_cdf", "row_guide", "column_guide", "texel_density"):
-            np.testing.assert_array_equal(getattr(banded, name), getattr(whole, name))
+    image = ((rng.random((50, 96, 3)) - 0.1) ** 3 * 9).astype(np.float32)
+    height, width = image.shape[:2]
+    texels = image.astype(np.float64)
+    luminance = np.maximum(texels[..., 0] * 0.2126 + texels[..., 1] * 0.7152 + texels[..., 2] * 0.0722, 0)
+    spread = np.maximum(luminance, np.maximum(np.roll(luminance, 1, axis=1), np.roll(luminance, -1, axis=1)))
+    rows = spread.copy()
+    rows[1:] = np.maximum(rows[1:], spread[:-1])
+    rows[:-1] = np.maximum(rows[:-1], spread[1:])
+    cos = np.cos(((np.arange(height) + 0.5) / height - 0.5) * np.pi)
+    expected = rows * cos[:, None]
+    for step in (1, 3, 7):
+        cells = -(-height // step), -(-width // step)
+        weight = np.empty(cells)
+        textures._cell_weights(image, cos, step, np.empty((4, width)), weight)
+        padded = np.zeros((cells[0] * step, cells[1] * step))
+        padded[:height, :width] = expected
+        summed = padded.reshape(cells[0], step, cells[1], step).sum(axis=(1, 3))
+        if step == 1:
+            np.testing.assert_array_equal(weight, expected)
+        else:
+            np.testing.assert_allclose(weight, summed, rtol=1e-12)
+
+
+def test_an_automatic_map_has_a_cell_per_texel_and_keeps_a_small_sun_less_noisy():
+    """Map Resolution 0 (Cycles' Automatic) gives every texel its own cell, whatever the image's width; a
+    Manual resolution at least the image's width does the same. Under a sun of 2 x 2 texels in a 256-wide image,
+    cells of 4 x 4 texels (Manual 64) draw most of the sun's cell off the sun: the irradiance of a plane, each
+    estimate from 16 rays drawn by the map, varies more than through the texels (variance x 1.4 and more)."""
+    rng = np.random.default_rng(21)
+    image = np.full((128, 256, 3), 0.3, np.float32) * (0.7 + 0.6 * rng.random((128, 256, 1))).astype(np.float32)
+    image[:64] *= 0.2                       # a darker ground
+    image[90:92, 77:79] = 3000.0            # the sun, 2 x 2 texels about 37 degrees up
+    normal = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+    spreads = {}
+    for resolution in (0, 256, 64):
+        world = World(image=image, map_resolution=resolution)
+        sampler = EnvironmentSampler(world)
+        assert sampler.step == (1 if resolution != 64 else 4)
+        directions, pdf = sampler.sample(rng.random((320_000, 2)))
+        estimates = (world_radiance(world, directions)[:, 1] * np.maximum(directions @ normal, 0) / pdf).reshape(-1, 16)
+        means = estimates.mean(axis=1)
+        spreads[resolution] = (means.mean(), means.std())
+    # the same irradiance (within the noise of 20,000 estimates), unbiased either way
+    assert spreads[64][0] == pytest.approx(spreads[0][0], rel=0.02)
+    assert (spreads[64][1] / spreads[0][1]) ** 2 > 1.4
+    assert spreads[256][1] == pytest.approx(spreads[0][1], rel=0.05)
 
 
 def test_scene_files_written_before_the_srgb_fields_still_load(tmp_path):
@@ -337,8 +378,10 @@ def test_the_world_samplers_guided_search_finds_what_a_full_search_finds():
     cdf = np.concatenate([np.zeros((5, 1)), np.cumsum(weight, axis=1)], axis=1)
     cdf /= cdf[:, -1:]
     guide = textures.cdf_guide(cdf)
-    expected = np.searchsorted(cdf[0], np.arange(41) / 40, side="right") - 1
-    np.testing.assert_array_equal(guide[0], np.clip(expected, 0, 40))
+    # entry k: the last index whose value is <= k / 40 (0 if none), on every row
+    for row in range(5):
+        expected = np.searchsorted(cdf[row], np.arange(41) / 40, side="right") - 1
+        np.testing.assert_array_equal(guide[row], np.clip(expected, 0, 40))
     x = np.concatenate([rng.random(20_000), np.arange(41) / 40, [1.0 - 1e-16, np.nextafter(0.5, 0)]])
     for row in range(5):
         found = np.empty((len(x), 2), np.int64)
