@@ -912,14 +912,35 @@ def export_lights(depsgraph, report=None):
 # -- world ---------------------------------------------------------------------------------------
 
 def export_world(depsgraph, report):
-    """The world as tracer.World: Background colour x strength, or an equirectangular image.
+    """The world as tracer.World: Background colour x strength, or an equirectangular image, seen by the rays
+    its Ray Visibility names (world_visibility).
 
     No world renders black; a tree we cannot read warns and uses the world's viewport colour.
     """
     world = depsgraph.scene_eval.world
-    black = tracer.World(color=(0, 0, 0), strength=1.0)
     if world is None:
-        return black
+        return tracer.World(color=(0, 0, 0), strength=1.0)
+    shaded = _world_shading(world, report)
+    shaded.visibility = world_visibility(world)
+    return shaded
+
+
+def world_visibility(world):
+    """tracer VISIBLE_* bits from Cycles' World > Ray Visibility (Camera, Diffuse, Glossy, Transmission; of the
+    original world, as world_map_resolution reads it): all without the Cycles add-on."""
+    scene = tracer.scene
+    flags = getattr(getattr(world, "original", None) or world, "cycles_visibility", None)
+    if flags is None:
+        return scene.VISIBLE_ALL
+    return ((scene.VISIBLE_CAMERA if getattr(flags, "camera", True) else 0)
+            | (scene.VISIBLE_DIFFUSE if getattr(flags, "diffuse", True) else 0)
+            | (scene.VISIBLE_GLOSSY if getattr(flags, "glossy", True) else 0)
+            | (scene.VISIBLE_TRANSMISSION if getattr(flags, "transmission", True) else 0))
+
+
+def _world_shading(world, report):
+    """export_world's world without its visibility."""
+    black = tracer.World(color=(0, 0, 0), strength=1.0)
     fallback = tracer.World(color=tuple(world.color), strength=1.0)
     if not compat.uses_nodes(world):
         return fallback

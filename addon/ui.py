@@ -161,6 +161,27 @@ class WHITTED_WORLD_PT_settings(WhittedPanel, bpy.types.Panel):
         row.prop(settings, "sample_map_resolution", text="Map Resolution")
 
 
+class WHITTED_WORLD_PT_ray_visibility(WhittedPanel, bpy.types.Panel):
+    """Cycles' world Ray Visibility, which Whitted reads (addon/export.py world_visibility)."""
+    bl_label = "Ray Visibility"
+    bl_context = "world"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and context.world is not None
+
+    def draw(self, context):
+        layout = self.split_layout()
+        flags = getattr(context.world, "cycles_visibility", None)
+        if flags is None:
+            layout.label(text="Seen by every ray (enable Cycles to set it)")
+            return
+        column = layout.column()
+        for name in ("camera", "diffuse", "glossy", "transmission"):
+            column.prop(flags, name)
+
+
 def borrowed_panels():
     """The standard panel classes that get WHITTED added to their COMPAT_ENGINES."""
     panels = []
@@ -220,4 +241,5 @@ def unregister():
 
 
 classes = (WHITTED_RENDER_PT_settings, WHITTED_RENDER_PT_sampling, WHITTED_RENDER_PT_film, WHITTED_RENDER_PT_performance,
-           WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings, WHITTED_WORLD_PT_settings)
+           WHITTED_VIEW_LAYER_PT_passes, WHITTED_MATERIAL_PT_settings, WHITTED_WORLD_PT_settings,
+           WHITTED_WORLD_PT_ray_visibility)

@@ -28,7 +28,7 @@ from .camera import camera_rays, camera_table
 from .coincident import opaque_near_glass, prefer_opaque
 from .hits import Geometry, curved_triangles, hit_batch, hit_points, triangle_offsets
 from .lights import EmitterTable, light_table
-from .scene import PERSPECTIVE, SceneError, Settings
+from .scene import PERSPECTIVE, VISIBLE_DIFFUSE, SceneError, Settings
 from .surface import COLUMN, SURFACE_WIDTH, surface_table
 from .textures import EnvironmentSampler, linear_world_image, world_average, world_table
 
@@ -188,8 +188,10 @@ class _Context:
         self.cancel_event = threading.Event()
         schlick = settings.fresnel == "SCHLICK"
         # an sRGB-encoded world image is decoded once for its mean and its importance sampling
-        world_image = linear_world_image(scene.world) if scene.world.has_image else None
-        ambient = world_average(scene.world, world_image)
+        # a world its Ray Visibility hides from diffuse rays lights no diffuse surface (as in Cycles)
+        lights_diffuse = bool(scene.world.visibility & VISIBLE_DIFFUSE)
+        world_image = linear_world_image(scene.world) if scene.world.has_image and lights_diffuse else None
+        ambient = world_average(scene.world, world_image) if lights_diffuse else np.zeros(3, np.float32)
         env_sampling = settings.env_samples > 0 and bool(np.any(ambient > 0))
         sampler = EnvironmentSampler(scene.world, world_image) if env_sampling and scene.world.has_image else None
         self.image_world = sampler is not None

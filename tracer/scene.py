@@ -20,8 +20,10 @@ POINT, SPOT, SUN, AREA = 0, 1, 2, 3
 LIGHT_KINDS = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
 # Area light shapes (Lights.shape)
 RECTANGLE, ELLIPSE = 0, 1
-# Which rays see a light with a size (Lights.visibility bits; as Cycles' light Ray Visibility)
-VISIBLE_CAMERA, VISIBLE_GLOSSY, VISIBLE_TRANSMISSION = 1, 2, 4
+# Which rays see a light with a size (Lights.visibility bits; as Cycles' light Ray Visibility), or the world
+# (World.visibility, also VISIBLE_DIFFUSE: its light on diffuse surfaces)
+VISIBLE_CAMERA, VISIBLE_GLOSSY, VISIBLE_TRANSMISSION, VISIBLE_DIFFUSE = 1, 2, 4, 8
+VISIBLE_ALL = VISIBLE_CAMERA | VISIBLE_GLOSSY | VISIBLE_TRANSMISSION | VISIBLE_DIFFUSE
 # Camera projections (Camera.projection)
 PERSPECTIVE, ORTHOGRAPHIC = 0, 1
 # Sensor fit (Camera.sensor_fit)
@@ -660,6 +662,8 @@ class World:
     #                                 does for images in an sRGB colour space)
     map_resolution: int = 0         # the image's importance map: 0 = a cell per texel (Cycles' Automatic), N = at
     #                                 most N cells across (Cycles' Manual Map Resolution), each step x step texels
+    visibility: int = VISIBLE_ALL   # VISIBLE_* bits, as Cycles' World > Ray Visibility: which rays see the world
+    #                                 (camera, mirror / glossy, refraction) and whether it lights diffuse surfaces
 
     def __post_init__(self):
         if self.image is None:
@@ -670,6 +674,9 @@ class World:
         self.strength = float(self.strength)
         self.image_srgb = bool(self.image_srgb)
         self.map_resolution = int(self.map_resolution)
+        self.visibility = int(self.visibility)
+        if self.visibility & ~VISIBLE_ALL:
+            raise SceneError(f"World.visibility: {self.visibility} has bits other than VISIBLE_* ({VISIBLE_ALL})")
         if self.map_resolution < 0:
             raise SceneError(f"World.map_resolution: {self.map_resolution} (0 = the image's own, or a positive width)")
         if not np.all(np.isfinite(self.image)) or not np.isfinite(self.strength) or not np.all(np.isfinite(self.color)):

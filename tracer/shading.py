@@ -784,17 +784,22 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
 
 @kernel
 def escaped(world, rays, rows, film, coverage, film_transparent):
-    """Rays rows[j] that missed everything: the world they see (x their escape weight); camera-path rays
-    count as covered unless the film is transparent."""
+    """Rays rows[j] that missed everything: the world they see (x their escape weight), where its Ray
+    Visibility lets their kind of ray see it (else black, as in Cycles); camera-path rays count as covered
+    unless the film is transparent."""
     for j in range(len(rows)):
         r = rows[j]
-        light = vector.mul(world_radiance1(world, vector.load(rays.direction, r)), vector.load(rays.escape, r))
+        kind = rays.kind[r]
+        bit = VISIBLE_CAMERA if kind == queues.RAY_CAMERA else (
+            VISIBLE_GLOSSY if kind == queues.RAY_REFLECTION else VISIBLE_TRANSMISSION)
         sample = np.int64(rays.sample[r])
         if rays.camera[r]:
             if film_transparent:
                 continue
             coverage[sample] += rays.cover[r]
-        _add(film, sample, light)
+        if world.visibility & bit:
+            _add(film, sample, vector.mul(world_radiance1(world, vector.load(rays.direction, r)),
+                                          vector.load(rays.escape, r)))
 
 
 @kernel

@@ -186,12 +186,14 @@ def checker(coordinates, scale, color1, color2):
 # -- the world ---------------------------------------------------------------------------------------------
 
 WorldTable = namedtuple("WorldTable", "color image width height srgb strength rotation rotated row_cdf column_cdf "
-                                      "row_guide column_guide texel_density sampled map_width map_height map_step")
+                                      "row_guide column_guide texel_density sampled map_width map_height map_step "
+                                      "visibility")
 WorldTable.__doc__ = """What rays that miss everything see, as the kernels take it: color (3,) float32 x strength
 for a plain world; image (H * W, 3) float32 as stored (sRGB-encoded when srgb), its width and height (0 = no
 image), strength, rotation (3, 3) float32 world-to-map (rotated: not the identity); and the importance
 sampling tables of EnvironmentSampler (sampled: they are filled in), with the guide tables of its CDFs
-(cdf_guide), over its map of map_width x map_height cells of map_step x map_step texels."""
+(cdf_guide), over its map of map_width x map_height cells of map_step x map_step texels; visibility: the
+scene.VISIBLE_* bits of the rays that see it."""
 
 
 @kernel
@@ -239,7 +241,7 @@ def world_table(world, sampler=None):
                       not np.array_equal(rotation, np.eye(3)), np.ascontiguousarray(row_cdf, np.float64),
                       np.ascontiguousarray(column_cdf, np.float64), np.ascontiguousarray(row_guide, np.int32),
                       np.ascontiguousarray(column_guide, np.int32), np.ascontiguousarray(density, np.float32),
-                      sampler is not None, *map_shape)
+                      sampler is not None, *map_shape, np.int64(world.visibility))
 
 
 @device

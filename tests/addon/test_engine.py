@@ -270,12 +270,14 @@ def test_standard_panels_are_shown_for_whitted(whitted):
                  "MATERIAL_PT_preview", "WORLD_PT_context_world", "DATA_PT_camera_dof",
                  "DATA_PT_camera_dof_aperture"):
         assert "WHITTED" in getattr(bpy.types, name).COMPAT_ENGINES, name
-    for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings", "WHITTED_WORLD_PT_settings"):
+    for name in ("WHITTED_RENDER_PT_settings", "WHITTED_MATERIAL_PT_settings", "WHITTED_WORLD_PT_settings",
+                 "WHITTED_WORLD_PT_ray_visibility"):
         assert getattr(bpy.types, name).COMPAT_ENGINES == {"WHITTED"}
 
 
 def test_world_settings_panel_shows_the_cycles_map_settings_whitted_reads(whitted, fresh_file):
-    """World > Settings under Whitted: Cycles' Sampling Method, and its Map Resolution, active when Manual."""
+    """World > Settings under Whitted: Cycles' Sampling Method, and its Map Resolution, active when Manual; World >
+    Ray Visibility: Camera, Diffuse, Glossy, Transmission."""
     class Layout:
         def __init__(self):
             self.__dict__.update(props=[], active=[])
@@ -305,6 +307,10 @@ def test_world_settings_panel_shows_the_cycles_map_settings_whitted_reads(whitte
         panel_class.draw(panel, types.SimpleNamespace(world=world))
         assert layout.props == [(world.cycles, "sampling_method"), (world.cycles, "sample_map_resolution")]
         assert layout.active == [active]
+    layout = Layout()
+    panel = type("Panel", (), {"layout": layout, "split_layout": lambda self: self.layout})()
+    bpy.types.WHITTED_WORLD_PT_ray_visibility.draw(panel, types.SimpleNamespace(world=world))
+    assert layout.props == [(world.cycles_visibility, name) for name in ("camera", "diffuse", "glossy", "transmission")]
 
 
 def test_export_operator_writes_the_scene_the_engine_renders(whitted, default_file, tmp_path):

@@ -784,6 +784,14 @@ def test_world_environment_mapping_and_missing_image(export, fresh_file):
     assert export.export_world(depsgraph(), Reports()).map_resolution == 256
     world.cycles.sampling_method = "NONE"
     assert export.export_world(depsgraph(), Reports()).map_resolution == 0
+    # Ray Visibility: every ray by default; each flag off clears its bit
+    scene = importlib.import_module(export.__name__.rsplit(".", 2)[0] + ".tracer.scene")
+    assert result.visibility == scene.VISIBLE_ALL
+    for flag, bit in (("camera", scene.VISIBLE_CAMERA), ("diffuse", scene.VISIBLE_DIFFUSE),
+                      ("glossy", scene.VISIBLE_GLOSSY), ("transmission", scene.VISIBLE_TRANSMISSION)):
+        setattr(world.cycles_visibility, flag, False)
+        assert export.export_world(depsgraph(), Reports()).visibility == scene.VISIBLE_ALL & ~bit, flag
+        setattr(world.cycles_visibility, flag, True)
     image.filepath, image.source = "/nonexistent/sky.exr", "FILE"
     image.reload()
     reports = Reports()

@@ -900,3 +900,35 @@ def test_a_glossy_hit_keeps_light_samples_for_every_lamp():
     scene = Scene(scene.mesh, Materials.make([coated]), scene.camera, scene.lights, scene.world)
     result = render(scene, settings(samples=4, light_samples=3, glossy_samples=4, adaptive_threshold=0))
     assert result.stats["shadow_rays"] == 16 * (9 + 9)
+
+
+@pytest.mark.parametrize("hidden", ["camera", "glossy", "transmission", "diffuse"])
+def test_world_ray_visibility_hides_it_from_that_kind_of_ray_alone(hidden):
+    """World.visibility, as Cycles' World > Ray Visibility: an ortho camera looks down at three strips under a
+    uniform world L = (1, 0.5, 0.25): a sharp mirror (it shows L), a clear glass slab with nothing under it
+    (refracted rays go out below: L), a white diffuse floor (L x albedo 0.8, world rays unoccluded), and a
+    gap where camera rays miss (L). Hiding the world from one kind of ray blacks out that strip alone; the
+    camera-missed gap stays opaque (alpha 1), as in Cycles."""
+    from tracer.scene import VISIBLE_ALL, VISIBLE_CAMERA, VISIBLE_DIFFUSE, VISIBLE_GLOSSY, VISIBLE_TRANSMISSION
+    bits = {"camera": VISIBLE_CAMERA, "glossy": VISIBLE_GLOSSY, "transmission": VISIBLE_TRANSMISSION,
+            "diffuse": VISIBLE_DIFFUSE}
+    materials = Materials.make([
+        material_row(name="mirror", diffuse_color=(0, 0, 0), mirror_color=(1, 1, 1), roughness=0),
+        material_row(name="glass", diffuse_color=(0, 0, 0), transmission_weight=1, ior=1.0, roughness=0),
+        material_row(name="floor", diffuse_color=(0.8, 0.8, 0.8))])
+    # four strips across x (each 1 wide): mirror, glass slab (index 1: reflection-free at IOR 1), floor, gap
+    mesh = merge(quad((-1.5, 0, 0), (0.5, 0, 0), (0, 2, 0), material=0),
+                 box((-0.5, 0, -0.2), (0.5, 2, 0.2), material=1),   # below the floor's and mirror's sky
+                 quad((0.5, 0, 0), (0.5, 0, 0), (0, 2, 0), material=2))
+    light = np.array([1.0, 0.5, 0.25])
+    expected = {"mirror": light, "glass": light, "floor": 0.8 * light, "gap": light}
+    seen_by = {"mirror": "glossy", "glass": "transmission", "floor": "diffuse", "gap": "camera"}
+    world = World(color=light, visibility=VISIBLE_ALL & ~bits[hidden])
+    camera = ortho_down((0, 0, 0), 5, 4, pixels=16)
+    image = render(Scene(mesh, materials, camera, world=world),
+                   settings(samples=2, env_samples=16, adaptive_threshold=0)).combined
+    # 4 pixels per strip; the pixel filter (1.5 px wide) blends only the columns beside a strip's edges
+    for strip, first in {"mirror": 0, "glass": 4, "floor": 8, "gap": 12}.items():
+        want = np.zeros(3) if seen_by[strip] == hidden else expected[strip]
+        close(image[4:12, first + 1:first + 3, :3], want, rtol=0.02, atol=1e-6)
+        close(image[4:12, first + 1:first + 3, 3], 1.0)
