@@ -138,11 +138,13 @@ class WHITTED_MATERIAL_PT_settings(WhittedPanel, bpy.types.Panel):
         layout.prop(context.material.whitted, "abbe_number")
 
 
-class WHITTED_WORLD_PT_settings(WhittedPanel, bpy.types.Panel):
-    """Cycles' world importance-map settings, which Whitted reads (addon/export.py world_map_resolution)."""
-    bl_label = "Settings"
+class WorldPanel(WhittedPanel):
+    """Mixin: a closed panel of World Properties drawing Cycles' settings of the world, `source` (an attribute of
+    the world the Cycles add-on registers), which Whitted reads; without the add-on, `missing` says what
+    Whitted does instead."""
     bl_context = "world"
     bl_options = {"DEFAULT_CLOSED"}
+    source = missing = ""
 
     @classmethod
     def poll(cls, context):
@@ -150,36 +152,33 @@ class WHITTED_WORLD_PT_settings(WhittedPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.split_layout()
-        settings = getattr(context.world, "cycles", None)
-        if settings is None or not hasattr(settings, "sampling_method"):
-            layout.label(text="Importance map: a cell per texel (enable Cycles to set it)")
+        settings = getattr(context.world, self.source, None)
+        if settings is None:
+            layout.label(text=self.missing + " (enable Cycles to set it)")
             return
-        column = layout.column()
+        self.draw_settings(layout.column(), settings)
+
+
+class WHITTED_WORLD_PT_settings(WorldPanel, bpy.types.Panel):
+    """Cycles' world importance-map settings (addon/export.py world_map_resolution)."""
+    bl_label = "Settings"
+    source, missing = "cycles", "Importance map: a cell per texel"
+
+    def draw_settings(self, column, settings):
         column.prop(settings, "sampling_method", text="Sampling Method")
         row = column.row()
         row.active = settings.sampling_method == "MANUAL"
         row.prop(settings, "sample_map_resolution", text="Map Resolution")
 
 
-class WHITTED_WORLD_PT_ray_visibility(WhittedPanel, bpy.types.Panel):
-    """Cycles' world Ray Visibility, which Whitted reads (addon/export.py world_visibility)."""
+class WHITTED_WORLD_PT_ray_visibility(WorldPanel, bpy.types.Panel):
+    """Cycles' world Ray Visibility (addon/export.py world_visibility)."""
     bl_label = "Ray Visibility"
-    bl_context = "world"
-    bl_options = {"DEFAULT_CLOSED"}
+    source, missing = "cycles_visibility", "Seen by every ray"
 
-    @classmethod
-    def poll(cls, context):
-        return super().poll(context) and context.world is not None
-
-    def draw(self, context):
-        layout = self.split_layout()
-        flags = getattr(context.world, "cycles_visibility", None)
-        if flags is None:
-            layout.label(text="Seen by every ray (enable Cycles to set it)")
-            return
-        column = layout.column()
+    def draw_settings(self, column, settings):
         for name in ("camera", "diffuse", "glossy", "transmission"):
-            column.prop(flags, name)
+            column.prop(settings, name)
 
 
 def borrowed_panels():

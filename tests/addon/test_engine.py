@@ -280,7 +280,10 @@ def test_world_settings_panel_shows_the_cycles_map_settings_whitted_reads(whitte
     Ray Visibility: Camera, Diffuse, Glossy, Transmission."""
     class Layout:
         def __init__(self):
-            self.__dict__.update(props=[], active=[])
+            self.__dict__.update(props=[], active=[], labels=[])
+
+        def label(self, text=""):
+            self.labels.append(text)
 
         def column(self):
             return self
@@ -297,20 +300,26 @@ def test_world_settings_panel_shows_the_cycles_map_settings_whitted_reads(whitte
             else:
                 self.__dict__[name] = value
 
+    def draw(panel_class, world):
+        """The layout panel_class draws for world (a stand-in for the panel: there is no window)."""
+        layout = Layout()
+        members = {name: getattr(panel_class, name) for name in ("source", "missing", "draw_settings")}
+        panel = type("Panel", (), dict(members, layout=layout, split_layout=lambda self: self.layout))()
+        panel_class.draw(panel, types.SimpleNamespace(world=world))
+        return layout
+
     world = bpy.data.worlds.new("World")
     fresh_file.world = world
-    panel_class = bpy.types.WHITTED_WORLD_PT_settings
     for method, active in (("AUTOMATIC", False), ("MANUAL", True)):
         world.cycles.sampling_method = method
-        layout = Layout()
-        panel = type("Panel", (), {"layout": layout, "split_layout": lambda self: self.layout})()
-        panel_class.draw(panel, types.SimpleNamespace(world=world))
+        layout = draw(bpy.types.WHITTED_WORLD_PT_settings, world)
         assert layout.props == [(world.cycles, "sampling_method"), (world.cycles, "sample_map_resolution")]
         assert layout.active == [active]
-    layout = Layout()
-    panel = type("Panel", (), {"layout": layout, "split_layout": lambda self: self.layout})()
-    bpy.types.WHITTED_WORLD_PT_ray_visibility.draw(panel, types.SimpleNamespace(world=world))
+    layout = draw(bpy.types.WHITTED_WORLD_PT_ray_visibility, world)
     assert layout.props == [(world.cycles_visibility, name) for name in ("camera", "diffuse", "glossy", "transmission")]
+    # without the Cycles add-on (no world.cycles): what Whitted does instead
+    layout = draw(bpy.types.WHITTED_WORLD_PT_settings, types.SimpleNamespace())
+    assert layout.props == [] and layout.labels == ["Importance map: a cell per texel (enable Cycles to set it)"]
 
 
 def test_export_operator_writes_the_scene_the_engine_renders(whitted, default_file, tmp_path):
