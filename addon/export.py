@@ -926,10 +926,10 @@ def export_world(depsgraph, report):
 
 
 def world_visibility(world):
-    """tracer VISIBLE_* bits from Cycles' World > Ray Visibility (Camera, Diffuse, Glossy, Transmission; of the
-    original world, as world_map_resolution reads it): all without the Cycles add-on."""
+    """tracer VISIBLE_* bits from Cycles' World > Ray Visibility (Camera, Diffuse, Glossy, Transmission): all
+    without the Cycles add-on."""
     scene = tracer.scene
-    flags = getattr(getattr(world, "original", None) or world, "cycles_visibility", None)
+    flags = _cycles_settings(world, "cycles_visibility")
     if flags is None:
         return scene.VISIBLE_ALL
     return ((scene.VISIBLE_CAMERA if getattr(flags, "camera", True) else 0)
@@ -1001,12 +1001,17 @@ def _environment_world(world, node, stack, strength, report):
                         image_srgb=srgb, map_resolution=world_map_resolution(world))
 
 
+def _cycles_settings(world, name):
+    """The Cycles add-on's property group `name` of the world, or None without the add-on: the original
+    world's, as add-on properties need not reach the evaluated copy before the depsgraph updates it."""
+    return getattr(getattr(world, "original", None) or world, name, None)
+
+
 def world_map_resolution(world):
     """The width of the image's importance map as Cycles' World > Settings give it: Manual, its Map
     Resolution; Automatic (the default) and None, 0 (a cell per texel, as Cycles' Automatic sizes its map by
     the image; an image world is always importance-sampled here). 0 as well without the Cycles add-on."""
-    # the original's: add-on properties need not reach the evaluated copy before the depsgraph updates it
-    settings = getattr(getattr(world, "original", None) or world, "cycles", None)
+    settings = _cycles_settings(world, "cycles")
     if settings is None or getattr(settings, "sampling_method", "AUTOMATIC") != "MANUAL":
         return 0
     return max(int(getattr(settings, "sample_map_resolution", 0)), 0)

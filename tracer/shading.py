@@ -782,6 +782,14 @@ def _rough_glass_rays(params, strata, row, lobes, wo, shading, geometric, cos_o,
     return n_spawned
 
 
+@device
+def visibility_bit(kind):
+    """The scene.VISIBLE_* bit a light or the world must have for a ray of queues.RAY_* kind to see it."""
+    if kind == queues.RAY_CAMERA:
+        return VISIBLE_CAMERA
+    return VISIBLE_GLOSSY if kind == queues.RAY_REFLECTION else VISIBLE_TRANSMISSION
+
+
 @kernel
 def escaped(world, rays, rows, film, coverage, film_transparent):
     """Rays rows[j] that missed everything: the world they see (x their escape weight), where its Ray
@@ -789,9 +797,7 @@ def escaped(world, rays, rows, film, coverage, film_transparent):
     unless the film is transparent."""
     for j in range(len(rows)):
         r = rows[j]
-        kind = rays.kind[r]
-        bit = VISIBLE_CAMERA if kind == queues.RAY_CAMERA else (
-            VISIBLE_GLOSSY if kind == queues.RAY_REFLECTION else VISIBLE_TRANSMISSION)
+        bit = visibility_bit(rays.kind[r])
         sample = np.int64(rays.sample[r])
         if rays.camera[r]:
             if film_transparent:
@@ -812,9 +818,7 @@ def lamps_in_view(lights, params, rays, triangle, t, film, coverage):
     per_light = params.light_samples * params.light_samples
     sampled_lights = per_light * params.strata > 1
     for r in range(len(triangle)):
-        kind = rays.kind[r]
-        bit = VISIBLE_CAMERA if kind == queues.RAY_CAMERA else (
-            VISIBLE_GLOSSY if kind == queues.RAY_REFLECTION else VISIBLE_TRANSMISSION)
+        bit = visibility_bit(rays.kind[r])
         tmax = np.float64(t[r]) if triangle[r] >= 0 else np.inf
         origin, direction = vector.load(rays.origin, r), vector.load(rays.direction, r)
         nearest, found, radiance = tmax, -1, (0.0, 0.0, 0.0)
